@@ -19,6 +19,7 @@ pi-group, so it is the same point for similar packs and similarity is kept even 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -96,3 +97,36 @@ class BatteryModel(ModelBase):
             "V_c": state.V_c,
             "SOC_clamped": 1.0 if state.clamped else 0.0,
         }
+
+    def correct(self, state: BatteryState, commanded: Any, measured: Any, dt: float) -> Any:
+        """Coulomb counting of the measured current instead of the commanded one."""
+        if "I" not in measured:
+            return state
+        d_i = measured["I"] - commanded["I"]
+        if d_i == 0.0 or not math.isfinite(d_i):
+            return state
+        soc = min(1.0, max(0.0, state.SOC - d_i * dt / self.Q))
+        return dataclasses.replace(state, SOC=soc)
+
+    def align_to_rest(self, state: BatteryState, rest: Any) -> Any:
+        """SOC from the rest voltage through V_OC(SOC); the polarisation has relaxed."""
+        v = rest.get("V")
+        if v is None or not math.isfinite(v):
+            return state
+        return dataclasses.replace(state, SOC=self.soc_at(v / self.n_cells), V_c=0.0)
+
+    def soc_at(self, v_cell: float) -> float:
+        """Invert the (monotonic) V_OC(SOC) curve by bisection; held at the ends."""
+        curve = self.V_OC
+        lo, hi = 0.0, 1.0
+        if v_cell <= curve(lo):
+            return lo
+        if v_cell >= curve(hi):
+            return hi
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            if curve(mid) < v_cell:
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)

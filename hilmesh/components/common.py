@@ -48,6 +48,16 @@ class ModelBase:
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.rating.name!r})"
 
+    # Shadow-model corrections (see hilmesh.coordinator.shadow): kinds whose state the hardware
+    # cannot reveal pass through unchanged.
+    def correct(self, state: Any, commanded: Any, measured: Any, dt: float) -> Any:
+        """The state after replacing the commanded input of the last step by the measured one."""
+        return state
+
+    def align_to_rest(self, state: Any, rest: Any) -> Any:
+        """The state that explains a rest measurement (this model's domain, zero input)."""
+        return state
+
 
 def bad_input(kind: str, name: str, v: float) -> ModelInputError:
     return ModelInputError(f"{kind} model: input {name} must be a finite number, got {v!r}")

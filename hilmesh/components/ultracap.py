@@ -13,6 +13,8 @@ voltage cannot overflow and similar packs stay similar.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -79,3 +81,20 @@ class UltracapModel(ModelBase):
 
     def observe(self, state: UltracapState) -> dict[str, float]:
         return {"V_OC": state.V_OC, "V_OC_clamped": 1.0 if state.clamped else 0.0}
+
+    def correct(self, state: UltracapState, commanded: Any, measured: Any, dt: float) -> Any:
+        """Charge counting of the measured current instead of the commanded one."""
+        if "I" not in measured:
+            return state
+        d_i = measured["I"] - commanded["I"]
+        if d_i == 0.0 or not math.isfinite(d_i):
+            return state
+        v_oc = min(self.V_max, max(-self.V_max, state.V_OC - d_i * dt / self.C))
+        return dataclasses.replace(state, V_OC=v_oc)
+
+    def align_to_rest(self, state: UltracapState, rest: Any) -> Any:
+        """V_OC from the rest voltage (no current, so no drop across R)."""
+        v = rest.get("V")
+        if v is None or not math.isfinite(v):
+            return state
+        return dataclasses.replace(state, V_OC=min(self.V_max, max(-self.V_max, v / self.n_cells)))
