@@ -35,6 +35,7 @@ COMMANDS: tuple[str, ...] = (
     "certs",
     "acl",
     "relay",
+    "view",
 )
 
 

@@ -1,0 +1,74 @@
+"""`hilmesh view RIG`: a Foxglove WebSocket server showing a running rig live."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+EPILOG = """\
+example:
+  hilmesh view deploy/rigs/demo.toml --port 8765 --rate 30
+  then in Foxglove: Open connection -> Foxglove WebSocket -> ws://localhost:8765
+  (layout for the demo rig: deploy/foxglove/demo-layout.json)
+
+channels: /hil/<rig>/sim/<binding>/{in,out,model}, /hil/<rig>/station/<name>/{cmd,meas},
+/hil/<rig>/view/<binding>/state (the prototype model's SOC, ...), /hil/<rig>/events
+(foxglove.Log), /hil/<rig>/view/status; services /hil/<rig>/ctl/{switch,online,offline,arm,reset}
+"""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "view",
+        help="show a running rig live in Foxglove (WebSocket server)",
+        description="Serve a rig's keys to Foxglove over its WebSocket protocol: one channel per "
+        "key with a JSON schema from the component spec, events as foxglove.Log, a status "
+        "channel, and the ctl verbs as services. Decimates for display only; never slows the rig.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("rig", metavar="RIG", help="rig TOML file")
+    p.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", help="router endpoint (repeatable)"
+    )
+    p.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765; 0: any)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=30.0,
+        metavar="HZ",
+        help="at most HZ frames a second per channel (display only; default 30; 0: all)",
+    )
+    p.add_argument(
+        "--status-period", type=float, default=1.0, metavar="S", help="status every S s (1)"
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hilmesh.cli.common import client_session
+    from hilmesh.errors import ConfigError
+    from hilmesh.mesh.session import stop_on_signals
+    from hilmesh.rig import check, load_rig
+    from hilmesh.view.server import ViewServer
+
+    if not 0 <= args.port <= 65535:
+        raise ConfigError("--port", f"must be 0..65535, got {args.port}")
+    rig = load_rig(args.rig, connect=tuple(args.connect) if args.connect else None)
+    check(rig)
+    view = ViewServer(
+        rig, port=args.port, host=args.host, rate=args.rate, status_period=args.status_period
+    )
+    with stop_on_signals() as stop, client_session(rig) as session:
+        try:
+            view.activate(session)
+            print(view.ready_line(), flush=True)
+            view.run(stop)
+        finally:
+            errors = view.close()
+    for line in errors:
+        print(f"hilmesh view: {line}", file=sys.stderr)
+    c = {**view.throttle.counters(), **view.counters}
+    print("hilmesh view: stopped (" + ", ".join(f"{k} {v}" for k, v in c.items()) + ")", flush=True)
+    return 0

@@ -1,0 +1,327 @@
+"""JSON schemas and JSON messages for Foxglove, from the component specs (pure, no I/O).
+
+Foxglove decodes JSON with a jsonschema, not msgpack, so every step message is shown as the
+JSON form of the mesh message, `{"k", "t", "s": {signal: number}, "src"}`, and its schema lists
+each signal of the component with its unit in the description. Events become `foxglove.Log`
+messages, which Foxglove's Log panel understands. The topics are the rig's keys with a leading
+slash, live and in exported recordings alike, so one layout works for both.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from hilmesh.mesh.keys import InvalidKey, parse_key
+from hilmesh.rig import Rig
+from hilmesh.similitude.spec import Spec
+
+LOG_SCHEMA_NAME = "foxglove.Log"
+
+# Foxglove's LogLevel values.
+DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
+
+_ERROR_KINDS = frozenset(
+    {"fault", "station_lost", "error", "auto_return_failed", "driver_error", "mesh_lost"}
+)
+_WARNING_KINDS = frozenset(
+    {
+        "malformed",
+        "clamp",
+        "cmd_timeout",
+        "late",
+        "deadline",
+        "deadline_miss",
+        "offline",
+        "standby",
+        "stale",
+        "dropped",
+    }
+)
+_DEBUG_KINDS = frozenset({"progress"})
+
+# key kind -> (domain, which signals, words for descriptions)
+_STEP_KINDS: dict[str, tuple[str, str, str]] = {
+    "sim_in": ("prototype", "inputs", "inputs from the sim host"),
+    "sim_out": ("prototype", "outputs", "outputs fed back to the vehicle (hardware or model)"),
+    "sim_model": ("prototype", "outputs", "outputs of the prototype model under the same inputs"),
+    "cmd": ("hardware", "inputs", "command to the station"),
+    "meas": ("hardware", "outputs", "measurement of the station"),
+}
+
+
+def topic(key: str) -> str:
+    """The Foxglove topic of a key: `hil/demo/sim/battery/out` -> `/hil/demo/sim/battery/out`."""
+    return key if key.startswith("/") else "/" + key
+
+
+def events_topic(rig: str) -> str:
+    return f"/hil/{rig}/events"
+
+
+def status_topic(rig: str) -> str:
+    return f"/hil/{rig}/view/status"
+
+
+def state_topic(rig: str, binding: str) -> str:
+    return f"/hil/{rig}/view/{binding}/state"
+
+
+def _signal_props(spec: Spec, names: tuple[str, ...], domain: str) -> dict[str, Any]:
+    props: dict[str, Any] = {}
+    for name in names:
+        v = spec.variable(name)
+        unit = "dimensionless" if v.unit in ("1", "") else v.unit
+        text = f"{v.description or name}, {unit} ({domain} domain)"
+        props[name] = {"type": "number", "description": text}
+    return props
+
+
+def step_schema(spec: Spec, kind: str, title: str) -> dict[str, Any]:
+    """The jsonschema of a step message on a key of `kind` (sim_in, sim_out, sim_model, cmd,
+    meas) for a component of `spec`: every signal a number with its unit in the description."""
+    domain, which, words = _STEP_KINDS[kind]
+    names = spec.inputs if which == "inputs" else spec.outputs
+    props = _signal_props(spec, names, domain)
+    if kind == "meas":  # drivers also report what they applied
+        for name, p in _signal_props(spec, spec.inputs, domain).items():
+            props.setdefault(name, {**p, "description": p["description"] + ", as applied"})
+    return {
+        "title": title,
+        "description": f"{spec.name}: {words}",
+        "type": "object",
+        "properties": {
+            "k": {"type": "integer", "description": "step index"},
+            "t": {
+                "type": "number",
+                "description": "time, s (prototype time; hardware time on a time-scaled cmd)",
+            },
+            "s": {
+                "type": "object",
+                "properties": props,
+                "additionalProperties": {"type": "number"},
+            },
+            "src": {"type": "string", "description": "sender, or hardware/model on sim out"},
+        },
+    }
+
+
+def state_schema(spec: Spec, title: str) -> dict[str, Any]:
+    """The prototype model's states (SOC, ...) as the view replays them from the inputs."""
+    return {
+        "title": title,
+        "description": f"{spec.name}: prototype model state, replayed by the view from sim in",
+        "type": "object",
+        "properties": {
+            "k": {"type": "integer", "description": "step index"},
+            "t": {"type": "number", "description": "prototype time, s"},
+            "s": {
+                "type": "object",
+                "properties": _signal_props(spec, spec.names("state"), "prototype"),
+                "additionalProperties": {"type": "number"},
+            },
+        },
+    }
+
+
+def event_schema(title: str) -> dict[str, Any]:
+    """An event as recorded (kind, source, k, wall, detail), for exports that keep them as is."""
+    return {
+        "title": title,
+        "type": "object",
+        "properties": {
+            "kind": {"type": "string"},
+            "source": {"type": "string"},
+            "k": {"type": ["integer", "null"], "description": "step index, if any"},
+            "wall": {"type": "number", "description": "Unix time, s"},
+        },
+        "additionalProperties": True,
+    }
+
+
+def log_schema() -> dict[str, Any]:
+    """`foxglove.Log` as a jsonschema (timestamp, level, message, name, file, line)."""
+    levels = [
+        {"title": title, "const": value}
+        for title, value in (
+            ("UNKNOWN", 0),
+            ("DEBUG", DEBUG),
+            ("INFO", INFO),
+            ("WARNING", WARNING),
+            ("ERROR", ERROR),
+            ("FATAL", FATAL),
+        )
+    ]
+    return {
+        "title": LOG_SCHEMA_NAME,
+        "description": "hilmesh events as log lines",
+        "type": "object",
+        "properties": {
+            "timestamp": {
+                "type": "object",
+                "title": "time",
+                "properties": {
+                    "sec": {"type": "integer", "minimum": 0},
+                    "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+                },
+            },
+            "level": {"title": "foxglove.LogLevel", "oneOf": levels},
+            "message": {"type": "string"},
+            "name": {"type": "string", "description": "the event's source"},
+            "file": {"type": "string", "description": "the event's kind"},
+            "line": {"type": "integer", "minimum": 0, "description": "step k (0 when none)"},
+        },
+        "required": ["timestamp", "level", "message", "name", "file", "line"],
+    }
+
+
+def status_schema(title: str) -> dict[str, Any]:
+    """The view's periodic status: bindings, stations, the view's own counters."""
+    counters = {"type": "object", "additionalProperties": {"type": "integer"}}
+    text = {"type": "string"}
+    return {
+        "title": title,
+        "type": "object",
+        "properties": {
+            "coordinator": {"type": "string", "description": "ok, or why there is no status"},
+            "bindings": {
+                "type": "object",
+                "additionalProperties": {
+                    "type": "object",
+                    "properties": {
+                        "source": text,
+                        "state": text,
+                        "fault": {"type": "string", "description": "'-' when none"},
+                        "station": text,
+                        "hardware": text,
+                        "k": {"type": "integer"},
+                        "pending": {"type": "integer"},
+                        "counters": counters,
+                    },
+                },
+            },
+            "stations": {
+                "type": "object",
+                "additionalProperties": {
+                    "type": "object",
+                    "properties": {
+                        "state": text,
+                        "fault": {"type": "string", "description": "'-' when none"},
+                        "link_p50_ms": {"type": ["number", "null"], "description": "one way, ms"},
+                        "link_p99_ms": {"type": ["number", "null"], "description": "one way, ms"},
+                        "counters": counters,
+                        "driver_state": {
+                            "type": "object",
+                            "additionalProperties": {"type": "number"},
+                            "description": "the instrument's own state, where it tells",
+                        },
+                    },
+                },
+            },
+            "view": counters,
+        },
+    }
+
+
+def request_schema(op: str) -> dict[str, Any]:
+    """The request of one ctl service (switch needs `to`)."""
+    props: dict[str, Any] = {"binding": {"type": "string", "description": "binding name"}}
+    required = ["binding"]
+    if op == "switch":
+        props["to"] = {"type": "string", "enum": ["hardware", "model"]}
+        required.append("to")
+    return {
+        "title": f"hilmesh.ctl.{op}",
+        "type": "object",
+        "properties": props,
+        "required": required,
+    }
+
+
+# -- messages --------------------------------------------------------------------------------------
+def step_message(k: int, t: float, signals: Mapping[str, float], src: str) -> dict[str, Any]:
+    return {"k": k, "t": t, "s": dict(signals), "src": src}
+
+
+def level_of(kind: str) -> int:
+    if kind in _ERROR_KINDS:
+        return ERROR
+    if kind in _WARNING_KINDS:
+        return WARNING
+    if kind in _DEBUG_KINDS:
+        return DEBUG
+    return INFO
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}" if math.isfinite(value) else str(value)
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{k}: {_text(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_text(v) for v in value) + "]"
+    return str(value)
+
+
+def event_to_log(event: Mapping[str, Any], fallback_ns: int) -> dict[str, Any]:
+    """A recorded or live event as a `foxglove.Log` message (JSON form)."""
+    kind = str(event.get("kind", "event"))
+    source = str(event.get("source", ""))
+    k = event.get("k")
+    wall = event.get("wall")
+    ns = round(wall * 1e9) if isinstance(wall, int | float) and math.isfinite(wall) else fallback_ns
+    ns = max(ns, 0)
+    detail = ", ".join(
+        f"{name} {_text(value)}"
+        for name, value in event.items()
+        if name not in ("kind", "source", "k", "wall") and value not in (None, "", {}, [])
+    )
+    at = f" at k={k}" if isinstance(k, int) else ""
+    return {
+        "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
+        "level": level_of(kind),
+        "message": f"{kind}{at}" + (f": {detail}" if detail else ""),
+        "name": source,
+        "file": kind,
+        "line": k if isinstance(k, int) and k >= 0 else 0,
+    }
+
+
+def schema_for(kind: str, component: str, title: str) -> tuple[str, dict[str, Any]]:
+    """(schema name, jsonschema) of a key of `kind` carrying a `component` ("" if unknown)."""
+    if kind == "event":
+        return "hilmesh.event", event_schema(title)
+    if kind in _STEP_KINDS and component:
+        from hilmesh.components import registry
+
+        try:
+            spec = registry.spec(component)
+        except Exception:  # a log from a build with other kinds: still exportable, loosely
+            spec = None
+        if spec is not None:
+            return f"hilmesh.{component}.{kind}", step_schema(spec, kind, title)
+    return f"hilmesh.{kind or 'unknown'}", {
+        "title": title,
+        "type": "object",
+        "additionalProperties": True,
+    }
+
+
+def schema_for_key(rig: Rig | None, key: str) -> tuple[str, dict[str, Any]]:
+    """(schema name, jsonschema) of one key of a rig; an unknown key gets a loose schema."""
+    try:
+        info = parse_key(key)
+    except InvalidKey:
+        return schema_for("", "", topic(key))
+    return schema_for(info.kind, _component(rig, info.kind, info.name), topic(key))
+
+
+def _component(rig: Rig | None, kind: str, name: str) -> str:
+    if rig is None:
+        return ""
+    if kind.startswith("sim_"):
+        b = rig.bindings.get(name)
+        return b.component if b is not None else ""
+    st = rig.stations.get(name)
+    return st.component if st is not None else ""

@@ -1,0 +1,360 @@
+"""The Foxglove bridge of one rig: a subscriber on the mesh, a WebSocket server for Foxglove.
+
+Zenoh callbacks only hand a sample to the display throttle (or, for events, to a bounded
+queue), so the bridge cannot slow the rig; one display thread encodes JSON and logs to the
+Foxglove channels, one status thread asks the coordinator and the stations once a period.
+Lifecycle as every node's: configure (constructor, no I/O) -> activate(session) -> run(stop)
+-> deactivate -> close.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from hilmesh.errors import HilmeshError
+from hilmesh.mesh.codec import CodecError, decode, decode_obj
+from hilmesh.mesh.keys import Keys
+from hilmesh.rig import Rig
+from hilmesh.view import schemas
+from hilmesh.view.ask import NoAnswer, ask, ask_many
+from hilmesh.view.replay import StateReplay
+from hilmesh.view.services import make_services
+from hilmesh.view.status import build_status
+from hilmesh.view.throttle import Throttle
+
+EVENT_BACKLOG = 2048
+"""Events waiting for the display beyond this are dropped (and counted)."""
+
+
+class ViewError(HilmeshError):
+    """The view cannot start (port taken, server refused)."""
+
+
+class _FoxgloveLog(logging.Handler):
+    """The SDK's log lines (clients, refused messages) as one line each on the view's log."""
+
+    def __init__(self, note: Callable[[str], None], counters: dict[str, int]) -> None:
+        super().__init__(logging.INFO)
+        self.note = note
+        self.counters = counters
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            text = record.getMessage()
+            if record.levelno >= logging.WARNING:
+                self.counters["refused"] += 1
+                self.note(f"refused: {text}")
+            elif "Registered client" in text or "Unregistered client" in text:
+                self.note(
+                    text.replace("Registered", "client connected:").replace(
+                        "Unregistered client", "client gone:"
+                    )
+                )
+        except Exception:  # logging must never raise into the SDK
+            pass
+
+
+class ViewServer:
+    """Foxglove WebSocket server for one rig (configure, activate, run, deactivate, close)."""
+
+    kind = "view"
+
+    def __init__(
+        self,
+        rig: Rig,
+        port: int = 8765,
+        host: str = "127.0.0.1",
+        rate: float = 30.0,
+        status_period: float = 1.0,
+        log: Callable[[str], None] = lambda line: print(line, flush=True),
+    ) -> None:
+        if rate < 0:
+            raise ViewError(f"--rate must be >= 0 (0: every message), got {rate:g}")
+        if not status_period > 0:
+            raise ViewError(f"status period must be > 0, got {status_period:g}")
+        self.rig = rig
+        self.name = "view"
+        self.port = port
+        self.host = host
+        self.rate = rate
+        self.status_period = status_period
+        self.log = log
+        self.keys = Keys(rig.name)
+        self.throttle = Throttle(rate)
+        self.counters = {"malformed": 0, "unknown": 0, "events": 0, "events_dropped": 0}
+        self.counters.update(refused=0, calls=0)
+        self._events: collections.deque[bytes] = collections.deque()
+        self._events_lock = threading.Lock()
+        first_k = round(rig.start / rig.step) if rig.step > 0 else 0
+        self._replays = {
+            name: r
+            for name, cfg in rig.bindings.items()
+            if (r := StateReplay(cfg, rig.step, first_k)).has_states
+        }
+        self._session: zenoh.Session | None = None
+        self._server: Any = None
+        self._channels: dict[str, Any] = {}  # topic -> foxglove Channel
+        self._kinds: dict[str, tuple[str, str]] = {}  # key -> (key kind, binding or station)
+        self._decls: list[Any] = []
+        self._fox_log: _FoxgloveLog | None = None
+        self.status: dict[str, Any] = {}
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def activate(self, session: zenoh.Session) -> None:
+        """Start the WebSocket server, advertise the channels and services, subscribe."""
+        import foxglove
+        from foxglove.websocket import Capability
+
+        self._session = session
+        self._attach_sdk_log()
+        ctx = foxglove.Context()
+        self._make_channels(foxglove, ctx)
+        services = make_services(
+            self.rig.name, list(self.rig.bindings), self._call, self._note_operator
+        )
+        try:
+            self._server = foxglove.start_server(
+                name=f"hilmesh {self.rig.name}",
+                host=self.host,
+                port=self.port,
+                capabilities=[Capability.Services],
+                supported_encodings=["json"],
+                services=services,
+                context=ctx,
+            )
+        except (RuntimeError, OSError, ValueError) as exc:
+            self._detach_sdk_log()
+            text = str(exc)
+            if "in use" in text:
+                raise ViewError(
+                    f"cannot listen on {self.host}:{self.port}: address already in use "
+                    "(another `hilmesh view`? choose --port)"
+                ) from None
+            raise ViewError(
+                f"cannot start the Foxglove server on {self.host}:{self.port}: {text}"
+            ) from None
+        k = self.keys
+        for expr in (
+            f"{k.prefix}/sim/*/in",
+            f"{k.prefix}/sim/*/out",
+            f"{k.prefix}/sim/*/model",
+            k.cmd_all(),
+            k.meas_all(),
+        ):
+            self._decls.append(session.declare_subscriber(expr, self._on_step))
+        self._decls.append(session.declare_subscriber(k.events(), self._on_event))
+
+    def run(self, stop: threading.Event) -> None:
+        """Display loop here, status loop on a thread, until `stop` is set."""
+        status = threading.Thread(
+            target=self._status_loop, args=(stop,), name="hilmesh-view-status", daemon=True
+        )
+        status.start()
+        try:
+            while not stop.is_set():
+                self.throttle.wait(0.05)
+                self._show_frames()
+                self._show_events()
+        finally:
+            status.join(timeout=self.status_period + 2.0)
+
+    def deactivate(self) -> None:
+        """Stop taking samples (the subscribers go first, then nothing more is shown)."""
+        for d in reversed(self._decls):
+            with contextlib.suppress(Exception):
+                d.undeclare()
+        self._decls.clear()
+
+    def close(self) -> list[str]:
+        """Stop the WebSocket server; returns what failed."""
+        self.deactivate()
+        errors = []
+        if self._server is not None:
+            try:
+                self._server.stop()
+            except Exception as exc:  # exit path
+                errors.append(f"server.stop(): {exc}")
+            self._server = None
+        self._detach_sdk_log()
+        return errors
+
+    @property
+    def bound_port(self) -> int:
+        return int(self._server.port) if self._server is not None else self.port
+
+    def ready_line(self) -> str:
+        return (
+            f"hilmesh view: ready on ws://{self.host}:{self.bound_port} "
+            f"({len(self._channels)} channels, rig {self.rig.name})"
+        )
+
+    # -- set-up ---------------------------------------------------------------------------------
+    def _make_channels(self, foxglove: Any, ctx: Any) -> None:
+        k, rig = self.keys, self.rig
+
+        def channel(topic: str, name: str, schema: dict[str, Any]) -> None:
+            self._channels[topic] = foxglove.Channel(
+                topic,
+                message_encoding="json",
+                schema=foxglove.Schema(
+                    name=name, encoding="jsonschema", data=json.dumps(schema).encode()
+                ),
+                context=ctx,
+            )
+
+        keys: list[tuple[str, str, str]] = []
+        for b in rig.bindings:
+            keys += [(k.sim_in(b), "sim_in", b), (k.sim_out(b), "sim_out", b)]
+            keys.append((k.sim_model(b), "sim_model", b))
+        for s in rig.stations:
+            keys += [(k.cmd(s), "cmd", s), (k.meas(s), "meas", s)]
+        for key, kind, name in keys:
+            self._kinds[key] = (kind, name)
+            channel(schemas.topic(key), *schemas.schema_for_key(rig, key))
+        for b, replay in self._replays.items():
+            topic = schemas.state_topic(rig.name, b)
+            name = f"hilmesh.{replay.spec.name}.state"
+            channel(topic, name, schemas.state_schema(replay.spec, topic))
+        events = schemas.events_topic(rig.name)
+        channel(events, schemas.LOG_SCHEMA_NAME, schemas.log_schema())
+        status = schemas.status_topic(rig.name)
+        channel(status, "hilmesh.status", schemas.status_schema(status))
+
+    def _attach_sdk_log(self) -> None:
+        logger = logging.getLogger("foxglove")
+        self._fox_log = _FoxgloveLog(self._note, self.counters)
+        logger.addHandler(self._fox_log)
+        logger.setLevel(logging.INFO)
+        logger.propagate = False
+
+    def _detach_sdk_log(self) -> None:
+        if self._fox_log is not None:
+            logger = logging.getLogger("foxglove")
+            logger.removeHandler(self._fox_log)
+            logger.propagate = True
+            self._fox_log = None
+
+    # -- Zenoh callbacks (short: a clock compare and a reference) --------------------------------
+    def _on_step(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        what = self._kinds.get(key)
+        if what is None:
+            self.counters["unknown"] += 1
+            return
+        if what[0] == "sim_in":
+            replay = self._replays.get(what[1])
+            if replay is not None:
+                self._replay(key, what[1], replay, sample)
+        self.throttle.offer(key, sample)
+
+    def _replay(self, key: str, binding: str, replay: StateReplay, sample: zenoh.Sample) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes())
+        except CodecError:
+            return  # counted when (if) the frame is shown
+        state = replay.on_input(msg.k, msg.signals)
+        if state is not None:
+            topic = schemas.state_topic(self.rig.name, binding)
+            self.throttle.offer(topic, schemas.step_message(msg.k, msg.t, state, "view"))
+
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        with self._events_lock:
+            if len(self._events) >= EVENT_BACKLOG:
+                self.counters["events_dropped"] += 1
+                return
+            self._events.append(payload)
+
+    # -- display ----------------------------------------------------------------------------------
+    def _show_frames(self) -> None:
+        for key, frame in self.throttle.take().items():
+            if isinstance(frame, dict):  # a replayed state, already a message
+                self._log(key, frame)
+                continue
+            topic = schemas.topic(key)
+            try:
+                msg = decode(frame.payload.to_bytes())
+            except CodecError:
+                self.counters["malformed"] += 1
+                continue
+            self._log(topic, schemas.step_message(msg.k, msg.t, msg.signals, msg.source))
+
+    def _show_events(self) -> None:
+        with self._events_lock:
+            batch, self._events = self._events, collections.deque()
+        topic = schemas.events_topic(self.rig.name)
+        for payload in batch:
+            try:
+                event = decode_obj(payload)
+            except CodecError:
+                self.counters["malformed"] += 1
+                continue
+            self.counters["events"] += 1
+            self._log(topic, schemas.event_to_log(event, time.time_ns()))
+
+    def _log(self, topic: str, message: dict[str, Any]) -> None:
+        ch = self._channels.get(topic)
+        if ch is None or not ch.has_sinks():
+            return
+        try:
+            ch.log(json.dumps(message, allow_nan=False, default=str).encode())
+        except (ValueError, TypeError):
+            self.counters["malformed"] += 1
+
+    def _note(self, line: str) -> None:
+        self.log(f"hilmesh view: {line}")
+
+    def _note_operator(self, line: str) -> None:
+        self._note(line)
+        self._log(
+            schemas.events_topic(self.rig.name),
+            schemas.event_to_log(
+                {"kind": "operator", "source": "view", "wall": time.time(), "action": line},
+                time.time_ns(),
+            ),
+        )
+
+    # -- status and control ---------------------------------------------------------------------
+    def _status_loop(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            started = time.monotonic()
+            try:
+                self._poll_status()
+            except Exception as exc:  # a bad reply must not end the status channel
+                self._note(f"status: {type(exc).__name__}: {exc}")
+            stop.wait(max(0.05, self.status_period - (time.monotonic() - started)))
+
+    def _poll_status(self) -> None:
+        session = self._session
+        if session is None:
+            return
+        timeout = min(0.8, self.status_period)
+        requests = {"": (self.keys.ctl(), {"op": "status"})}
+        for name in self.rig.stations:
+            requests[name] = (self.keys.info(name), {})
+        replies = ask_many(session, requests, timeout)
+        ctl = replies.pop("", None)
+        view = {**self.throttle.counters(), **self.counters}
+        for b, replay in self._replays.items():
+            view[f"replay_{b}_lost"] = int(replay.lost)
+        self.status = build_status(self.rig, ctl if ctl and ctl.get("ok") else None, replies, view)
+        self._log(schemas.status_topic(self.rig.name), self.status)
+
+    def _call(self, req: dict[str, Any]) -> dict[str, Any]:
+        session = self._session
+        if session is None:
+            raise ViewError("the view is not active")
+        self.counters["calls"] += 1
+        try:
+            return ask(session, self.keys.ctl(), req, timeout=3.0)
+        except NoAnswer as exc:
+            raise ViewError(f"coordinator: {exc}") from None
