@@ -36,6 +36,8 @@ COMMANDS: tuple[str, ...] = (
     "acl",
     "relay",
     "view",
+    "topic",
+    "station_info",
 )
 
 
