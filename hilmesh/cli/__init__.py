@@ -38,6 +38,7 @@ COMMANDS: tuple[str, ...] = (
     "view",
     "topic",
     "station_info",
+    "rig",
 )
 
 
