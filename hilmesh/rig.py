@@ -36,6 +36,7 @@ class StationConfig:
     rate_limits: Mapping[str, float] = field(default_factory=dict)
     miss_limit: int = 5
     cmd_timeout: float = 2.0
+    units: Mapping[str, str] = field(default_factory=dict)  # "limits.I" -> the unit text given
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,8 @@ class BindingConfig:
     auto_return: bool = False
     online: bool = True
     compensate: bool = False  # real time across sites: answer each step from a prediction
+    limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)  # prototype inputs
+    units: Mapping[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -76,7 +79,23 @@ class Rig:
     bindings: Mapping[str, BindingConfig] = field(default_factory=dict)
     record: bool = True
     out_dir: str = "hilmesh-out"
+    processes: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     raw: Mapping[str, Any] = field(default_factory=dict)
+
+    def nodes(self) -> tuple[str, ...]:
+        """Every node of the rig: its stations, the coordinator, the recorder, the sim host."""
+        out = [f"station:{name}" for name in self.stations]
+        out += ["coordinator", *(["recorder"] if self.record else []), "simhost"]
+        return (*out, *(n for group in self.processes.values() for n in group if n == "view"))
+
+    def layout(self) -> dict[str, tuple[str, ...]]:
+        """Process name -> the nodes it runs; nodes `[processes]` does not place run alone."""
+        placed = {n for group in self.processes.values() for n in group}
+        out = {name: tuple(group) for name, group in self.processes.items()}
+        for node in self.nodes():
+            if node not in placed:
+                out[node.replace(":", "-")] = (node,)
+        return out
 
     def session_args(self) -> dict[str, Any]:
         """Keyword arguments of `hilmesh.mesh.config.session_config` for a daemon of this rig.
@@ -119,7 +138,7 @@ def load_rig(path: str | Path, connect: tuple[str, ...] | None = None) -> Rig:
 
 def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
     """Build a Rig from parsed TOML, checking every entry."""
-    _only(data, {"rig", "mesh", "stations", "bindings", "record"}, where, "")
+    _only(data, {"rig", "mesh", "stations", "bindings", "record", "processes"}, where, "")
     head = _table(data, "rig", where, required=True)
     _only(
         head,
@@ -195,6 +214,8 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
 
     rec = _table(data, "record", where)
     _only(rec, {"enabled", "out_dir"}, where, "record")
+    record = _bool(rec.get("enabled", True), where, "record.enabled")
+    processes = _processes(_table(data, "processes", where), stations, record, where)
     return Rig(
         name=name,
         path=where,
@@ -212,8 +233,9 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
         listen=tuple(listen_raw),
         stations=stations,
         bindings=bindings,
-        record=_bool(rec.get("enabled", True), where, "record.enabled"),
+        record=record,
         out_dir=_str(rec.get("out_dir", "hilmesh-out"), where, "record.out_dir"),
+        processes=processes,
         raw=dict(data),
     )
 
@@ -240,25 +262,16 @@ def _station(name: str, data: Any, where: str) -> StationConfig:
     rating = data.get("rating")
     if rating is not None:
         rating = _str(rating, where, f"{at}.rating")
-    limits: dict[str, tuple[float, float]] = {}
-    raw_limits = data.get("limits", {})
-    if not isinstance(raw_limits, Mapping):
-        raise ConfigError(where, "must be a table of signal = [lo, hi]", f"{at}.limits")
-    for sig, pair in raw_limits.items():
-        lat = f"{at}.limits.{sig}"
-        if not isinstance(pair, list) or len(pair) != 2:
-            raise ConfigError(where, "must be a pair [lo, hi]", lat)
-        lo = _quantity(pair[0], None, where, lat)
-        hi = _quantity(pair[1], None, where, lat)
-        if not lo < hi:
-            raise ConfigError(where, f"low {lo} must be below high {hi}", lat)
-        limits[sig] = (lo, hi)
+    units: dict[str, str] = {}
+    limits = _windows(data.get("limits", {}), where, f"{at}.limits", units)
     rate_limits: dict[str, float] = {}
     raw_rates = data.get("rate_limits", {})
     if not isinstance(raw_rates, Mapping):
         raise ConfigError(where, "must be a table of signal = rate", f"{at}.rate_limits")
     for sig, val in raw_rates.items():
         r = _quantity(val, None, where, f"{at}.rate_limits.{sig}")
+        if isinstance(val, str):
+            units[f"rate_limits.{sig}"] = val
         if r <= 0:
             raise ConfigError(where, "must be positive", f"{at}.rate_limits.{sig}")
         rate_limits[sig] = r
@@ -275,7 +288,63 @@ def _station(name: str, data: Any, where: str) -> StationConfig:
         rate_limits=rate_limits,
         miss_limit=miss_limit,
         cmd_timeout=cmd_timeout,
+        units=units,
     )
+
+
+def _windows(
+    raw: Any, where: str, at: str, units: dict[str, str]
+) -> dict[str, tuple[float, float]]:
+    """`{signal = ["lo unit", "hi unit"]}` in SI; the unit texts are kept to check them
+    against the signals' dimensions once the component is known."""
+    if not isinstance(raw, Mapping):
+        raise ConfigError(where, "must be a table of signal = [lo, hi]", at)
+    out: dict[str, tuple[float, float]] = {}
+    for sig, pair in raw.items():
+        lat = f"{at}.{sig}"
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise ConfigError(where, "must be a pair [lo, hi]", lat)
+        lo = _quantity(pair[0], None, where, lat)
+        hi = _quantity(pair[1], None, where, lat)
+        if not lo < hi:
+            raise ConfigError(where, f"low {lo} must be below high {hi}", lat)
+        for end in pair:
+            if isinstance(end, str):
+                units[f"{at.rsplit('.', 1)[-1]}.{sig}"] = end
+        out[sig] = (lo, hi)
+    return out
+
+
+NODE_KINDS = ("coordinator", "simhost", "recorder", "view")
+
+
+def _processes(
+    raw: Mapping[str, Any], stations: Mapping[str, Any], record: bool, where: str
+) -> dict[str, tuple[str, ...]]:
+    """`[processes] name = ["simhost", "coordinator", "station:cycler", ...]`: which nodes
+    share a process. Unknown nodes, or a node placed twice, are refused at load."""
+    known = {*NODE_KINDS, *(f"station:{s}" for s in stations)}
+    if not record:
+        known.discard("recorder")
+    seen: dict[str, str] = {}
+    out: dict[str, tuple[str, ...]] = {}
+    for name, group in raw.items():
+        at = f"processes.{name}"
+        _name(name, where, at)
+        if not isinstance(group, list) or not group or not all(isinstance(n, str) for n in group):
+            raise ConfigError(where, "must be a non-empty list of node names", at)
+        for node in group:
+            if node not in known:
+                raise ConfigError(
+                    where, f"unknown node {node!r} (nodes: {', '.join(sorted(known))})", at
+                )
+            if node in seen:
+                raise ConfigError(
+                    where, f"node {node!r} is placed twice (also in {seen[node]})", at
+                )
+            seen[node] = name
+        out[name] = tuple(group)
+    return out
 
 
 def _binding(name: str, data: Any, where: str) -> BindingConfig:
@@ -294,6 +363,7 @@ def _binding(name: str, data: Any, where: str) -> BindingConfig:
             "auto_return",
             "online",
             "compensate",
+            "limits",
         },
         where,
         at,
@@ -321,10 +391,14 @@ def _binding(name: str, data: Any, where: str) -> BindingConfig:
     t_b = _quantity(transfer.get("T_b", 0.5), "s", where, f"{at}.transfer.T_b")
     if t_b < 0:
         raise ConfigError(where, "must not be negative", f"{at}.transfer.T_b")
+    units: dict[str, str] = {}
+    limits = _windows(data.get("limits", {}), where, f"{at}.limits", units)
     return BindingConfig(
         name=name,
         component=component,
         prototype=prototype,
+        limits=limits,
+        units=units,
         station=station,
         initial=initial,
         transfer_method=method,
@@ -452,11 +526,20 @@ def check(rig: Rig) -> None:
                     f"{', '.join(sorted(signals))})",
                     f"stations.{s.name}",
                 )
+        _check_units(spec, s.units, where, f"stations.{s.name}")
         if s.rating is not None:
             rating(s.rating, s.component, f"stations.{s.name}.rating")
     for b in rig.bindings.values():
         spec = kind(b.component, f"bindings.{b.name}.component")
         rating(b.prototype, b.component, f"bindings.{b.name}.prototype")
+        for sig in b.limits:
+            if sig not in spec.inputs:
+                raise ConfigError(
+                    where,
+                    f"not an input of a {b.component} (inputs: {', '.join(spec.inputs)})",
+                    f"bindings.{b.name}.limits.{sig}",
+                )
+        _check_units(spec, b.units, where, f"bindings.{b.name}")
         states = set(spec.names("state"))
         for name in b.initial:
             if name not in states:
@@ -474,3 +557,29 @@ def check(rig: Rig) -> None:
         load_cycle(rig.cycle)
     except HilmeshError as exc:
         raise ConfigError(where, str(exc), "rig.cycle") from None
+
+
+def _check_units(spec: Any, units: Mapping[str, str], where: str, at: str) -> None:
+    """Each unit given for a limit has the dimension of its signal (per second for a rate)."""
+    from hilmesh.similitude.units import UnitError, format_dimension, parse_quantity
+
+    for entry, text in units.items():
+        table, sig = entry.split(".", 1)
+        if sig not in {v.name for v in spec.variables}:
+            continue  # reported as an unknown signal
+        var = spec.variable(sig)
+        want = tuple(var.dimension)
+        if table == "rate_limits":
+            want = tuple(e - (1 if i == 2 else 0) for i, e in enumerate(want))
+        try:
+            _, got = parse_quantity(text)
+        except UnitError as exc:
+            raise ConfigError(where, str(exc), f"{at}.{entry}") from None
+        if tuple(got) != want:
+            unit = f"{var.unit}/s" if table == "rate_limits" else var.unit
+            raise ConfigError(
+                where,
+                f"{text!r} is {format_dimension(got)}, but {sig} is in {unit} "
+                f"({format_dimension(want)})",
+                f"{at}.{entry}",
+            )

@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hilmesh.cli.common import add_rig_options, client_session, rig_from_args
-from hilmesh.mesh.session import stop_on_signals
+from hilmesh.cli.common import add_rig_options, rig_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -14,6 +13,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "coordinator",
         help="run the coordinator of a rig",
         description="Scale, synchronise and guard every binding of a rig.",
+        epilog="example: hilmesh coordinator --rig deploy/rigs/battery.toml",
     )
     add_rig_options(p)
     p.add_argument(
@@ -27,22 +27,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hilmesh.coordinator.daemon import Coordinator
+    from hilmesh.cli.serve import serve
+    from hilmesh.coordinator.node import CoordinatorNode
 
     rig = rig_from_args(args)
-    stop = stop_on_signals()
-    with client_session(rig) as session:
-        coord = Coordinator(rig, session, stop)
-        try:
-            coord.build()
-            coord.declare()
-            coord.attach_stations(args.wait)
-            coord.bring_online(args.wait)
-            coord.ready()
-            modes = ", ".join(f"{n}={b.source}" for n, b in coord.bindings.items())
-            print(f"hilmesh coordinator: ready (rig {rig.name}, {rig.sync}, {modes})", flush=True)
-            coord.run()
-        finally:
-            coord.close()
+    _, code = serve(rig, [CoordinatorNode(rig, wait=args.wait)])
     print("hilmesh coordinator: stopped", file=sys.stderr, flush=True)
-    return 0
+    return code

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 from pathlib import Path
 
-from hilmesh.cli.common import add_rig_options, client_session, rig_from_args
+from hilmesh.cli.common import add_rig_options, rig_from_args
 from hilmesh.errors import ConfigError
-from hilmesh.mesh.session import stop_on_signals
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -46,7 +44,8 @@ def _positive(value: float | None, option: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hilmesh.record.service import Recorder, make_log
+    from hilmesh.cli.serve import serve
+    from hilmesh.record.node import RecorderNode
 
     _positive(args.flush, "--flush")
     _positive(args.rotate_mb, "--rotate-mb")
@@ -54,37 +53,15 @@ def run(args: argparse.Namespace) -> int:
     rig = rig_from_args(args)
     out = Path(args.out) if args.out else Path(rig.out_dir)
     rotate_bytes = int(args.rotate_mb * 1e6) if args.rotate_mb else None
-    stop = stop_on_signals()
-
-    ready = threading.Event()
-
-    def announce(path: Path) -> None:
-        if ready.is_set():  # the first file is announced once the subscription is in place
-            print(f"hilmesh record: writing {path}", flush=True)
-
-    with client_session(rig) as session:
-        log = make_log(rig, out, args.flush, rotate_bytes, args.rotate_s, on_file=announce)
-        recorder = Recorder(rig, session, log, info_timeout=args.info_timeout)
-        log.start()
-        try:
-            if not recorder.start():
-                print(
-                    "hilmesh record: warning: own event did not come back through the router "
-                    "within 2 s; recording anyway",
-                    file=sys.stderr,
-                    flush=True,
-                )
-            ready.set()
-            path = log.path
-            assert path is not None
-            print(f"hilmesh record: writing {path}", flush=True)
-            recorder.run(stop)
-        finally:
-            stats = recorder.close()
+    node = RecorderNode(rig, out, args.flush, rotate_bytes, args.rotate_s, args.info_timeout)
+    _, code = serve(rig, [node])
+    stats = node.stats
+    if stats is None:
+        return code or 1
     print(f"hilmesh record: {stats.line()}", flush=True)
     for name in stats.files:
         print(f"hilmesh record: wrote {name}", file=sys.stderr, flush=True)
     if stats.error:
         print(f"hilmesh record: error: {stats.error}", file=sys.stderr, flush=True)
         return 1
-    return 0
+    return code

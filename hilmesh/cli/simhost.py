@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from hilmesh.cli.common import add_rig_options, client_session, rig_from_args
-from hilmesh.mesh.session import stop_on_signals
+from hilmesh.cli.common import add_rig_options, rig_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -14,7 +13,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "simhost",
         help="run the simulation host of a rig",
         description="Run the rig's vehicle on its drive cycle; bound "
-        "components answer over the mesh.",
+        "components answer over the mesh. The last line of stdout is the run's summary (JSON).",
+        epilog="example: hilmesh simhost --rig deploy/rigs/battery.toml --steps 1000",
     )
     add_rig_options(p)
     p.add_argument("--steps", type=int, metavar="N", help="stop after N steps")
@@ -34,27 +34,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hilmesh.simhost.host import SimHost
+    from hilmesh.cli.serve import serve
+    from hilmesh.simhost.node import SimHostNode
 
     rig = rig_from_args(args)
-    stop = stop_on_signals()
-    with client_session(rig) as session:
-        host = SimHost(rig, session, stop, steps=args.steps)
-        try:
-            print(
-                f"hilmesh simhost: ready (rig {rig.name}, vehicle {rig.vehicle}, cycle "
-                f"{rig.cycle}, {host.n_steps} steps of {rig.step * 1000:g} ms)",
-                flush=True,
-            )
-            host.wait_for_coordinator(args.wait)
-            trace: list[tuple[int, dict[str, dict[str, float]]]] | None = [] if args.trace else None
-            summary = host.run(trace=trace)
-            if trace is not None:
-                _write_trace(args.trace, trace, rig.step)
-        finally:
-            host.close()
-    print(json.dumps(summary), flush=True)
-    return 0 if summary["steps"] == host.n_steps else 1 if not stop.is_set() else 0
+    trace: list[tuple[int, dict[str, dict[str, float]]]] | None = [] if args.trace else None
+    host = SimHostNode(rig, steps=args.steps, wait=args.wait, trace=trace)
+    _, code = serve(rig, [host])
+    if trace is not None:
+        _write_trace(args.trace, trace, rig.step)
+    print(json.dumps(host.summary()), flush=True)
+    if code:
+        return code
+    return 0 if host.completed or host.stopped_by_signal else 1
 
 
 def _write_trace(

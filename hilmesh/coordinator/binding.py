@@ -3,8 +3,14 @@
 The binding is where the two domains meet. It scales each step's prototype inputs into a
 hardware command, rescales the station's measurement back, runs the shadow model beside the
 hardware on the same inputs, and decides which source feeds the vehicle. It is pure state and
-arithmetic; the daemon around it does the I/O, so every decision here is unit-testable and
+arithmetic; the node around it does the I/O, so every decision here is unit-testable and
 deterministic in lockstep.
+
+Nothing from the wire is trusted: a step's k must advance (by at most `max_jump`), its t must be
+k x dt, its inputs finite and inside the prototype's envelope; a refused step never reaches the
+shadow model or the station. The shadow's own outputs are checked after every step, and a
+shadow that leaves the prototype's physical envelope is a fault of its own, rolled back so that
+the vehicle is never fed a diverged value. Both entry points answer with one `Result`.
 """
 
 from __future__ import annotations
@@ -17,14 +23,22 @@ from typing import Any
 from hilmesh.components.base import Model
 from hilmesh.coordinator import shadow
 from hilmesh.coordinator import transfer as xfer
+from hilmesh.coordinator.states import ATTACHED, State, check, source_of
 from hilmesh.coordinator.transfer import Source, Transfer
 from hilmesh.rig import BindingConfig
 from hilmesh.similitude.spec import Rating, Spec
 
+Window = tuple[float, float]
+MAX_JUMP_S = 60.0
+"""A step may skip forward by at most this much prototype time (a mesh outage); further is
+refused as far-future."""
+K_LIMIT = 2**53
+"""Step indices at or beyond this are not exact in a float time base: refused."""
+
 
 @dataclass
 class Counters:
-    """Per-binding counts reported by `hilmesh ctl status`."""
+    """Per-binding counts reported by `hilmesh ctl status` and the run summary."""
 
     steps: int = 0
     commands: int = 0
@@ -32,8 +46,11 @@ class Counters:
     clamped: int = 0
     late: int = 0
     malformed: int = 0
+    refused: int = 0
     transfers: int = 0
     faults: int = 0
+    hardware_steps: int = 0  # steps answered by the hardware
+    model_steps: int = 0  # steps answered by the shadow model
 
 
 @dataclass(slots=True)
@@ -54,19 +71,37 @@ class Hardware:
 
     station: str
     rating: Rating
-    limits: Mapping[str, tuple[float, float]]
+    limits: Mapping[str, Window]
     driver: str = ""
 
 
-@dataclass
-class Step:
-    """What the daemon must do after an input: send a command, publish outputs, or both."""
+@dataclass(frozen=True, slots=True)
+class Output:
+    """Prototype-domain outputs of step k for the vehicle, and which source made them."""
+
+    k: int
+    t: float
+    signals: dict[str, float]
+    source: str
+
+
+@dataclass(slots=True)
+class Result:
+    """What the node must do after an input or a measurement.
+
+    `command` goes to the station (hardware domain, time `t_hw`); `model_out` is the shadow's
+    output of the step (published as the reference); `outputs` answer steps of the vehicle;
+    `refused` says why an input was not taken; `fault` is a fault latched just now; `online`
+    marks the measurement that completed the on-line sequence.
+    """
 
     command: dict[str, float] | None = None
     t_hw: float = 0.0
-    output: dict[str, float] | None = None
-    model_out: dict[str, float] = field(default_factory=dict)
-    source: str = ""  # of the output when it is not the binding's source (a prediction)
+    model_out: dict[str, float] | None = None
+    outputs: list[Output] = field(default_factory=list)
+    refused: str | None = None
+    fault: str | None = None
+    online: bool = False
 
 
 class Binding:
@@ -80,6 +115,8 @@ class Binding:
         model: Model,
         step: float,
         time_scaling: bool = False,
+        input_windows: Mapping[str, Window] | None = None,
+        output_windows: Mapping[str, Window] | None = None,
     ) -> None:
         self.config = config
         self.name = config.name
@@ -88,10 +125,10 @@ class Binding:
         self.model = model
         self.dt = step
         self.time_scaling = time_scaling
-        self.state: Any = model.initial(**dict(config.initial))
-        self.source: Source = "model"
+        self.shadow: Any = model.initial(**dict(config.initial))
+        self.state = State.MODEL_ONLY if config.station is None else State.OFFLINE
         self.fault: str | None = None
-        self.state_name = "model-only" if config.station is None else "offline"
+        self.want_online = False  # go on line at the next step (station armed)
         self.hardware: Hardware | None = None
         self.law: Any = None
         self.counters = Counters()
@@ -104,6 +141,12 @@ class Binding:
         self._offset: dict[str, float] | None = None  # hardware - model, for compensation
         self.last_t = 0.0
         self.last_k = -1
+        self._max_jump = max(1, round(MAX_JUMP_S / step))
+        self._inputs = tuple(spec.inputs)
+        self._input_windows = tuple(
+            (n, lo, hi) for n, (lo, hi) in (input_windows or {}).items() if n in self._inputs
+        )
+        self._output_windows = dict(output_windows or {})
         self._in_gains: tuple[tuple[str, float], ...] = ()
         self._out_gains: tuple[tuple[str, float], ...] = ()
         self._time_factor = 1.0
@@ -125,30 +168,90 @@ class Binding:
         self._meas_limits = tuple(
             (n, lo, hi) for n, (lo, hi) in hardware.limits.items() if n in outputs
         )
-        if self.state_name == "offline":
-            self.state_name = "standby"
+        if self.state is State.OFFLINE:
+            self._set(State.STANDBY)
+
+    def _set(self, new: State) -> None:
+        check(self.state, new)
+        self.state = new
+
+    @property
+    def state_name(self) -> str:
+        return self.state.value
+
+    @property
+    def source(self) -> Source:
+        return "hardware" if self.state is State.ONLINE else "model"
 
     @property
     def on_hardware(self) -> bool:
-        return self.source == "hardware" and self.fault is None
+        return self.state is State.ONLINE
+
+    @property
+    def in_use(self) -> bool:
+        """The station is commanded, or ready to be (its faults concern this binding)."""
+        return self.state in ATTACHED
+
+    def new_run(self) -> None:
+        """A new run of the sim host starts: its k may begin anywhere again."""
+        self.last_k = -1
 
     # -- the step path --------------------------------------------------------------------------
-    def on_input(self, k: int, t: float, inputs: Mapping[str, float], now: float) -> Step:
-        """Step k's prototype inputs arrived: step the shadow model, then command or answer."""
+    def refuse_input(self, k: Any, t: Any, inputs: Mapping[str, Any]) -> str | None:
+        """Why step k's inputs must not be taken, or None."""
+        if type(k) is not int or not 0 <= k < K_LIMIT:
+            return f"step index {k!r} is not an integer in [0, 2^53)"
+        last = self.last_k
+        if last >= 0:
+            if k <= last:
+                return f"step {k} is not after step {last}"
+            if k - last > self._max_jump:
+                return f"step {k} jumps {k - last} steps ahead of step {last}"
+        if not isinstance(t, float | int) or not abs(t - k * self.dt) <= 0.5 * self.dt:
+            return f"time {t!r} is not step {k} x {self.dt:g} s"
+        for name in self._inputs:
+            v = inputs.get(name)
+            if v is None:
+                return f"no input {name}"
+            if not -math.inf < v < math.inf:
+                return f"input {name} = {v!r} is not finite"
+        for name, lo, hi in self._input_windows:
+            v = inputs[name]
+            if not lo <= v <= hi:
+                return f"input {name} = {v:.6g} outside the prototype's [{lo:.6g}, {hi:.6g}]"
+        return None
+
+    def on_input(self, k: int, t: float, inputs: Mapping[str, float], now: float) -> Result:
+        """Step k's prototype inputs arrived: check, step the shadow, then command or answer."""
+        why = self.refuse_input(k, t, inputs)
+        if why is not None:
+            self.counters.refused += 1
+            return Result(refused=why)
+        before = self.shadow
+        after, model_out = self.model.step(before, inputs, self.dt)
+        diverged = shadow.plausible(model_out, self._output_windows)
+        if diverged is not None:
+            # Never feed a diverged shadow to the vehicle: roll it back, latch, refuse the step.
+            self.counters.refused += 1
+            fault = self.trip(f"shadow model diverged at step {k}: {diverged}", t)
+            fault.refused = f"shadow model diverged: {diverged}"
+            return fault
+        self.shadow = after
         self.counters.steps += 1
-        self.state, model_out = self.model.step(self.state, inputs, self.dt)
         self.last_model = model_out
-        self.last_k, self.last_t = k, t
-        if self.state_name == "preconditioning" and self.hardware is not None:
+        self.last_k, self.last_t = k, float(t)
+        if self.state is State.STANDBY and self.want_online and self.hardware is not None:
+            self.want_online = False
+            self._set(State.PRECONDITIONING)
+        if self.state is State.PRECONDITIONING:
             # On-line sequence: hold the hardware at rest for one step, read its rest output,
-            # align the shadow to it; the vehicle is answered by the model meanwhile.
+            # align the shadow to it; the step is answered from the model once the rest
+            # measurement is in (or at once on a fault), so lockstep runs exactly one such step.
             rest = {name: 0.0 for name, _ in self._in_gains}
             self.pending[k] = Pending(k, t, model_out, now, inputs, rest=True)
             self.counters.commands += 1
-            # The step is answered when the rest measurement is in (or from the model on a
-            # fault), so lockstep runs exactly one pre-conditioning step.
-            return Step(command=rest, t_hw=t * self._time_factor, model_out=model_out)
-        if self.on_hardware:
+            return Result(command=rest, t_hw=t * self._time_factor, model_out=model_out)
+        if self.state is State.ONLINE:
             command: dict[str, float] = {}
             for name, gain in self._in_gains:
                 command[name] = inputs[name] * gain
@@ -159,52 +262,51 @@ class Binding:
                     self.counters.clamped += 1
             self.pending[k] = Pending(k, t, model_out, now, inputs)
             self.counters.commands += 1
+            result = Result(command=command, t_hw=t * self._time_factor, model_out=model_out)
             if self.config.compensate and self._offset is not None:
                 # Delay compensation: answer now with the shadow model plus the last observed
                 # hardware - model offset, instead of waiting a link delay for the measurement.
                 predicted = {n: model_out[n] + d for n, d in self._offset.items()}
-                return Step(
-                    command=command,
-                    t_hw=t * self._time_factor,
-                    output=self._publishable(t, predicted, model_out),
-                    model_out=model_out,
-                    source="predicted",
-                )
-            return Step(command=command, t_hw=t * self._time_factor, model_out=model_out)
-        return Step(output=self._publishable(t, model_out, None), model_out=model_out)
+                out = self._publishable(t, predicted, model_out)
+                self.counters.hardware_steps += 1
+                result.outputs.append(Output(k, t, out, "predicted"))
+            return result
+        self.counters.model_steps += 1
+        out = self._publishable(t, model_out, None)
+        return Result(model_out=model_out, outputs=[Output(k, t, out, "model")])
 
-    def on_measurement(
-        self, k: int, meas: Mapping[str, float]
-    ) -> tuple[int, float, dict[str, float], Source] | None:
-        """Station's answer to step k: rescale, check, mix; (k, t, outputs, source) to publish,
-        or None if it is not awaited."""
-        p = self.pending.pop(k, None)
-        if p is not None and p.rest:
-            out = self._publishable(p.t, p.model_out, None)
-            if self.state_name == "preconditioning" and self.fault is None:
-                self.align(meas)
-                self.switch("hardware", p.t)
-            return k, p.t, out, "model"
-        if p is None or not self.on_hardware:
+    def on_measurement(self, k: Any, meas: Mapping[str, float], now: float = 0.0) -> Result:
+        """The station's answer to step k: rescale, check, mix."""
+        p = self.pending.pop(k, None) if type(k) is int else None
+        if p is None:
             self.counters.late += 1
-            return None
+            return Result()
+        if p.rest:
+            bad = self._bad_measurement(meas)
+            if bad is not None:
+                self.pending[k] = p  # answered by the flush below
+                return self.trip(f"rest measurement {bad}", p.t)
+            self.counters.model_steps += 1
+            out = self._publishable(p.t, p.model_out, None)
+            result = Result(outputs=[Output(k, p.t, out, "model")])
+            if self.state is State.PRECONDITIONING:
+                self.align(meas)
+                self._go_hardware()
+                result.online = True
+            return result
+        if self.state is not State.ONLINE:
+            self.counters.late += 1
+            return Result()
         self.counters.measurements += 1
-        hw: dict[str, float] = {}
-        for name, gain in self._out_gains:
-            v = meas.get(name)
-            if v is None or not math.isfinite(v):
-                self.trip(f"measurement without a finite {name}", p.t)
-                return (*self._flush_one(p), "model")
-            hw[name] = v * gain
-        for name, lo, hi in self._meas_limits:
-            v = meas[name]
-            if v < lo or v > hi:
-                self.trip(f"{name} = {v:.6g} outside the envelope [{lo:.6g}, {hi:.6g}]", p.t)
-                return (*self._flush_one(p), "model")
+        bad = self._bad_measurement(meas)
+        if bad is not None:
+            self.pending[k] = p
+            return self.trip(bad, p.t)
+        hw = {name: meas[name] * gain for name, gain in self._out_gains}
         self.last_hw = hw
         measured = {n: meas[n] / g for n, g in self._in_gains if n in meas and g != 0.0}
         if measured:
-            self.state = shadow.correct(self.model, self.state, p.inputs, measured, self.dt)
+            self.shadow = shadow.correct(self.model, self.shadow, p.inputs, measured, self.dt)
         if self._join:
             # Model -> hardware: the offset is taken at the first hardware measurement against
             # the last output the vehicle saw (the shadow may just have been re-aligned to the
@@ -218,13 +320,26 @@ class Binding:
             first = self._offset is None
             self._offset = {n: hw[n] - p.model_out[n] for n in hw}
             if not first:
-                return None  # the step was answered by the prediction
-        return k, p.t, self._publishable(p.t, hw, p.model_out), "hardware"
+                return Result()  # the step was answered by the prediction
+        self.counters.hardware_steps += 1
+        out = self._publishable(p.t, hw, p.model_out)
+        return Result(outputs=[Output(k, p.t, out, "hardware")])
+
+    def _bad_measurement(self, meas: Mapping[str, Any]) -> str | None:
+        for name, _ in self._out_gains:
+            v = meas.get(name)
+            if not isinstance(v, float | int) or not math.isfinite(v):
+                return f"measurement without a finite {name}"
+        for name, lo, hi in self._meas_limits:
+            v = meas[name]
+            if v < lo or v > hi:
+                return f"{name} = {v:.6g} outside the envelope [{lo:.6g}, {hi:.6g}]"
+        return None
 
     def align(self, rest_hw: Mapping[str, float]) -> None:
         """Re-initialise the shadow model from the hardware's rest measurement (on-line)."""
         rest = {n: rest_hw[n] * g for n, g in self._out_gains if n in rest_hw}
-        self.state = shadow.align_to_rest(self.model, self.state, rest)
+        self.shadow = shadow.align_to_rest(self.model, self.shadow, rest)
 
     def expired(self, now: float, timeout: float) -> list[Pending]:
         """Pending steps whose measurement is overdue (oldest first)."""
@@ -233,61 +348,91 @@ class Binding:
         )
 
     # -- source changes -------------------------------------------------------------------------
-    def trip(self, reason: str, t: float) -> bool:
-        """Latch a fault and fall back to the model bumplessly; False if already faulted."""
-        if self.fault is not None:
-            return False
-        self.fault = reason
-        self.counters.faults += 1
-        self.state_name = "fault"
-        if self.source == "hardware":
-            self._begin(to="model", t=t)
-        return True
+    def trip(self, reason: str, t: float) -> Result:
+        """Latch a fault and fall back to the model bumplessly; every pending step is answered
+        from the model. A binding already faulted (or without a station) only flushes."""
+        result = Result()
+        if self.state not in (State.FAULT, State.MODEL_ONLY):
+            was_hardware = self.state is State.ONLINE
+            self._set(State.FAULT)
+            self.fault = reason
+            self.want_online = False
+            self.counters.faults += 1
+            if was_hardware:
+                self._begin_model(t)
+            result.fault = reason
+        result.outputs = self.flush()
+        return result
 
-    def flush(self) -> list[tuple[int, float, dict[str, float]]]:
+    def flush(self) -> list[Output]:
         """Answer every pending step from the model (after a fault or an off-line switch)."""
         out = []
         for p in sorted(self.pending.values(), key=lambda p: p.k):
-            out.append((p.k, p.t, self._publishable(p.t, p.model_out, None)))
+            self.counters.model_steps += 1
+            out.append(Output(p.k, p.t, self._publishable(p.t, p.model_out, None), "model"))
         self.pending.clear()
         return out
 
-    def _flush_one(self, p: Pending) -> tuple[int, float, dict[str, float]]:
-        return p.k, p.t, self._publishable(p.t, p.model_out, None)
-
-    def switch(self, to: Source, t: float) -> None:
-        """Operator's switch; to hardware only when attached and not faulted."""
-        if to == self.source:
-            return
-        if to == "hardware" and (self.hardware is None or self.fault is not None):
-            raise ValueError("hardware is not available (no station or a latched fault)")
-        self._begin(to=to, t=t)
-        self.state_name = "online" if to == "hardware" else "standby"
+    def to_model(self, t: float) -> Result:
+        """Operator's switch to the model (or off line): STANDBY, pending answered by the model."""
+        self.want_online = False
+        if self.state in (State.ONLINE, State.PRECONDITIONING):
+            was_hardware = self.state is State.ONLINE
+            self._set(State.STANDBY)
+            if was_hardware:
+                self._begin_model(t)
+        return Result(outputs=self.flush())
 
     def begin_online(self) -> None:
-        """Start the on-line sequence (station already armed): pre-condition at rest, align the
-        shadow to the rest measurement, then switch to hardware bumplessly."""
-        if self.hardware is None or self.fault is not None:
-            raise ValueError("hardware is not available (no station or a latched fault)")
-        if self.source != "hardware":
-            self.state_name = "preconditioning"
-
-    def reset(self) -> None:
-        """Clear a latched fault; the binding stays on the model until brought on line."""
-        self.fault = None
-        self.state_name = "standby" if self.hardware is not None else "model-only"
-
-    def _begin(self, to: Source, t: float) -> None:
-        if to == "hardware":
-            self.transfer = None
-            self._join = True  # the transfer starts at the first hardware measurement
-        else:
-            self._join = False
-            old = self.last_out or self.last_model
-            self.transfer = xfer.start(
-                to, t, old, self.last_model, self.config.transfer_method, self.config.T_b
+        """Go on line at the next step (the station is armed): pre-condition at rest, align
+        the shadow to the rest measurement, then switch to hardware bumplessly."""
+        if self.hardware is None:
+            raise ValueError(f"binding {self.name!r} has no station")
+        if self.state is State.FAULT:
+            raise ValueError(
+                f"binding {self.name!r} has a latched fault ({self.fault}); reset first"
             )
-        self.source = to
+        if self.state is State.STANDBY:
+            self.want_online = True
+
+    def _go_hardware(self) -> None:
+        """STANDBY or PRECONDITIONING -> ONLINE; the transfer starts at the first measurement."""
+        self._set(State.ONLINE)
+        self.transfer = None
+        self._join = True
+        self.counters.transfers += 1
+
+    def switch(self, to: Source, t: float) -> None:
+        """Switch at once (no on-line sequence): for tests and in-process tools."""
+        if to == self.source:
+            return
+        if to == "hardware":
+            if self.hardware is None or self.state is State.FAULT:
+                raise ValueError("hardware is not available (no station or a latched fault)")
+            self._go_hardware()
+        else:
+            self.to_model(t)
+
+    def reset(self) -> bool:
+        """Clear a latched fault (to STANDBY, on the model); False if there was none."""
+        if self.state is not State.FAULT:
+            return False
+        self.fault = None
+        self._set(State.STANDBY)
+        return True
+
+    def end_run(self, t: float) -> Result:
+        """The sim host finished: back to the model, the station may go safe."""
+        result = self.to_model(t)
+        self.new_run()
+        return result
+
+    def _begin_model(self, t: float) -> None:
+        self._join = False
+        old = self.last_out or self.last_model
+        self.transfer = xfer.start(
+            "model", t, old, self.last_model, self.config.transfer_method, self.config.T_b
+        )
         self.counters.transfers += 1
 
     def _publishable(
@@ -306,9 +451,10 @@ class Binding:
     def status(self) -> dict[str, Any]:
         hw = self.hardware
         return {
-            "source": self.source,
+            "source": source_of(self.state),
             "fault": self.fault,
-            "state": self.state_name,
+            "state": self.state.value,
+            "want_online": self.want_online,
             "station": self.config.station,
             "prototype": self.prototype.name,
             "hardware": hw.rating.name if hw else None,
@@ -328,3 +474,13 @@ class Binding:
                 "offset": dict(self.transfer.offset),
             },
         }
+
+
+def physical_windows(windows: Mapping[str, Window], widen: float = 0.5) -> dict[str, Window]:
+    """A rating's windows widened by `widen` of their span on each side: the envelope a model's
+    outputs leave only when it has diverged, not when it is loaded hard."""
+    out = {}
+    for name, (lo, hi) in windows.items():
+        span = hi - lo
+        out[name] = (lo - widen * span, hi + widen * span)
+    return out

@@ -96,18 +96,22 @@ _WAKE = 0.05  # s; how late a signal may be noticed while the main thread waits
 class StopEvent(threading.Event):
     """Set by SIGTERM or SIGINT. `restore()` (or leaving a `with` block) puts the old handlers back.
 
-    Repeated signals only set it again: escalating (raising or dying) could cut short a station's
-    safe-state ramp. `signum` tells which signal came first.
+    A second signal sets `urgent` as well: the process then skips every orderly wait but still
+    puts its instruments in their safe state (raising or dying there could cut short a
+    station's safe-state ramp). `signum` tells which signal came first.
     """
 
     def __init__(self) -> None:
         super().__init__()
         self.signum: int | None = None
+        self.urgent = threading.Event()
         self._previous: dict[int, Any] = {}
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         if self.signum is None:
             self.signum = signum
+        elif self.is_set():
+            threading.Thread(target=self.urgent.set, name="hilmesh-urgent", daemon=True).start()
         # Event.set() takes a lock the interrupted main thread may be holding (inside wait());
         # setting it from another thread cannot deadlock.
         threading.Thread(target=self.set, name="hilmesh-stop", daemon=True).start()

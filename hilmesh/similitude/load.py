@@ -202,7 +202,14 @@ def rating_from_dict(data: Mapping[str, Any], spec: Spec, where: str) -> Rating:
     for key, raw in raw_values.items():
         if key not in parameters:
             raise ConfigError(where, f"not a parameter of {spec.name}", key)
-        values[key] = _si(raw, spec.variable(key).unit, where, key)
+        var = spec.variable(key)
+        if not var.dimensionless and not _has_unit(raw):
+            # A bare number is read in no particular unit by the person who wrote it: a user
+            # meaning milliohms would get a 1000x error.
+            raise ConfigError(
+                where, f"{raw!r} needs a unit (e.g. \"{raw} {var.unit}\"), it is in {var.unit}", key
+            )
+        values[key] = _si(raw, var.unit, where, key)
     tables = {
         key: _rating_table(key, raw, spec, where)
         for key, raw in _table(data.get("tables", {}), where, "tables").items()
@@ -240,6 +247,11 @@ def check_rating(spec: Spec, rating: Rating) -> None:
         v = spec.variable(name)
         if (not v.dimensionless or name in divisors) and value <= 0:
             raise ConfigError(where, f"must be > 0, got {value:g} ({v.unit})", name)
+
+
+def _has_unit(raw: object) -> bool:
+    """Whether a rating value carries its own unit (a string with letters after the number)."""
+    return isinstance(raw, str) and any(c.isalpha() for c in raw.lstrip("+-0123456789.eE "))
 
 
 def _si(raw: object, unit: str, where: str, variable: str) -> float:

@@ -7,7 +7,8 @@ import math
 import pytest
 
 from hilmesh.components import registry
-from hilmesh.coordinator.binding import Binding, Hardware
+from hilmesh.coordinator.binding import Binding, Hardware, Result
+from hilmesh.coordinator.states import State
 from hilmesh.rig import BindingConfig
 from hilmesh.similitude.law import ScalingLaw
 
@@ -38,41 +39,46 @@ def make(
     return b
 
 
+def out(r: Result) -> dict[str, float] | None:
+    """The one output a result carries (None if it carries none)."""
+    assert len(r.outputs) <= 1, r.outputs
+    return r.outputs[0].signals if r.outputs else None
+
+
 def test_model_only_answers_at_once() -> None:
     b = make()
-    step = b.on_input(0, 0.0, {"I": 10.0}, now=0.0)
-    assert step.command is None
-    assert step.output == step.model_out
-    assert 370.0 < step.output["V"] < 376.0
+    r = b.on_input(0, 0.0, {"I": 10.0}, now=0.0)
+    assert r.command is None
+    assert out(r) == r.model_out
+    assert 370.0 < out(r)["V"] < 376.0  # type: ignore[index]
 
 
 def test_hardware_path_scales_and_rescales() -> None:
     b = make(t_b=0.0)
     b.switch("hardware", 0.0)
-    step = b.on_input(0, 0.0, {"I": 10.0}, now=0.0)
-    assert step.command == {"I": pytest.approx(10.0 * 0.00145 / 0.00404)}
-    got = b.on_measurement(0, {"V": 12.4, "I": step.command["I"]})
-    assert got is not None
-    k, _t, out, source = got
-    assert k == 0 and out["V"] == pytest.approx(12.4 * 30.0) and source == "hardware"
+    r = b.on_input(0, 0.0, {"I": 10.0}, now=0.0)
+    assert r.command == {"I": pytest.approx(10.0 * 0.00145 / 0.00404)}
+    got = b.on_measurement(0, {"V": 12.4, "I": r.command["I"]})
+    (o,) = got.outputs
+    assert o.k == 0 and o.signals["V"] == pytest.approx(12.4 * 30.0) and o.source == "hardware"
 
 
 def test_command_clamped_to_station_limits() -> None:
     b = make(limits={"I": (-5.0, 5.0)})
     b.switch("hardware", 0.0)
-    step = b.on_input(0, 0.0, {"I": 1000.0}, now=0.0)
-    assert step.command == {"I": 5.0}
+    r = b.on_input(0, 0.0, {"I": 1000.0}, now=0.0)
+    assert r.command == {"I": 5.0}
     assert b.counters.clamped == 1
 
 
 def test_measurement_outside_envelope_trips_and_answers_from_model() -> None:
     b = make()
     b.switch("hardware", 0.0)
-    step = b.on_input(0, 0.0, {"I": 1.0}, now=0.0)
+    r = b.on_input(0, 0.0, {"I": 1.0}, now=0.0)
     got = b.on_measurement(0, {"V": 16.0})
-    assert b.fault is not None and "envelope" in b.fault
-    assert b.source == "model"
-    assert got is not None and got[2]["V"] == pytest.approx(step.model_out["V"])
+    assert b.fault is not None and "envelope" in b.fault and got.fault == b.fault
+    assert b.source == "model" and b.state is State.FAULT
+    assert out(got) == {"V": pytest.approx(r.model_out["V"])}  # type: ignore[index]
 
 
 def test_nan_measurement_trips() -> None:
@@ -86,13 +92,23 @@ def test_nan_measurement_trips() -> None:
 def test_fault_latches_until_reset() -> None:
     b = make()
     b.switch("hardware", 0.0)
-    assert b.trip("test", 0.0)
-    assert not b.trip("again", 0.0)
+    assert b.trip("test", 0.0).fault == "test"
+    assert b.trip("again", 0.0).fault is None
     with pytest.raises(ValueError):
         b.switch("hardware", 0.0)
-    b.reset()
+    with pytest.raises(ValueError):
+        b.begin_online()
+    assert b.reset()
+    assert b.state is State.STANDBY and b.source == "model"
     b.switch("hardware", 0.0)
     assert b.on_hardware
+
+
+def test_reset_of_a_healthy_binding_changes_nothing() -> None:
+    b = make()
+    b.switch("hardware", 0.0)
+    assert not b.reset()
+    assert b.state is State.ONLINE and b.source == "hardware"
 
 
 def test_stale_steps_expire_and_flush_from_model() -> None:
@@ -101,9 +117,9 @@ def test_stale_steps_expire_and_flush_from_model() -> None:
     for k in range(3):
         b.on_input(k, k * 0.01, {"I": 5.0}, now=float(k) * 0.001)
     assert [p.k for p in b.expired(now=1.0, timeout=0.05)] == [0, 1, 2]
-    b.trip("stale", 0.02)
-    flushed = b.flush()
-    assert [k for k, _, _ in flushed] == [0, 1, 2]
+    r = b.trip("stale", 0.02)
+    assert [o.k for o in r.outputs] == [0, 1, 2]
+    assert all(o.source == "model" for o in r.outputs)
     assert not b.pending
 
 
@@ -118,14 +134,15 @@ def test_transfer_absorbs_the_offset() -> None:
         outs = []
         for k in range(400):
             current = 50.0 * math.sin(2 * math.pi * 0.2 * k * 0.01)
-            step = b.on_input(k, k * 0.01, {"I": current}, now=0.0)
+            r = b.on_input(k, k * 0.01, {"I": current}, now=0.0)
             if k < 300:
-                got = b.on_measurement(k, {"V": step.model_out["V"] * 1.05 / 30.0})
+                got = out(b.on_measurement(k, {"V": r.model_out["V"] * 1.05 / 30.0}))  # type: ignore[index]
                 assert got is not None
-                outs.append(got[2]["V"])
+                outs.append(got["V"])
             else:
-                assert step.output is not None
-                outs.append(step.output["V"])
+                got = out(r)
+                assert got is not None
+                outs.append(got["V"])
             if k == 299:
                 b.switch("model", k * 0.01)
         changes = [abs(a - c) for a, c in zip(outs[1:], outs[:-1], strict=True)]
@@ -144,26 +161,27 @@ def test_online_sequence_preconditions_aligns_and_joins_without_a_jump() -> None
     shadow aligned to the rest voltage, then hardware joined with the offset taken at the first
     step where both sources exist."""
     b = make(t_b=1.0)
-    b.state = b.model.initial(SOC=0.8)  # the shadow believes 0.8; the hardware rests at 0.5
+    b.shadow = b.model.initial(SOC=0.8)  # the shadow believes 0.8; the hardware rests at 0.5
     rest_hw = b.model.step(b.model.initial(SOC=0.5), {"I": 0.0}, 0.0)[1]["V"] / 30.0
     b.begin_online()
-    step = b.on_input(0, 0.0, {"I": 10.0}, now=0.0)
-    assert step.command == {"I": 0.0} and step.output is None
+    assert b.state is State.STANDBY and b.want_online
+    r = b.on_input(0, 0.0, {"I": 10.0}, now=0.0)
+    assert r.command == {"I": 0.0} and not r.outputs
+    assert b.state is State.PRECONDITIONING
     got = b.on_measurement(0, {"V": rest_hw, "I": 0.0})
-    assert got is not None and got[3] == "model"
-    answered = got[2]["V"]
+    assert got.online and got.outputs[0].source == "model"
+    answered = got.outputs[0].signals["V"]
     assert b.source == "hardware" and b.state_name == "online"
-    assert b.model.observe(b.state)["SOC"] == pytest.approx(0.5, abs=1e-9)
-    step = b.on_input(1, 0.01, {"I": 10.0}, now=0.0)
-    hw_v = 1.02 * step.model_out["V"]
-    got = b.on_measurement(1, {"V": hw_v / 30.0, "I": step.command["I"]})
-    assert got is not None
-    assert got[2]["V"] == pytest.approx(answered), "continues from the last output"
+    assert b.model.observe(b.shadow)["SOC"] == pytest.approx(0.5, abs=1e-9)
+    r = b.on_input(1, 0.01, {"I": 10.0}, now=0.0)
+    hw_v = 1.02 * r.model_out["V"]  # type: ignore[index]
+    got = b.on_measurement(1, {"V": hw_v / 30.0, "I": r.command["I"]})  # type: ignore[index]
+    assert out(got) == {"V": pytest.approx(answered)}, "continues from the last output"
     for k in range(2, 1200):
-        step = b.on_input(k, k * 0.01, {"I": 10.0}, now=0.0)
-        got = b.on_measurement(k, {"V": 1.02 * step.model_out["V"] / 30.0, "I": step.command["I"]})
-    assert got is not None
-    assert got[2]["V"] == pytest.approx(1.02 * step.model_out["V"], rel=1e-4), "ends on hardware"
+        r = b.on_input(k, k * 0.01, {"I": 10.0}, now=0.0)
+        v = 1.02 * r.model_out["V"]  # type: ignore[index]
+        got = b.on_measurement(k, {"V": v / 30.0, "I": r.command["I"]})  # type: ignore[index]
+    assert out(got) == {"V": pytest.approx(v, rel=1e-4)}, "ends on hardware"
 
 
 def test_online_without_rest_answer_falls_back() -> None:
@@ -171,9 +189,9 @@ def test_online_without_rest_answer_falls_back() -> None:
     b.begin_online()
     b.on_input(0, 0.0, {"I": 1.0}, now=0.0)
     assert [p.k for p in b.expired(now=1.0, timeout=0.05)] == [0]
-    b.trip("stale", 0.0)
-    assert [k for k, _, _ in b.flush()] == [0]
-    assert b.source == "model"
+    r = b.trip("stale", 0.0)
+    assert [o.k for o in r.outputs] == [0]
+    assert b.source == "model" and b.state is State.FAULT
 
 
 def test_compensation_answers_from_the_prediction_after_the_first_measurement() -> None:
@@ -193,12 +211,71 @@ def test_compensation_answers_from_the_prediction_after_the_first_measurement() 
     b.attach(Hardware("cycler", hw, {}), ScalingLaw(spec, proto, hw))
     b.switch("hardware", 0.0)
     first = b.on_input(0, 0.0, {"I": 10.0}, now=0.0)
-    assert first.output is None, "no offset observed yet: wait for the hardware"
-    got = b.on_measurement(0, {"V": (first.model_out["V"] + 3.0) / 30.0})
-    assert got is not None and got[3] == "hardware"
-    step = b.on_input(1, 0.01, {"I": 20.0}, now=0.0)
-    assert step.command is not None and step.source == "predicted"
-    assert step.output == {"V": pytest.approx(step.model_out["V"] + 3.0)}
-    assert b.on_measurement(1, {"V": (step.model_out["V"] + 2.0) / 30.0}) is None
-    step = b.on_input(2, 0.02, {"I": 20.0}, now=0.0)
-    assert step.output == {"V": pytest.approx(step.model_out["V"] + 2.0)}
+    assert not first.outputs, "no offset observed yet: wait for the hardware"
+    got = b.on_measurement(0, {"V": (first.model_out["V"] + 3.0) / 30.0})  # type: ignore[index]
+    assert got.outputs[0].source == "hardware"
+    r = b.on_input(1, 0.01, {"I": 20.0}, now=0.0)
+    assert r.command is not None and r.outputs[0].source == "predicted"
+    assert out(r) == {"V": pytest.approx(r.model_out["V"] + 3.0)}  # type: ignore[index]
+    assert not b.on_measurement(1, {"V": (r.model_out["V"] + 2.0) / 30.0}).outputs  # type: ignore[index]
+    r = b.on_input(2, 0.02, {"I": 20.0}, now=0.0)
+    assert out(r) == {"V": pytest.approx(r.model_out["V"] + 2.0)}  # type: ignore[index]
+
+
+# -- hostile input ------------------------------------------------------------------------------
+def guarded(**kw: object) -> Binding:
+    """A binding with the prototype's input window, as the coordinator builds it."""
+    b = make()
+    b._input_windows = (("I", -200.0, 400.0),)
+    return b
+
+
+@pytest.mark.parametrize(
+    ("k", "t", "inputs", "why"),
+    [
+        (1, 0.01, {"I": 1e308}, "outside the prototype"),
+        (1, 0.01, {"I": math.inf}, "not finite"),
+        (1, 0.01, {"I": math.nan}, "not finite"),
+        (1, 0.01, {}, "no input I"),
+        (0, 0.0, {"I": 1.0}, "not after"),
+        (10**6, 10**4, {"I": 1.0}, "jumps"),
+        (2**64 - 1, 0.0, {"I": 1.0}, "not an integer in"),
+        (1, 1e9, {"I": 1.0}, "is not step 1"),
+        (-1, -0.01, {"I": 1.0}, "not an integer in"),
+    ],
+)
+def test_hostile_inputs_are_refused_and_never_step_the_shadow(
+    k: int, t: float, inputs: dict[str, float], why: str
+) -> None:
+    b = guarded()
+    b.switch("hardware", 0.0)
+    first = b.on_input(0, 0.0, {"I": 1.0}, now=0.0)
+    b.on_measurement(0, {"V": first.model_out["V"] / 30.0})  # type: ignore[index]
+    shadow, commands = b.shadow, b.counters.commands
+    r = b.on_input(k, t, inputs, now=0.0)
+    assert r.refused is not None and why in r.refused, r.refused
+    assert r.command is None and not r.outputs and r.model_out is None
+    assert b.shadow is shadow and b.counters.commands == commands
+    assert b.counters.refused == 1 and b.state is State.ONLINE
+
+
+def test_a_diverged_shadow_is_a_fault_and_is_rolled_back() -> None:
+    b = make()
+    b._output_windows = {"V": (100.0, 600.0)}
+    b.switch("hardware", 0.0)
+    good = b.shadow
+    r = b.on_input(0, 0.0, {"I": 1e7}, now=0.0)  # no input window here: the shadow runs away
+    assert r.refused is not None and "diverged" in r.refused
+    assert b.state is State.FAULT and b.fault is not None and "diverged" in b.fault
+    assert b.shadow is good
+    r = b.on_input(1, 0.01, {"I": 1.0}, now=0.0)
+    assert r.outputs and math.isfinite(r.outputs[0].signals["V"])
+
+
+def test_a_new_run_may_start_at_any_step() -> None:
+    b = make()
+    for k in range(5):
+        assert b.on_input(k, k * 0.01, {"I": 1.0}, now=0.0).refused is None
+    assert b.on_input(0, 0.0, {"I": 1.0}, now=0.0).refused is not None
+    b.new_run()
+    assert b.on_input(0, 0.0, {"I": 1.0}, now=0.0).refused is None

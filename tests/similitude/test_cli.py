@@ -219,15 +219,17 @@ def test_spec_mistakes(
 
 
 RATING_MISTAKES = [
-    ("tau = 17.2\n", "", "tau", "missing value"),
-    ("R_int = 0.00145", "R_int = -0.00145", "R_int", "must be > 0"),
-    ("tau = 17.2", "tau = 0", "tau", "must be > 0"),
+    ('tau = "17.2 s"\n', "", "tau", "missing value"),
+    ('R_int = "0.00145 ohm"', 'R_int = "-0.00145 ohm"', "R_int", "must be > 0"),
+    ('tau = "17.2 s"', 'tau = "0 s"', "tau", "must be > 0"),
     ("n_cells = 6", "n_cells = 0", "n_cells", "must be > 0"),
-    ("R_int = 0.00145", 'R_int = "1.45 mV"', "R_int", "expected ohm"),
-    ("R_int = 0.00145", 'R_int = "1.45 mohmz"', "R_int", "unknown unit"),
-    ("tau = 17.2", "tau = nan", "tau", "not a finite number"),
-    ("tau = 17.2", "tau = 17.2\nVx = 3", "Vx", "not a parameter of battery"),
-    ("tau = 17.2", "tau = 17.2\ntau = 3", "tau", "declared twice"),
+    ('R_int = "0.00145 ohm"', 'R_int = "1.45 mV"', "R_int", "expected ohm"),
+    ('R_int = "0.00145 ohm"', 'R_int = "1.45 mohmz"', "R_int", "unknown unit"),
+    ('R_int = "0.00145 ohm"', 'R_int = "0.00404"', "R_int", "needs a unit"),
+    ('R_int = "0.00145 ohm"', "R_int = 0.00404", "R_int", "needs a unit"),
+    ('tau = "17.2 s"', 'tau = "1e999 s"', "tau", "not a finite number"),
+    ('tau = "17.2 s"', 'tau = "17.2 s"\nVx = 3', "Vx", "not a parameter of battery"),
+    ('tau = "17.2 s"', 'tau = "17.2 s"\ntau = 3', "tau", "declared twice"),
     ('component = "battery"', 'component = "motor"', "component", "rating is for component"),
     ('name = "deka-test"', 'name = "deka-test', None, "malformed TOML"),
     ("[values]", '[limits]\nI = ["10 A", "-10 A"]\n[values]', "I", "lo < hi"),
@@ -306,7 +308,7 @@ def test_unknown_names_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[s
 @pytest.mark.timeout(30)
 def test_errors_in_a_real_process_have_no_traceback(tmp_path: Path) -> None:
     spec = _spec_with(tmp_path, 'I = { unit = "A"', 'I = { unit = "amps"')
-    rating = _rating_with(tmp_path, "tau = 17.2", "tau = -1", "bad.toml")
+    rating = _rating_with(tmp_path, 'tau = "17.2 s"', 'tau = "-1 s"', "bad.toml")
     for argv in (_scale(spec, DATA / "deka.toml"), _scale("battery", rating)):
         proc = subprocess.run(
             [sys.executable, "-m", "hilmesh", *argv], capture_output=True, text=True, timeout=25

@@ -1,0 +1,162 @@
+"""The coordinator's control verbs (`coordinator/ctl`), one function each.
+
+Every verb either completes or answers `ok: false` with the reason; none leaves a binding in a
+state it cannot leave. Switching to the hardware is always the on-line sequence (arm, one step
+at rest, align, join), so it works after any time on the model; switching to the model puts the
+station in its safe state with the reason, so no command timeout fires behind the operator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from hilmesh.coordinator.states import State
+from hilmesh.errors import HilmeshError
+from hilmesh.mesh.codec import CodecError, decode_obj
+
+if TYPE_CHECKING:
+    from hilmesh.coordinator.binding import Binding
+    from hilmesh.coordinator.node import CoordinatorNode
+
+VERBS = ("status", "switch", "online", "offline", "arm", "reset", "stop")
+ARM_WAIT_S = 2.0
+
+
+class ControlError(HilmeshError):
+    """A verb that cannot be carried out; the message says why."""
+
+
+def answer(node: CoordinatorNode, payload: bytes) -> dict[str, Any]:
+    """The reply to one control request (never raises for bad requests)."""
+    try:
+        req = decode_obj(payload) if payload else None
+        if not isinstance(req, dict):
+            raise ControlError(f"a request is a map with an op (ops: {', '.join(VERBS)})")
+        op = req.get("op")
+        if op is None:
+            raise ControlError(f"no op given (ops: {', '.join(VERBS)})")
+        verb = _VERBS.get(op) if isinstance(op, str) else None
+        if verb is None:
+            raise ControlError(f"unknown op {op!r:.40} (ops: {', '.join(VERBS)})")
+        return verb(node, req)
+    except (CodecError, HilmeshError) as exc:
+        return {"ok": False, "error": str(exc)}
+
+
+def _binding(node: CoordinatorNode, req: dict[str, Any]) -> Binding:
+    name = req.get("binding")
+    b = node.bindings.get(name) if isinstance(name, str) else None
+    if b is None:
+        known = ", ".join(node.bindings) or "none"
+        if name is None:
+            raise ControlError(f"op {req.get('op')!r} needs a binding (bindings: {known})")
+        raise ControlError(f"unknown binding {name!r:.40} (bindings: {known})")
+    return b
+
+
+def _reply(b: Binding, **extra: Any) -> dict[str, Any]:
+    return {"ok": True, "binding": b.name, **b.status(), **extra}
+
+
+def status(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
+    with node._lock:
+        return {"ok": True, **node.status()}
+
+
+def stop(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
+    if node._stop is not None:
+        node._stop.set()
+    return {"ok": True, "stopping": True}
+
+
+def switch(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
+    to = req.get("to")
+    if to not in ("hardware", "model"):
+        raise ControlError("switch needs to = 'hardware' or 'model'")
+    return online(node, req) if to == "hardware" else offline(node, req, why="operator switch")
+
+
+def online(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
+    """Arm the station; the binding joins at the next step through the on-line sequence."""
+    b = _binding(node, req)
+    if b.hardware is None:
+        raise ControlError(f"binding {b.name!r} has no station")
+    with node._lock:
+        if b.state is State.FAULT:
+            raise ControlError(f"binding {b.name!r} has a latched fault ({b.fault}); reset first")
+        if b.state in (State.ONLINE, State.PRECONDITIONING):
+            return _reply(b, note="already on the hardware")
+    why = node._arm_and_join(b, _deadline())
+    if why is not None:
+        raise ControlError(why)
+    with node._lock:
+        return _reply(b, note="joins the hardware at the next step")
+
+
+def offline(
+    node: CoordinatorNode, req: dict[str, Any], why: str = "operator offline"
+) -> dict[str, Any]:
+    """Back to the model bumplessly; the station goes to its safe state."""
+    b = _binding(node, req)
+    with node._lock:
+        was = b.state
+        node._publish(b, b.to_model(b.last_t))
+        if was in (State.ONLINE, State.PRECONDITIONING):
+            node._emit(
+                "transfer",
+                binding=b.name,
+                to="model",
+                reason=why,
+                k=b.last_k,
+                offset=dict(b.transfer.offset) if b.transfer else {},
+            )
+        if b.hardware is not None:
+            node._station_ctl_async(b.hardware.station, {"op": "safe", "why": why})
+        return _reply(b)
+
+
+def arm(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
+    b = _binding(node, req)
+    if b.hardware is None:
+        raise ControlError(f"binding {b.name!r} has no station")
+    reply = node._query(node.keys.station_ctl(b.hardware.station), {"op": "arm"}, _deadline())
+    if not reply or not reply.get("ok"):
+        why = (reply or {}).get("error") or "no answer"
+        raise ControlError(f"station {b.hardware.station!r} did not arm: {why}")
+    with node._lock:
+        return _reply(b)
+
+
+def reset(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
+    """Clear a latched fault at the station and on the binding (which stays on the model)."""
+    b = _binding(node, req)
+    with node._lock:
+        if b.state is not State.FAULT:
+            return _reply(b, note="no latched fault")
+    if b.hardware is not None:
+        reply = node._query(node.keys.station_ctl(b.hardware.station), {"op": "reset"}, _deadline())
+        if not reply or not reply.get("ok"):
+            why = (reply or {}).get("error") or "no answer"
+            raise ControlError(f"station {b.hardware.station!r} did not reset: {why}")
+    with node._lock:
+        b.reset()
+        node._emit("reset", binding=b.name)
+        return _reply(b)
+
+
+def _deadline() -> float:
+    import time
+
+    return time.monotonic() + ARM_WAIT_S
+
+
+_VERBS: dict[str, Callable[[CoordinatorNode, dict[str, Any]], dict[str, Any]]] = {
+    "status": status,
+    "switch": switch,
+    "online": online,
+    "offline": offline,
+    "arm": arm,
+    "reset": reset,
+    "stop": stop,
+}

@@ -1,0 +1,548 @@
+"""The coordinator node: the bindings in the data path between the sim host and the stations.
+
+The step path runs where the data arrives, under one lock, so the bindings are touched by one
+thread at a time and lockstep runs are deterministic. Distributed, that is the Zenoh callback
+of `sim/<b>/in` and of `station/<s>/meas`. Composed with the sim host in one process, the sim
+host calls `host_input` directly and receives its outputs through `attach_host`'s sink: the
+critical path is a call, not a publication, and every key is still published for the recorder
+and any other subscriber. The node's `run` is the watchdog: staleness, timeouts, runs starting
+and ending, automatic returns.
+
+Faults come from five places: the station's liveliness token (killed process), staleness of its
+measurements (frozen process or link), its own fault events (driver errors, envelope, link
+down), garbage or out-of-envelope measurements, and a diverged shadow model; each latches,
+falls back to the model bumplessly and commands the station safe.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import zenoh
+
+from hilmesh.components import registry
+from hilmesh.coordinator.binding import Binding, Hardware, Output, Result, physical_windows
+from hilmesh.coordinator.links import LinkStats
+from hilmesh.coordinator.states import State
+from hilmesh.errors import HilmeshError
+from hilmesh.mesh import presence
+from hilmesh.mesh.codec import (
+    CodecError,
+    Message,
+    decode,
+    decode_obj,
+    encode,
+    encode_obj,
+    make_event,
+)
+from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
+from hilmesh.node import Node
+from hilmesh.rig import Rig
+from hilmesh.similitude.law import ScalingLaw
+from hilmesh.similitude.spec import Rating
+from hilmesh.stations.limits import rating_windows
+
+NAME = "coordinator"
+WATCH_S = 0.002
+"""How often the watchdog looks at pending steps (s)."""
+EVENT_INTERVAL_S = 0.1
+"""Repeated events of one kind (refused, malformed) go out at most this often, with a count."""
+
+Sink = Callable[[str, Output], None]
+
+
+class CoordinatorNode(Node):
+    """Owns the bindings of one rig and moves every step's signals between the two domains."""
+
+    kind = NAME
+
+    def __init__(self, rig: Rig, wait: float = 20.0) -> None:
+        super().__init__(NAME)
+        self.rig = rig
+        self.wait = wait
+        self.keys = Keys(rig.name)
+        self._lock = threading.Lock()
+        self.bindings: dict[str, Binding] = {}
+        self.by_station: dict[str, Binding] = {}
+        self.links: dict[str, LinkStats] = {}
+        self.malformed = 0
+        self._pubs: dict[str, tuple[Any, Any, Any]] = {}  # binding -> (out, model, cmd|None)
+        self._event_pub: Any = None
+        self._session: zenoh.Session | None = None
+        self._timeouts: dict[str, float] = {}  # binding -> staleness limit (s)
+        self._gates: dict[str, tuple[float, int]] = {}
+        self._sink: Sink | None = None
+        self._todo: list[tuple[str, str]] = []  # (what, binding) for the watchdog thread
+        self._run_active = False
+        self._stop: threading.Event | None = None
+        for cfg in rig.bindings.values():
+            spec = registry.spec(cfg.component)
+            prototype = registry.rating(cfg.prototype, cfg.component)
+            windows = rating_windows(prototype.limits)
+            inputs = {n: w for n, w in windows.items() if n in spec.inputs}
+            inputs.update({n: w for n, w in cfg.limits.items() if n in spec.inputs})
+            outputs = physical_windows({n: w for n, w in windows.items() if n in spec.outputs})
+            b = Binding(
+                cfg,
+                spec,
+                prototype,
+                registry.model(prototype),
+                rig.step,
+                rig.time_scaling,
+                input_windows=inputs,
+                output_windows=outputs,
+            )
+            self.bindings[cfg.name] = b
+            if cfg.station:
+                self.by_station[cfg.station] = b
+                st = rig.stations[cfg.station]
+                # A frozen station shows only as silence: N missed steps of wall time.
+                self._timeouts[cfg.name] = max(0.02, st.miss_limit * rig.step)
+
+    # -- activation -----------------------------------------------------------------------------
+    def on_activate(self, session: zenoh.Session) -> None:
+        self._session = session
+        presence.claim(session, self.keys, NAME, "the coordinator")
+        d, k = self.decls, self.keys
+        self._event_pub = d.publisher(k.event(NAME))
+        for name, b in self.bindings.items():
+            cmd = d.publisher(k.cmd(b.config.station)) if b.config.station else None
+            self._pubs[name] = (d.publisher(k.sim_out(name)), d.publisher(k.sim_model(name)), cmd)
+        on = self._guarded
+        if not self._host_is_local():
+            d.subscriber(k.sim_in_all(), on("in", self._on_input))
+        d.subscriber(k.meas_all(), on("meas", self._on_meas))
+        d.subscriber(k.events(), on("event", self._on_event))
+        d.liveliness_subscriber(k.alive_all(), on("alive", self._on_alive), history=True)
+        d.queryable(k.ctl(), self._on_ctl)
+        self._attach_stations(self.wait)
+        self._arm_for_run(self.wait)
+        d.token(k.alive(NAME))  # in the data path: the sim host waits for this
+
+    def _host_is_local(self) -> bool:
+        return any(p.kind == "simhost" for p in self.peers.values())
+
+    def ready_line(self) -> str:
+        modes = ", ".join(f"{n}={b.state.value}" for n, b in self.bindings.items())
+        return f"hilmesh coordinator: ready (rig {self.rig.name}, {self.rig.sync}, {modes})"
+
+    def _guarded(self, where: str, handler: Callable[[Any], None]) -> Callable[[Any], None]:
+        """A Zenoh callback that runs `handler` under the bindings' lock; it never raises.
+
+        The step path runs in the callback itself rather than behind a queue: every hand-off
+        between threads costs a wake-up and a GIL transfer.
+        """
+        lock = self._lock
+
+        def callback(item: Any) -> None:
+            with lock:
+                try:
+                    handler(item)
+                except Exception as exc:  # a bad sample must never stop the data path
+                    self.malformed += 1
+                    self._limited("error", where=where, error=f"{type(exc).__name__}: {exc}")
+
+        return callback
+
+    def _attach_stations(self, wait: float) -> None:
+        """Ask each bound station for its rating and limits; build the ScalingLaws."""
+        deadline = time.monotonic() + wait
+        for b in self.bindings.values():
+            station = b.config.station
+            if station is None:
+                continue
+            info = self._query(self.keys.info(station), {}, deadline)
+            if info is None:
+                raise HilmeshError(
+                    f"station {station!r} did not answer on {self.keys.info(station)} within "
+                    f"{wait:.0f} s: is `hilmesh station {station} --rig {self.rig.path}` running "
+                    f"and connected to {', '.join(self.rig.connect)}?"
+                )
+            try:
+                r = info["rating"]
+                hardware = Rating(
+                    component=r["component"],
+                    name=r["name"],
+                    source=r.get("source", ""),
+                    values=dict(r["values"]),
+                )
+                limits = {n: (float(lo), float(hi)) for n, (lo, hi) in info["limits"].items()}
+            except (KeyError, TypeError, ValueError) as exc:
+                raise HilmeshError(f"station {station!r} sent an unusable info ({exc})") from None
+            if hardware.component != b.spec.name:
+                raise HilmeshError(
+                    f"station {station!r} holds a {hardware.component}, "
+                    f"binding {b.name!r} is a {b.spec.name}"
+                )
+            law = ScalingLaw(b.spec, b.prototype, hardware)
+            with self._lock:
+                b.attach(Hardware(station, hardware, limits, str(info.get("driver", ""))), law)
+                self.links[station] = LinkStats()
+                if info.get("state") == "fault":
+                    self._publish(
+                        b, b.trip(f"station reports a latched fault: {info.get('fault')}", 0)
+                    )
+            self._emit(
+                "attached",
+                binding=b.name,
+                station=station,
+                hardware=hardware.name,
+                inputs=dict(law.input_gains),
+                outputs=dict(law.output_gains),
+                time_factor=law.time_factor,
+                unmatched=[e.group for e in law.similarity.unmatched],
+            )
+
+    def _arm_for_run(self, wait: float, names: Iterable[str] | None = None) -> None:
+        """Arm the station of every binding that starts on line; it joins at the next step."""
+        deadline = time.monotonic() + wait
+        for name in names if names is not None else list(self.bindings):
+            b = self.bindings[name]
+            if b.hardware is None or not b.config.online or b.state is not State.STANDBY:
+                continue
+            self._arm_and_join(b, deadline)
+
+    def _arm_and_join(self, b: Binding, deadline: float) -> str | None:
+        """Arm b's station and go on line at the next step; the reason if it cannot."""
+        assert b.hardware is not None
+        reply = self._query(self.keys.station_ctl(b.hardware.station), {"op": "arm"}, deadline)
+        with self._lock:
+            if not reply or not reply.get("ok"):
+                why = (reply or {}).get("error") or (reply or {}).get("fault") or "no answer"
+                reason = f"station {b.hardware.station!r} did not arm: {why}"
+                self._emit("arm_refused", binding=b.name, station=b.hardware.station, reason=reason)
+                return reason
+            try:
+                b.begin_online()
+            except ValueError as exc:
+                return str(exc)
+            self._emit("preconditioning", binding=b.name, station=b.hardware.station)
+        return None
+
+    # -- the local link (sim host in the same process) ------------------------------------------
+    def attach_host(self, sink: Sink) -> None:
+        """The sim host of this process receives outputs through `sink` (called under the lock,
+        from the thread that produced them) instead of from the network."""
+        self._sink = sink
+
+    def host_input(self, name: str, k: int, t: float, inputs: dict[str, float]) -> str | None:
+        """Step k's inputs of binding `name` from the local sim host; why it was refused."""
+        with self._lock:
+            b = self.bindings[name]
+            return self._step_input(b, k, t, inputs)
+
+    def host_run(self, started: bool) -> None:
+        """The local sim host starts (True) or ends (False) a run."""
+        self._on_run(started)
+
+    # -- the step path --------------------------------------------------------------------------
+    def _on_input(self, smp: Any) -> None:
+        try:
+            name = parse_key(smp.key_expr).name
+        except InvalidKey:
+            return
+        b = self.bindings.get(name)
+        if b is None:
+            return
+        try:
+            msg = decode(smp.payload.to_bytes(), b.spec.inputs, b.spec.inputs)
+        except CodecError as exc:
+            b.counters.malformed += 1
+            self._limited("malformed", binding=name, key=str(smp.key_expr), error=str(exc))
+            return
+        self._step_input(b, msg.k, msg.t, msg.signals)
+
+    def _step_input(self, b: Binding, k: int, t: float, inputs: dict[str, float]) -> str | None:
+        result = b.on_input(k, t, inputs, time.monotonic())
+        if result.refused is not None:
+            self._limited("refused", binding=b.name, k=k, reason=result.refused)
+        _, model_pub, cmd_pub = self._pubs[b.name]
+        if result.model_out is not None:
+            model_pub.put(encode(Message(k, t, result.model_out, "model")))
+        if result.command is not None and cmd_pub is not None:
+            cmd_pub.put(encode(Message(k, result.t_hw, result.command, NAME)))
+        self._publish(b, result)
+        return result.refused
+
+    def _on_meas(self, smp: Any) -> None:
+        try:
+            station = parse_key(smp.key_expr).name
+        except InvalidKey:
+            return
+        b = self.by_station.get(station)
+        if b is None:
+            return
+        link = self.links.get(station)
+        if link is not None and smp.timestamp is not None:
+            link.add(time.time() - smp.timestamp.get_time().timestamp())
+        try:
+            msg = decode(smp.payload.to_bytes())
+        except CodecError as exc:
+            b.counters.malformed += 1
+            if b.pending:
+                self._publish(b, b.trip(f"garbage measurement ({exc})", b.last_t))
+            return
+        self._publish(b, b.on_measurement(msg.k, msg.signals, time.monotonic()))
+
+    def _publish(self, b: Binding, result: Result) -> None:
+        """Outputs to the vehicle (network and local sink); a fault's events and safe command."""
+        if result.online:
+            tr = b.transfer
+            self._emit(
+                "online",
+                binding=b.name,
+                station=b.config.station,
+                k=b.last_k,
+                shadow=b.model.observe(b.shadow),
+                offset=dict(tr.offset) if tr else {},
+            )
+        out_pub = self._pubs[b.name][0]
+        sink = self._sink
+        for out in result.outputs:
+            out_pub.put(encode(Message(out.k, out.t, out.signals, out.source)))
+            if sink is not None:
+                sink(b.name, out)
+        if result.fault is not None:
+            self._after_trip(b)
+
+    def _on_event(self, smp: Any) -> None:
+        try:
+            source = parse_key(smp.key_expr).name
+            ev = decode_obj(smp.payload.to_bytes())
+        except (InvalidKey, CodecError):
+            return
+        kind = ev.get("kind")
+        if source == NAME:
+            if kind == "intruder" and ev.get("pid") != presence.me()["pid"]:
+                self.log(f"hilmesh coordinator: another coordinator tried to start: {ev}")
+                self._emit("intruder_seen", pid=ev.get("pid"), host=ev.get("host"))
+            return
+        if source == "simhost" and kind == "done" and not self._host_is_local():
+            self._todo.append(("run_end", ""))
+            return
+        b = self.by_station.get(source)
+        if b is None or kind != "fault":
+            return
+        if b.in_use:
+            why = ev.get("reason", ev.get("error", "unknown"))
+            self._publish(b, b.trip(f"station fault: {why}", b.last_t))
+
+    def _on_alive(self, smp: Any) -> None:
+        try:
+            name = parse_key(smp.key_expr).name
+        except InvalidKey:
+            return
+        put = smp.kind == zenoh.SampleKind.PUT
+        if name == "simhost" and not self._host_is_local():
+            if put:
+                self._begin_run()  # at once, so the run's first step is not taken as old
+                self._todo.append(("arm", ""))
+            else:
+                self._todo.append(("run_end", ""))
+            return
+        if name == "recorder" and put:
+            self._todo.append(("latched", ""))  # a recorder (back) on the mesh hears the faults
+            return
+        b = self.by_station.get(name)
+        if b is None:
+            return
+        if not put:
+            self._emit("station_lost", station=name, binding=b.name)
+            if b.in_use:
+                self._publish(b, b.trip("station lost (liveliness token gone)", b.last_t))
+        else:
+            self._emit("station_seen", station=name, binding=b.name)
+            if b.state is State.FAULT and b.config.auto_return and b.hardware is not None:
+                self._todo.append(("return", b.name))
+
+    # -- the watchdog ---------------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> None:
+        """Until stopped: staleness of pending steps, and the slow work callbacks hand over."""
+        self._stop = stop
+        while not stop.wait(WATCH_S):
+            with self._lock:
+                self._check_stale(time.monotonic())
+                todo, self._todo = self._todo, []
+            for what, name in todo:
+                if what == "return":
+                    self._auto_return(self.bindings[name])
+                elif what == "arm":
+                    self._arm_for_run(5.0)
+                elif what == "run_end":
+                    self._on_run(False)
+                elif what == "latched":
+                    self._report_latched()
+
+    def _check_stale(self, now: float) -> None:
+        for b in self.bindings.values():
+            if not b.pending:
+                continue
+            limit = self._timeouts[b.name]
+            if b.counters.measurements < 3:
+                limit = max(limit, 1.0)  # the first commands also pay the station's warm-up
+            if b.expired(now, limit):
+                self._publish(
+                    b, b.trip(f"stale: no measurement for {limit * 1000:.0f} ms", b.last_t)
+                )
+
+    def _on_run(self, started: bool) -> None:
+        """A sim host run starts (stations armed, bindings join at the first step) or ends
+        (bindings back to the model, stations safe with the reason, so no timeout fires)."""
+        if started:
+            with self._lock:
+                self._begin_run()
+            self._arm_for_run(5.0)
+            return
+        with self._lock:
+            if not self._run_active:
+                return
+            self._run_active = False
+            for b in self.bindings.values():
+                was = b.state
+                self._publish(b, b.end_run(b.last_t))
+                if b.hardware is not None and was in (State.ONLINE, State.PRECONDITIONING):
+                    self._station_ctl_async(b.hardware.station, {"op": "safe", "why": "end of run"})
+            self._emit("run_end", bindings={n: b.state.value for n, b in self.bindings.items()})
+
+    def _begin_run(self) -> None:
+        for b in self.bindings.values():
+            b.new_run()
+        self._run_active = True
+        self._emit("run_start")
+
+    def _auto_return(self, b: Binding) -> None:
+        """A rig with `auto_return`: a station that is back goes through the on-line sequence."""
+        assert b.hardware is not None
+        key = self.keys.station_ctl(b.hardware.station)
+        self._query(key, {"op": "reset"}, time.monotonic() + 5.0)
+        with self._lock:
+            if not b.reset():
+                return
+            self._emit("reset", binding=b.name, reason="auto_return")
+        why = self._arm_and_join(b, time.monotonic() + 5.0)
+        if why is not None:
+            self._emit("auto_return_failed", binding=b.name, reason=why)
+
+    def _report_latched(self) -> None:
+        with self._lock:
+            for b in self.bindings.values():
+                if b.state is State.FAULT:
+                    self._emit("fault_latched", binding=b.name, reason=b.fault, k=b.last_k)
+
+    # -- faults ---------------------------------------------------------------------------------
+    def _after_trip(self, b: Binding) -> None:
+        self._emit("fault", binding=b.name, station=b.config.station, reason=b.fault, k=b.last_k)
+        self._emit(
+            "transfer",
+            binding=b.name,
+            to="model",
+            reason="fault",
+            k=b.last_k,
+            offset=dict(b.transfer.offset) if b.transfer else {},
+        )
+        if b.hardware is not None:
+            self._station_ctl_async(b.hardware.station, {"op": "safe", "why": "binding fault"})
+
+    # -- control (hilmesh.coordinator.control holds the verbs) ----------------------------------
+    def _on_ctl(self, query: Any) -> None:
+        from hilmesh.coordinator.control import answer
+
+        try:
+            reply = answer(self, query.payload.to_bytes() if query.payload is not None else b"")
+        except Exception as exc:  # a control request must never take the node down
+            reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+        try:
+            query.reply(query.key_expr, encode_obj(reply))
+        except zenoh.ZError:
+            pass
+        finally:
+            query.drop()
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "rig": self.rig.name,
+            "sync": self.rig.sync,
+            "step": self.rig.step,
+            "malformed": self.malformed,
+            "bindings": {n: b.status() for n, b in self.bindings.items()},
+            "links": {n: link.summary() for n, link in self.links.items()},
+        }
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "bindings": {
+                n: {
+                    "state": b.state.value,
+                    "fault": b.fault,
+                    "hardware_steps": b.counters.hardware_steps,
+                    "model_steps": b.counters.model_steps,
+                    "refused": b.counters.refused,
+                }
+                for n, b in self.bindings.items()
+            }
+        }
+
+    # -- deactivation ---------------------------------------------------------------------------
+    def on_deactivate(self) -> None:
+        """Answer every pending step from the model; stations in use go safe."""
+        with self._lock:
+            for b in self.bindings.values():
+                was = b.state
+                self._publish(b, b.to_model(b.last_t))
+                if b.hardware is not None and was in (State.ONLINE, State.PRECONDITIONING):
+                    self._station_ctl_async(
+                        b.hardware.station, {"op": "safe", "why": "coordinator stopped"}
+                    )
+
+    # -- helpers --------------------------------------------------------------------------------
+    def _query(self, key: str, req: dict[str, Any], deadline: float) -> dict[str, Any] | None:
+        assert self._session is not None
+        payload = encode_obj(req)
+        stop = self._stop
+        while stop is None or not stop.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            for reply in self._session.get(key, payload=payload, timeout=min(1.0, left)):
+                if reply.ok is not None:
+                    try:
+                        return decode_obj(reply.ok.payload.to_bytes())
+                    except CodecError:
+                        return None
+            time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
+        return None
+
+    def _station_ctl_async(self, station: str, req: dict[str, Any]) -> None:
+        assert self._session is not None
+        with contextlib.suppress(zenoh.ZError):
+            self._session.get(
+                self.keys.station_ctl(station),
+                lambda reply: None,
+                payload=encode_obj(req),
+                timeout=1.0,
+            )
+
+    def _emit(self, kind: str, **detail: Any) -> None:
+        k = detail.pop("k", None)
+        detail = {
+            n: (v if not isinstance(v, float) or math.isfinite(v) else None)
+            for n, v in detail.items()
+        }
+        step = k if isinstance(k, int) and k >= 0 else None
+        with contextlib.suppress(CodecError, zenoh.ZError):
+            self._event_pub.put(encode_obj(make_event(kind, NAME, k=step, **detail)))
+
+    def _limited(self, kind: str, **detail: Any) -> None:
+        """At most one event of `kind` per EVENT_INTERVAL_S, carrying how many were held back."""
+        now = time.monotonic()
+        last, held = self._gates.get(kind, (-math.inf, 0))
+        if now - last >= EVENT_INTERVAL_S:
+            self._gates[kind] = (now, 0)
+            self._emit(kind, suppressed=held, **detail)
+        else:
+            self._gates[kind] = (last, held + 1)

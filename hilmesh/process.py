@@ -1,0 +1,154 @@
+"""Process: several nodes of one rig in one OS process, on one shared Zenoh session.
+
+Nodes are activated in dependency order (stations, recorder, coordinator, view, sim host) and
+each is handed the others as peers, so the sim host finds its coordinator and calls it. Each
+node's `run` gets its own thread. A node that raises is closed at once, as a crash would end it
+(its liveliness token disappears, so the coordinator falls back to the model or the sim host to
+its local model), and its neighbours go on; the node whose end is the run's end (the sim host)
+stops the others when it returns. Stopping deactivates in reverse order: the sim host first, the
+stations last with their instruments safe. A second signal (`stop.urgent`) skips every orderly
+wait and only makes the instruments safe.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from hilmesh.errors import HilmeshError
+from hilmesh.mesh.config import session_config
+from hilmesh.mesh.session import open_session
+from hilmesh.node import Node
+from hilmesh.rig import Rig
+
+ORDER = {"station": 0, "recorder": 1, "coordinator": 2, "view": 3, "simhost": 4}
+"""Activation order by node kind; deactivation runs in reverse."""
+JOIN_S = 10.0
+"""How long a node's thread may take to return after the stop event."""
+
+Log = Callable[[str], None]
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def _what(exc: BaseException) -> str:
+    return str(exc) if isinstance(exc, HilmeshError) else f"{type(exc).__name__}: {exc}"
+
+
+class Process:
+    """Runs `nodes` of `rig` in this process until the run ends or `stop` is set."""
+
+    def __init__(
+        self,
+        rig: Rig,
+        nodes: Sequence[Node],
+        log: Log | None = None,
+        err: Log = _stderr,
+    ) -> None:
+        names = [n.name for n in nodes]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise HilmeshError(f"node(s) {', '.join(twice)} listed twice in one process")
+        self.rig = rig
+        self.nodes = sorted(nodes, key=lambda n: ORDER.get(n.kind, 2))
+        self.log = log
+        self.err = err
+        for node in self.nodes:
+            if log is not None:
+                node.log = log
+
+    def run(self, stop: threading.Event) -> int:
+        """Activate, run, deactivate and close every node; the worst exit status (0 = clean)."""
+        conf = session_config(**self.rig.session_args())
+        with open_session(conf) as session:
+            active: list[Node] = []
+            for node in self.nodes:
+                peers = {n.name: n for n in self.nodes if n is not node}
+                try:
+                    node.activate(session, peers)
+                except Exception as exc:  # one line naming the node, the others stopped
+                    self.err(f"hilmesh {node.name}: error: {_what(exc)}")
+                    self._close(node)
+                    for other in reversed(active):
+                        self._deactivate(other)
+                        self._close(other)
+                    return 2
+                active.append(node)
+                self._say(node.ready_line())
+            threads = [
+                threading.Thread(target=self._run, args=(n, stop), name=f"node-{n.name}")
+                for n in self.nodes
+            ]
+            for t in threads:
+                t.start()
+            while not stop.wait(0.05):
+                if not any(t.is_alive() for t in threads):
+                    break
+            stop.set()
+            urgent = getattr(stop, "urgent", None)
+            if urgent is not None and urgent.is_set():
+                self._urgent_exit()
+            for node in reversed(self.nodes):
+                self._deactivate(node)
+            for t in threads:
+                t.join(JOIN_S)
+                if urgent is not None and urgent.is_set():
+                    self._urgent_exit()
+            for node in reversed(self.nodes):
+                self._close(node)
+        return max((n.exit_status for n in self.nodes), default=0)
+
+    def _run(self, node: Node, stop: threading.Event) -> None:
+        try:
+            node.run(stop)
+        except Exception as exc:  # a crash of one node: closed as if its process had died
+            node.error = _what(exc)
+            node.exit_status = 2 if isinstance(exc, HilmeshError) else 1
+            self.err(f"hilmesh {node.name}: error: {node.error}")
+            self._deactivate(node)
+            self._close(node)
+        finally:
+            if node.ends_run:
+                stop.set()
+
+    def _deactivate(self, node: Node) -> None:
+        try:
+            node.deactivate()
+        except Exception as exc:  # exit path: every node is deactivated regardless
+            node.exit_status = max(node.exit_status, 1)
+            self.err(f"hilmesh {node.name}: deactivate: {_what(exc)}")
+
+    def _close(self, node: Node) -> None:
+        try:
+            errors = node.close()
+        except Exception as exc:  # exit path: every node is closed regardless
+            errors = [_what(exc)]
+        for line in errors:
+            node.exit_status = max(node.exit_status, 1)
+            self.err(f"hilmesh {node.name}: {line}")
+
+    def _urgent_exit(self) -> None:
+        """Second signal: instruments safe, then out without waiting for anyone."""
+        for node in self.nodes:
+            if node.kind == "station":
+                with contextlib.suppress(Exception):
+                    node.deactivate()
+        self.err("hilmesh: stopped at once (second signal); instruments safe")
+        os._exit(130)
+
+    def _say(self, line: str) -> None:
+        if self.log is not None:
+            self.log(line)
+        else:
+            print(line, flush=True)
+
+    def summaries(self) -> dict[str, dict[str, Any]]:
+        return {
+            n.name: {"status": n.exit_status, "error": n.error, **n.summary()} for n in self.nodes
+        }
