@@ -102,6 +102,7 @@ class ViewServer:
         }
         self._session: zenoh.Session | None = None
         self._server: Any = None
+        self._ctx: Any = None
         self._channels: dict[str, Any] = {}  # topic -> foxglove Channel
         self._kinds: dict[str, tuple[str, str]] = {}  # key -> (key kind, binding or station)
         self._decls: list[Any] = []
@@ -116,7 +117,9 @@ class ViewServer:
 
         self._session = session
         self._attach_sdk_log()
-        ctx = foxglove.Context()
+        # The context must outlive activate(): when it is collected, its channels vanish
+        # from the server (clients see no `advertise`).
+        self._ctx = ctx = foxglove.Context()
         self._make_channels(foxglove, ctx)
         services = make_services(
             self.rig.name, list(self.rig.bindings), self._call, self._note_operator
