@@ -42,9 +42,9 @@ def make_node(rig: Rig, spec: str, options: NodeOptions | None = None) -> Node:
             raise HilmeshError(
                 f"{rig.path}: no station {name!r} (stations: {', '.join(rig.stations) or 'none'})"
             )
-        from hilmesh.stations.station import StationNode, plan
+        from hilmesh.stations.node import StationNode
 
-        return StationNode(rig, plan(rig, name, o.drivers.get(name)), arm=o.arm)
+        return StationNode(rig, name, driver_url=o.drivers.get(name), arm=o.arm)
     if spec == "coordinator":
         from hilmesh.coordinator.node import CoordinatorNode
 
