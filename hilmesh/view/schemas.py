@@ -270,8 +270,11 @@ def event_to_log(event: Mapping[str, Any], fallback_ns: int) -> dict[str, Any]:
     source = str(event.get("source", ""))
     k = event.get("k")
     wall = event.get("wall")
-    ns = round(wall * 1e9) if isinstance(wall, int | float) and math.isfinite(wall) else fallback_ns
-    ns = max(ns, 0)
+    if isinstance(wall, int | float) and math.isfinite(wall) and wall >= 0:
+        sec = math.floor(wall)  # split first: a float's ns of a 2020s date are off by ~100 ns
+        ns = sec * 1_000_000_000 + min(999_999_999, round((wall - sec) * 1e9))
+    else:
+        ns = max(fallback_ns, 0)
     detail = ", ".join(
         f"{name} {_text(value)}"
         for name, value in event.items()

@@ -1,0 +1,150 @@
+"""The view's pure pieces: schemas from specs, event log lines, throttle, replay, status,
+service requests."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hilmesh.components import registry
+from hilmesh.rig import load_rig
+from hilmesh.view import schemas
+from hilmesh.view.replay import StateReplay
+from hilmesh.view.services import RequestError, parse_request
+from hilmesh.view.status import build_status, status_lines
+from hilmesh.view.throttle import Throttle
+
+REPO = Path(__file__).resolve().parents[2]
+DEMO = REPO / "deploy" / "rigs" / "demo.toml"
+
+
+@pytest.mark.parametrize("kind", ["sim_in", "sim_out", "sim_model", "cmd", "meas"])
+@pytest.mark.parametrize("component", registry.kinds())
+def test_every_signal_is_a_number_with_its_unit(component: str, kind: str) -> None:
+    spec = registry.spec(component)
+    schema = schemas.step_schema(spec, kind, "/x")
+    props = schema["properties"]["s"]["properties"]
+    names = spec.inputs if kind in ("sim_in", "cmd") else spec.outputs
+    assert set(names) <= set(props)
+    for name in names:
+        unit = spec.variable(name).unit
+        assert props[name]["type"] == "number"
+        assert (unit if unit != "1" else "dimensionless") in props[name]["description"]
+    json.dumps(schema)  # serialisable as it is
+
+
+def test_rig_keys_get_their_component_schema() -> None:
+    rig = load_rig(DEMO)
+    name, schema = schemas.schema_for_key(rig, "hil/demo/station/cycler/meas")
+    assert name == "hilmesh.battery.meas"
+    assert "V" in schema["properties"]["s"]["properties"]
+    name, _ = schemas.schema_for_key(rig, "hil/demo/sim/nosuch/out")
+    assert name == "hilmesh.sim_out"  # a key of no binding: a loose schema, no crash
+    assert schemas.schema_for_key(rig, "not/ours")[0] == "hilmesh.unknown"
+
+
+def test_events_become_log_lines_with_levels() -> None:
+    fault = {
+        "kind": "fault",
+        "source": "coordinator",
+        "k": 120,
+        "wall": 1700000000.25,
+        "binding": "battery",
+        "reason": "stale",
+    }
+    log = schemas.event_to_log(fault, 0)
+    assert log["level"] == schemas.ERROR and log["name"] == "coordinator"
+    assert log["timestamp"] == {"sec": 1700000000, "nsec": 250000000}
+    assert log["message"].startswith("fault at k=120") and "reason stale" in log["message"]
+    assert log["line"] == 120 and log["file"] == "fault"
+    assert schemas.level_of("clamp") == schemas.WARNING
+    assert schemas.level_of("attached") == schemas.INFO
+    odd = schemas.event_to_log({"kind": "x", "wall": float("nan"), "k": None}, 5)
+    assert odd["timestamp"] == {"sec": 0, "nsec": 5} and odd["line"] == 0
+
+
+def test_throttle_decimates_and_counts() -> None:
+    now = [0.0]
+    th = Throttle(10.0, clock=lambda: now[0])
+    assert th.offer("a", 1)
+    assert not th.offer("a", 2)  # within 0.1 s: decimated
+    assert th.offer("b", 3)  # another topic has its own interval
+    now[0] = 0.1
+    assert th.offer("a", 4)  # replaces 1 before the display took it: dropped
+    assert th.take() == {"a": 4, "b": 3}
+    assert th.take() == {}
+    c = th.counters()
+    assert c == {"offered": 4, "decimated": 1, "dropped": 1, "shown": 2}
+    assert Throttle(0).offer("a", 1) and Throttle(0).interval == 0.0
+    with pytest.raises(ValueError):
+        Throttle(-1)
+
+
+def test_replay_follows_from_the_first_step_and_says_when_lost() -> None:
+    rig = load_rig(DEMO)
+    cfg = rig.bindings["battery"]
+    r = StateReplay(cfg, rig.step, 0)
+    soc0 = cfg.initial["SOC"]
+    s1 = r.on_input(0, {"I": 50.0})
+    s2 = r.on_input(1, {"I": 50.0})
+    assert s1 is not None and s2 is not None
+    assert s2["SOC"] < s1["SOC"] < soc0  # discharging
+    assert r.on_input(3, {"I": 50.0}) is None and r.lost  # step 2 missed
+    assert r.on_input(4, {"I": 50.0}) is None
+    again = r.on_input(0, {"I": 50.0})  # a new run from its start
+    assert again == s1 and not r.lost
+    late = StateReplay(cfg, rig.step, 0)
+    assert late.on_input(500, {"I": 1.0}) is None and late.lost
+
+
+def test_status_from_replies_and_from_silence() -> None:
+    rig = load_rig(DEMO)
+    silent = build_status(rig, None, {"cycler": None})
+    assert silent["coordinator"] == "no answer"
+    assert silent["bindings"]["battery"]["state"] == "unknown"
+    assert silent["stations"]["cycler"]["state"] == "no answer"
+    ctl = {
+        "bindings": {
+            "battery": {
+                "source": "hardware",
+                "state": "online",
+                "fault": None,
+                "station": "cycler",
+                "hardware": "odyssey-pc680",
+                "k": 42,
+                "pending": 1,
+                "counters": {"steps": 43, "late": 0, "faults": 0},
+            }
+        },
+        "links": {"cycler": {"count": 40, "p50_us": 850.0, "p99_us": 1500.0}},
+    }
+    info = {"state": "armed", "fault": None, "counters": {"applied": 40, "clamped": 2}}
+    info["driver_info"] = {"state": {"SOC": 0.43, "V_c": 0.01}}
+    st = build_status(rig, ctl, {"cycler": info}, {"dropped": 3})
+    b, s = st["bindings"]["battery"], st["stations"]["cycler"]
+    assert b["fault"] == "-" and b["k"] == 42 and b["counters"]["steps"] == 43
+    assert s["link_p50_ms"] == 0.85 and s["driver_state"]["SOC"] == 0.43
+    assert st["view"] == {"dropped": 3}
+    text = "\n".join(status_lines(st))
+    assert "battery" in text and "hardware" in text and "0.85 ms" in text
+
+
+def test_service_requests_are_checked() -> None:
+    bindings = ["battery", "motor"]
+    ok = parse_request("switch", b'{"binding": "battery", "to": "model"}', "json", bindings)
+    assert ok == {"op": "switch", "binding": "battery", "to": "model"}
+    assert parse_request("reset", b'{"binding": "motor"}', "json", bindings)["op"] == "reset"
+    bad = [
+        ("switch", b'{"binding": "battery"}', "json", "hardware"),
+        ("switch", b'{"binding": "batery", "to": "model"}', "json", "did you mean 'battery'"),
+        ("arm", b"[1, 2]", "json", "JSON object"),
+        ("arm", b"\xff\xfe", "json", "not JSON"),
+        ("arm", b'{"binding": "battery"}', "cbor", "encoding"),
+        ("arm", b'{"binding": "battery", "op": "stop"}', "json", "unexpected"),
+        ("stop", b'{"binding": "battery"}', "json", "unknown service"),
+    ]
+    for op, payload, enc, words in bad:
+        with pytest.raises(RequestError, match=words):
+            parse_request(op, payload, enc, bindings)
