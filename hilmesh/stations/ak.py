@@ -1,4 +1,5 @@
-"""AK-protocol dyno driver over pyserial: `ak+serial:///dev/ttyS0?component=engine` and `ak+tcp://`.
+"""AK-protocol dyno driver over pyserial: `ak+serial:///dev/ttyS0?component=engine` and `ak+tcp://`
+(or any pyserial URL handler, see transport).
 
 Dyno controllers speak the AK protocol (findings, serial instruments): STX, a don't-care byte, a
 4-letter function code, ` K0`, optional data, ETX; every command is answered with the code and
@@ -12,7 +13,11 @@ N*m, V, A. Every setpoint is acknowledged (status 0) and read back. The code tab
 one `hilmesh instrument-sim --model engine|motor` speaks; map a controller's manual onto it.
 
 URL settings: `component` (engine | motor), `baud` (9600), `timeout` (0.5 s), `timeouts` (3),
-`spacing` (0.01 s), `watchdog` (s, the controller's EWDG; off by default), `measure` (signals).
+`spacing` (0.01 s), `watchdog` (s, the controller's EWDG; off by default), `measure` (signals),
+`trace` (serial only: a pyserial spy hex trace to this file).
+
+Every frame waits `spacing` after the last reply, so a step (a set and its read-back per
+setpoint, a read per measured signal) takes at least spacing x frames: `min_step()`.
 """
 
 from __future__ import annotations
@@ -25,9 +30,17 @@ from collections.abc import Mapping
 from typing import Any
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.driver import Driver, DriverError, register
-from hilmesh.stations.scpi import Link, LinkDown, address_of, open_port
+from hilmesh.stations.driver import Driver, DriverError, scheme_of
 from hilmesh.stations.scpi_profile import DEFAULT_NUMBER, number_setting, seconds_setting
+from hilmesh.stations.transport import (
+    STREAMS,
+    Link,
+    LinkDown,
+    address_of,
+    open_port,
+    port_url,
+    wire_time,
+)
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +67,8 @@ READS: dict[str, dict[str, tuple[str, float]]] = {
 }
 MEASURE = {"engine": "T,omega", "motor": "I,T,Omega"}
 TORQUE_COMMAND = {"engine": "theta_cmd", "motor": "theta"}
-SETTINGS = ("component", "baud", "timeout", "timeouts", "spacing", "watchdog", "measure")
+SETTINGS = ("component", "baud", "timeout", "timeouts", "spacing", "watchdog", "measure", "trace")
+FRAME_BYTES = 24  # a typical frame with its data, and its reply, for the wire-time estimate
 STATUS = {
     1: "not in remote",
     2: "drive disabled",
@@ -71,6 +85,8 @@ class AkDriver(Driver):
     """One dyno controller; see the module docstring."""
 
     def __init__(self, url: str, query: Mapping[str, str], transport: str) -> None:
+        if transport not in STREAMS:
+            raise ConfigError(url, f"unknown transport (known: ak+{'|'.join(STREAMS)})")
         self.url = url
         self.transport = transport
         for key in query:
@@ -94,13 +110,28 @@ class AkDriver(Driver):
                     url, f"a {self.component} dyno cannot measure {signal!r}", "measure"
                 )
         self.address = address_of(url, transport)
+        self._target = port_url(url, transport, query.get("trace"))
         self.link: Link | None = None
         self.mode = ""
         self.enabled = False
         self.safe_errors: list[str] = []
 
+    def min_step(self) -> float:
+        """Spacing times the frames of one step: a set and its read-back per setpoint of the
+        component, one read per measured signal (plus the wire time on a serial line)."""
+        frames = 2 * len(CODES[self.component]) + len(self.signals)
+        wire = wire_time(2 * FRAME_BYTES * frames, self.baud, self.transport)
+        return frames * self.spacing + wire
+
+    def check(self) -> None:
+        """The status query: DriverError when the controller is gone or reports a fault."""
+        status = self._ask("ASTZ")
+        if "FAULT" in status.split():
+            raise DriverError(f"{self.url}: the controller reports a latched fault ({status!r})")
+
     def open(self) -> None:
-        port = open_port(self.url, self.transport, self.address, self.baud, self.timeout)
+        self.enabled = False
+        port = open_port(self.url, self._target, self.baud, self.timeout)
         self.link = Link(
             port, "\x03", self.timeout, self.spacing, self.timeouts, self.address, start="\x02"
         )
@@ -231,5 +262,6 @@ class AkDriver(Driver):
             self.link = None
 
 
-register("ak+serial", lambda url, query: AkDriver(url, query, "serial"))
-register("ak+tcp", lambda url, query: AkDriver(url, query, "tcp"))
+def factory(url: str, query: Mapping[str, str]) -> AkDriver:
+    """`ak+<transport>://...`: serial, tcp or a pyserial URL handler."""
+    return AkDriver(url, query, scheme_of(url).partition("+")[2])

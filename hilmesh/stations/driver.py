@@ -1,20 +1,44 @@
 """Driver: the one small abstract base every instrument backend subclasses.
 
-Backends are chosen by URL, the way pyserial's `serial_for_url` chooses its: the scheme names
-the backend (`sim://battery?rating=odyssey-pc680`, `scpi+serial:///dev/ttyUSB0?baud=115200`,
-`scpi+tcp://10.0.0.5:5025`). A driver has a lifecycle (open -> apply/measure ... -> safe ->
-close) and is a context manager; `close()` always runs `safe()` first.
+Backends are chosen by URL, the way pyserial's `serial_for_url` and python-can's `interface=`
+choose theirs: the scheme names the backend (`sim://battery?rating=odyssey-pc680`,
+`scpi+serial:///dev/ttyUSB0?baud=115200`, `scpi+tcp://10.0.0.5:5025`, `can+socketcan://can0`).
+A backend module is imported only when a URL names it; other packages add backends through the
+entry-point group `hilmesh.drivers` (name: the scheme, or `family+*` for a whole family; value:
+`module:factory`, a callable `(url, query) -> Driver`), as python-can's `can.interface` does.
+
+The station calls a driver in this order, from one thread:
+
+    configure(limits, rating)   at start, before open: take what it needs, ConfigError if not
+    min_step()                  the shortest step it can keep, or None
+    open()                      connect, identify, arm protections (again after a close)
+    exchange(setpoints, t)      once per step: apply and measure in one go
+    check()                     about once a second while no commands flow
+    safe()                      whenever the station goes safe
+    close()                     safe(), then release; open() may follow
 """
 
 from __future__ import annotations
 
 import abc
+import importlib
+import logging
+import math
 from collections.abc import Callable, Mapping
+from importlib import metadata
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qsl, urlsplit
 
 from hilmesh.errors import HilmeshError
+
+if TYPE_CHECKING:
+    from hilmesh.similitude.spec import Rating
+
+log = logging.getLogger(__name__)
+
+Window = tuple[float, float]
+ENTRY_POINT_GROUP = "hilmesh.drivers"
 
 
 class DriverError(HilmeshError):
@@ -26,9 +50,23 @@ class Driver(abc.ABC):
 
     url: str = ""
 
+    def configure(self, limits: Mapping[str, Window], rating: Rating) -> None:
+        """Take what the driver needs from the station's limits (SI windows by signal, the
+        station's own merged with its rating's) and rating, before `open()`; raise ConfigError
+        (one line) for whatever is still missing, so a station refuses at start, not at step 100.
+        The default needs nothing."""
+        return None
+
+    def min_step(self) -> float | None:
+        """The shortest step (s) this driver can keep, when it knows one (command spacing times
+        exchanges per step, wire time); None when it cannot tell. The station refuses a rig
+        whose step is shorter, naming 1 / min_step() as the highest rate."""
+        return None
+
     @abc.abstractmethod
     def open(self) -> None:
-        """Connect, identify, arm protections; raise DriverError when that fails."""
+        """Connect, identify, arm protections; raise DriverError when that fails. Works again
+        after `close()`: an instrument back on the same URL is used again."""
 
     @abc.abstractmethod
     def apply(self, setpoints: Mapping[str, float], t: float) -> None:
@@ -37,6 +75,19 @@ class Driver(abc.ABC):
     @abc.abstractmethod
     def measure(self) -> dict[str, float]:
         """Read the instrument's outputs now."""
+
+    def exchange(self, setpoints: Mapping[str, float], t: float) -> dict[str, float]:
+        """One step: command the setpoints at time t and return the measurement that follows.
+
+        Backends that can do both in one round trip (SCPI's compound lines) override this;
+        the result is the same as `apply(setpoints, t)` then `measure()`."""
+        self.apply(setpoints, t)
+        return self.measure()
+
+    def check(self) -> None:
+        """A cheap health query while idle; DriverError when the instrument is gone or faulted.
+        The station calls it about once a second when no commands flow. Default: nothing."""
+        return None
 
     @abc.abstractmethod
     def safe(self) -> None:
@@ -63,44 +114,111 @@ class Driver(abc.ABC):
         self.close()
 
 
+def step_rate(step: float | None) -> str:
+    """'the highest rate it can keep' as text for refusals: 1 / step in Hz."""
+    if step is None or not step > 0 or not math.isfinite(step):
+        return "any rate"
+    return f"{1.0 / step:.4g} Hz"
+
+
 DriverFactory = Callable[[str, Mapping[str, str]], Driver]
-_BACKENDS: dict[str, DriverFactory] = {}
+
+# Built-in backends, imported only when a URL names them. `family+*` serves every
+# `family+<transport>` scheme; the factory sees the whole URL.
+BUILTIN: dict[str, str] = {
+    "sim": "hilmesh.stations.sim:factory",
+    "scpi+*": "hilmesh.stations.scpi:factory",
+    "ak+*": "hilmesh.stations.ak:factory",
+    "fc+tcp": "hilmesh.stations.fuelcell:factory",
+    "can+*": "hilmesh.stations.can.driver:factory",
+}
+# What each family accepts after the `+`, for the list of known schemes.
+FAMILY_HELP: dict[str, str] = {
+    "scpi+*": "scpi+serial|tcp|visa|socket|loop|spy|rfc2217",
+    "ak+*": "ak+serial|tcp|socket|loop|spy|rfc2217",
+    "can+*": "can+<python-can interface>",
+}
+_REGISTERED: dict[str, DriverFactory] = {}
+_LOADED: dict[str, DriverFactory] = {}
 
 
 def register(scheme: str, factory: DriverFactory) -> None:
-    """Make a backend available under a URL scheme."""
-    _BACKENDS[scheme] = factory
+    """Make a backend available under a URL scheme (or `family+*`) in this process."""
+    _REGISTERED[scheme] = factory
+
+
+def _plugins() -> dict[str, metadata.EntryPoint]:
+    try:
+        found = metadata.entry_points(group=ENTRY_POINT_GROUP)
+    except Exception as exc:  # a broken installed distribution must not hide the built-ins
+        log.warning("entry points %s unreadable: %s", ENTRY_POINT_GROUP, exc)
+        return {}
+    return {ep.name: ep for ep in found}
+
+
+def _known() -> dict[str, str]:
+    """Scheme (or family) -> where it comes from, for lookups and the error listing."""
+    known = {name: target for name, target in BUILTIN.items()}
+    for name, ep in _plugins().items():
+        known.setdefault(name, ep.value)
+    for name in _REGISTERED:
+        known.setdefault(name, "registered")
+    return known
 
 
 def schemes() -> tuple[str, ...]:
-    _load_builtin()
-    return tuple(sorted(_BACKENDS))
+    """Every scheme a URL may use, families spelled as their help text (`scpi+serial|tcp|...`)."""
+    return tuple(sorted(FAMILY_HELP.get(name, name) for name in _known()))
+
+
+def scheme_of(url: str) -> str:
+    """The scheme of a driver URL; python-can interfaces such as udp_multicast contain `_`,
+    which urlsplit does not accept in a scheme, so the part before `://` is taken as it is."""
+    head, sep, _ = url.partition("://")
+    if sep and head and " " not in head:
+        return head.lower()
+    return urlsplit(url).scheme
+
+
+def query_of(url: str) -> dict[str, str]:
+    """The query settings of a driver URL (`?a=1&b=x`), blank values kept."""
+    _, _, rest = url.partition("://")
+    query = urlsplit("x://" + rest).query if rest else urlsplit(url).query
+    return dict(parse_qsl(query, keep_blank_values=True))
+
+
+def _factory(scheme: str) -> DriverFactory | None:
+    for name in (scheme, scheme.split("+", 1)[0] + "+*" if "+" in scheme else None):
+        if name is None:
+            continue
+        if name in _REGISTERED:
+            return _REGISTERED[name]
+        if name in _LOADED:
+            return _LOADED[name]
+        target = BUILTIN.get(name)
+        if target is not None:
+            module, _, attr = target.partition(":")
+            factory = getattr(importlib.import_module(module), attr)
+        else:
+            ep = _plugins().get(name)
+            if ep is None:
+                continue
+            try:
+                factory = ep.load()
+            except Exception as exc:
+                raise HilmeshError(
+                    f"driver backend {name!r} from {ep.value!r} does not load: {exc}"
+                ) from None
+        _LOADED[name] = factory
+        return factory
+    return None
 
 
 def driver_for_url(url: str) -> Driver:
     """Build (not open) the driver a URL names; one clear error for an unknown scheme."""
-    _load_builtin()
-    parts = urlsplit(url)
-    factory = _BACKENDS.get(parts.scheme)
+    scheme = scheme_of(url)
+    factory = _factory(scheme) if scheme else None
     if factory is None:
-        known = ", ".join(sorted(_BACKENDS)) or "none"
-        raise HilmeshError(f"driver URL {url!r}: unknown scheme {parts.scheme!r} (known: {known})")
-    query = dict(parse_qsl(parts.query, keep_blank_values=True))
-    return factory(url, query)
-
-
-def _load_builtin() -> None:
-    # Importing a backend module registers it; failures of optional backends stay local to them.
-    import importlib
-
-    for module in (
-        "hilmesh.stations.sim",
-        "hilmesh.stations.scpi",
-        "hilmesh.stations.ak",
-        "hilmesh.stations.fuelcell",
-    ):
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name != module:
-                raise
+        known = ", ".join(schemes()) or "none"
+        raise HilmeshError(f"driver URL {url!r}: unknown scheme {scheme!r} (known: {known})")
+    return factory(url, query_of(url))

@@ -20,16 +20,19 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlencode, urlsplit
 
 from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ModbusException
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.driver import Driver, DriverError, register
+from hilmesh.stations.driver import Driver, DriverError, Window
 from hilmesh.stations.scpi import ScpiDriver
 from hilmesh.stations.scpi_profile import number_setting
+
+if TYPE_CHECKING:
+    from hilmesh.similitude.spec import Rating
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +97,30 @@ class FuelCellDriver(Driver):
             self.load.close()
             raise
 
+    def configure(self, limits: Mapping[str, Window], rating: Rating) -> None:
+        self.load.configure(limits, rating)
+
+    def min_step(self) -> float:
+        """The load's; the Modbus reads of a step have no spacing of their own."""
+        return self.load.min_step()
+
+    def check(self) -> None:
+        """The load's identity and a Modbus read: both devices still answer."""
+        self.load.check()
+        self._read_temperature()
+
     def apply(self, setpoints: Mapping[str, float], t: float) -> None:
+        self._may_draw()
+        self.load.apply(setpoints, t)
+
+    def exchange(self, setpoints: Mapping[str, float], t: float) -> dict[str, float]:
+        self._may_draw()
+        out = self.load.exchange(setpoints, t)
+        out["T_stack"] = self._read_temperature()
+        return out
+
+    def _may_draw(self) -> None:
+        """Power only from a stack whose H2 valve is open and whose temperature is in range."""
         if not self._read_valve():
             raise DriverError(f"{self.url}: H2 valve is not open: power refused")
         temperature = self._read_temperature()
@@ -103,7 +129,6 @@ class FuelCellDriver(Driver):
                 f"{self.url}: stack temperature {temperature:.1f} degC above "
                 f"temp_max {self.temp_max:g} degC: power refused"
             )
-        self.load.apply(setpoints, t)
 
     def measure(self) -> dict[str, float]:
         out = self.load.measure()
@@ -187,4 +212,5 @@ class FuelCellDriver(Driver):
             self.client = None
 
 
-register("fc+tcp", FuelCellDriver)
+def factory(url: str, query: Mapping[str, str]) -> FuelCellDriver:
+    return FuelCellDriver(url, query)

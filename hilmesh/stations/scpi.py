@@ -1,197 +1,82 @@
-"""SCPI instrument driver over pyserial: `scpi+serial:///dev/ttyUSB0?...` and `scpi+tcp://host:5025`.
+"""SCPI instrument driver: `scpi+serial:///dev/ttyUSB0?...`, `scpi+tcp://host:5025`, and VISA
+resources `scpi+visa://TCPIP0::10.0.0.5::inst0::INSTR` (USB-TMC, GPIB, VXI-11, HiSLIP, SOCKET).
 
 A battery or ultracapacitor cycler is a bidirectional supply: the sign of the hardware-domain
 current decides whether it sinks (I > 0, battery discharges) or sources (I < 0, charges), and
 the voltage setpoint is the discharge (`vmin`) or charge (`vmax`) limit of that direction. The
 command strings come from a profile (see scpi_profile). Every setpoint written is read back and
-compared, and the error queue is drained after every change: supplies may ignore an out-of-range
+compared, and the error queue is read after every change: supplies may ignore an out-of-range
 value silently (findings, serial instruments). Protections are armed and read back on every
 connect. Every failure of the instrument (unplugged, frozen, refusing, babbling) is one
 DriverError; `safe()` never raises, because it runs on every exit path.
 
+A step (`exchange`) is one line where the profile allows compound messages: the setpoint, its
+read-back, the error query and the measurements, `SINK:CURR 12.5;:SINK:CURR?;:SYST:ERR?;
+:MEAS:VOLT?;:MEAS:CURR?`, answered by one line. A change of current direction takes two lines
+(the old direction zeroed and verified first, so the instrument never holds both); the first
+step after connecting, and every step with `compound=false`, goes command by command.
+
 URL settings (URL query, else the profile's `[settings]`, else the default):
 `profile` (generic), `baud` (115200), `timeout` per read (0.2 s), `timeouts` consecutive before
-the instrument counts as frozen (3), `spacing` between commands (0.005 s), `watchdog` (s; armed
-on connect when given), `clock` (wall | command: send `SIM:STEP <dt>` each apply), `ovp`, `ocp`,
-`opp`, `sink_ocp` (armed on connect when given, else only read back), `vmin` (0 V), `vmax`
-(needed to charge), `measure` (signals returned by measure(): V,I[,P]).
+the instrument counts as frozen (3), `spacing` between lines (0.005 s), `watchdog` (s; armed
+on connect when given), `clock` (wall | command: send `SIM:STEP <dt>` each step), `ovp`, `ocp`,
+`opp`, `sink_ocp` (armed on connect when given, else only read back), `vmin` and `vmax` (the
+discharge and charge voltage limits; default: the station's V limit, see `configure`),
+`measure` (signals returned by measure(): V,I[,P]), `compound` (the profile's flag),
+`trace` (serial only: a pyserial spy hex trace to this file), `backend` (VISA library, `@py`
+for pyvisa-py; default PyVISA's choice, a vendor VISA when installed).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import socket
-import time
 from collections.abc import Mapping
-from typing import Any
-from urllib.parse import urlsplit
-
-import serial
+from typing import TYPE_CHECKING, Any
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.driver import Driver, DriverError, register
+from hilmesh.stations import scpi_line
+from hilmesh.stations.driver import Driver, DriverError, Window
 from hilmesh.stations.scpi_profile import PROTECTIONS, SIGNALS, resolve
+from hilmesh.stations.transport import (
+    STREAMS,
+    Lines,
+    Link,
+    LinkDown,
+    VisaLink,
+    address_of,
+    open_port,
+    open_visa,
+    port_url,
+    wire_time,
+)
+
+if TYPE_CHECKING:
+    from hilmesh.similitude.spec import Rating
 
 log = logging.getLogger(__name__)
 
-try:  # pyserial lets termios.error (not an OSError) escape from a hung-up pty
-    from termios import error as _TermiosError
-except ImportError:  # pragma: no cover - not POSIX
-
-    class _TermiosError(Exception):  # type: ignore[no-redef]
-        pass
-
-
-PORT_ERRORS = (serial.SerialException, OSError, _TermiosError)
-
+TRANSPORTS = (*STREAMS, "visa")
 MAX_ERRORS = 32  # error-queue entries read before the queue counts as stuck
-
-
-class LinkDown(DriverError):
-    """The port itself failed (unplugged adapter, closed socket): nothing more will get through."""
-
-
-class Link:
-    """Lines over a pyserial port: one write per line, a minimum spacing, strict reply reading.
-
-    A dead port raises at once (pyserial raises SerialException on read and write, plain OSError
-    from in_waiting); a silent one times out per read, and `max_timeouts` consecutive timeouts
-    make the instrument frozen. Input is flushed before each query so a late reply can never
-    answer the next question; after a timeout the next success also drains the line once.
-    """
-
-    MAX_REPLY = 4096
-
-    def __init__(
-        self,
-        port: serial.SerialBase,
-        terminator: str,
-        timeout: float,
-        spacing: float,
-        max_timeouts: int,
-        where: str,
-        start: str = "",
-    ) -> None:
-        self.port = port
-        self.end = terminator.encode()
-        self.start = start.encode()  # a frame's first byte (STX), when the protocol has one
-        self._split = self.end[-1:]
-        self.timeout = timeout
-        self.spacing = spacing
-        self.max_timeouts = max_timeouts
-        self.where = where
-        self.sent = self.queries = self.timeouts = self.garbage = 0
-        self._consecutive = 0
-        self._last = 0.0
-        self._buffer = bytearray()
-
-    def counters(self) -> dict[str, int]:
-        return {
-            "sent": self.sent,
-            "queries": self.queries,
-            "timeouts": self.timeouts,
-            "garbage": self.garbage,
-        }
-
-    def send(self, line: str) -> None:
-        if self.spacing > 0:
-            wait = self._last + self.spacing - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)  # real units drop commands that come too close together
-        try:
-            self.port.write(self.start + line.encode("ascii") + self.end)
-        except PORT_ERRORS as exc:
-            raise LinkDown(f"{self.where}: instrument unreachable on write: {exc}") from None
-        self.sent += 1
-        self._last = time.monotonic()
-
-    def query(self, line: str) -> str:
-        self.queries += 1
-        if self._consecutive:
-            self._quiet()  # the last query timed out: its reply may still be on its way
-        while True:
-            self._flush()
-            self.send(line)
-            reply = self._readline()
-            self._last = time.monotonic()
-            if reply is not None:
-                break
-            self.timeouts += 1
-            self._consecutive += 1
-            if self._consecutive >= self.max_timeouts:
-                raise DriverError(
-                    f"{self.where}: no reply to {line!r}: {self._consecutive} "
-                    f"consecutive timeouts of {self.timeout:g} s (frozen?)"
-                )
-        if self._consecutive:
-            self._consecutive = 0
-            self._quiet()  # late replies to the repeated attempts of this same query
-        if self.start:
-            begin = reply.find(self.start)
-            reply = reply[begin + len(self.start) :] if begin >= 0 else b"\x00" + reply
-        try:
-            text = reply.decode("ascii")
-        except UnicodeDecodeError:
-            text = ""
-        if not text.isprintable() or not text:
-            self.garbage += 1
-            raise DriverError(f"{self.where}: garbage reply to {line!r}: {reply[:60]!r}")
-        return text
-
-    def close(self) -> None:
-        try:
-            self.port.close()
-        except PORT_ERRORS as exc:
-            log.debug("%s: close: %s", self.where, exc)
-
-    def _quiet(self) -> None:
-        """Read and drop lines until the instrument stays silent for one timeout."""
-        for _ in range(64):
-            if self._readline() is None:
-                return
-        self.garbage += 1
-        raise DriverError(f"{self.where}: the instrument does not stop talking")
-
-    def _flush(self) -> None:
-        self._buffer.clear()
-        try:
-            self.port.reset_input_buffer()
-        except PORT_ERRORS as exc:
-            raise LinkDown(f"{self.where}: instrument unreachable: {exc}") from None
-
-    def _readline(self) -> bytes | None:
-        """One reply line without its terminator, or None when none came within the timeout."""
-        deadline = time.monotonic() + self.timeout
-        buffer = self._buffer
-        while True:
-            end = buffer.find(self._split)
-            if end >= 0:
-                line = bytes(buffer[:end]).rstrip(b"\r")
-                del buffer[: end + 1]
-                return line
-            if len(buffer) > self.MAX_REPLY:
-                self.garbage += 1
-                buffer.clear()
-                raise DriverError(f"{self.where}: reply longer than {self.MAX_REPLY} bytes")
-            if time.monotonic() >= deadline:
-                return None
-            try:
-                waiting = self.port.in_waiting
-                buffer += self.port.read(waiting or 1)
-            except PORT_ERRORS as exc:
-                raise LinkDown(f"{self.where}: instrument unreachable on read: {exc}") from None
+CURRENTS = ("source_current", "sink_current")
 
 
 class ScpiDriver(Driver):
     """One SCPI supply / load; see the module docstring for the URL settings."""
 
     def __init__(self, url: str, query: Mapping[str, str], transport: str) -> None:
+        if transport not in TRANSPORTS:
+            raise ConfigError(url, f"unknown transport (known: scpi+{'|'.join(TRANSPORTS)})")
         self.url = url
         self.transport = transport
         self.profile, self.settings = resolve(url, query)
         self.address = address_of(url, transport)
-        self.link: Link | None = None
+        self._target = (
+            None if transport == "visa" else port_url(url, transport, self.settings.trace)
+        )
+        self.vmin = self.settings.vmin if self.settings.vmin is not None else 0.0
+        self.vmax = self.settings.vmax
+        self.link: Lines | None = None
         self.identity = ""
         self.protections: dict[str, float] = {}
         self.safe_errors: list[str] = []
@@ -200,25 +85,71 @@ class ScpiDriver(Driver):
         self._t_last: float | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------
+    def configure(self, limits: Mapping[str, Window], rating: Rating) -> None:
+        """Discharge / charge voltage limits from the station's V window where the URL sets
+        none; ConfigError when the component charges and no charge limit is known."""
+        from hilmesh.components import registry
+
+        inputs = registry.spec(rating.component).inputs
+        window = limits.get("V")
+        if self.settings.vmin is None:
+            self.vmin = max(0.0, window[0]) if window else 0.0
+        if self.settings.vmax is None and window and window[1] > 0:
+            self.vmax = window[1]
+        needs = {"I": ("sink_current", "voltage"), "P_ref": ("sink_power",)}
+        for signal, setpoints in needs.items():
+            missing = [n for n in setpoints if signal in inputs and n not in self.profile.setpoints]
+            if missing:
+                raise ConfigError(
+                    self.url, f"profile {self.profile.name} cannot set {', '.join(missing)}"
+                )
+        current = limits.get("I")
+        if "I" in inputs and (current is None or current[0] < 0):
+            if self.vmax is None:
+                raise ConfigError(
+                    self.url,
+                    "charging (I < 0) needs a charge voltage limit: set a V limit on the "
+                    "station or vmax=<volts> in the driver URL",
+                    "vmax",
+                )
+            if "source_current" not in self.profile.setpoints:
+                raise ConfigError(self.url, f"profile {self.profile.name} cannot source current")
+        if self.vmax is not None and not self.vmin < self.vmax:
+            raise ConfigError(self.url, f"vmin {self.vmin:g} V is not below vmax {self.vmax:g} V")
+
+    def min_step(self) -> float:
+        """Spacing times the lines of the slowest step, plus the wire time on a serial line;
+        0 with spacing 0 off a serial line (then only the instrument's round trip bounds it)."""
+        s, p = self.settings, self.profile
+        lines = scpi_line.lines_per_step(s.compound, len(s.measure), s.clock == "command")
+        example = p.format(12.345)
+        units = [p.setpoints[n].set.format(value=example) for n in ("sink_current", "voltage")]
+        units += [p.setpoints[n].get for n in ("sink_current", "voltage")]
+        units += [p.commands["error"], *(p.commands[SIGNALS[sig]] for sig in s.measure)]
+        replies = 3 + len(s.measure)
+        nbytes = scpi_line.bytes_per_step(units, replies) + 2 * len(units)
+        return lines * s.spacing + wire_time(nbytes, s.baud, self.transport)
+
     def open(self) -> None:
-        self.link = Link(
-            self._connect(),
-            self.profile.terminator,
-            self.settings.timeout,
-            self.settings.spacing,
-            self.settings.timeouts,
-            self.address,
-        )
+        self._written.clear()
+        self._output = False
+        self._t_last = None
+        self.link = self._connect()
         try:
             self._handshake()
         except DriverError:
             self._drop_link()
             raise
 
-    def _connect(self) -> serial.SerialBase:
-        return open_port(
-            self.url, self.transport, self.address, self.settings.baud, self.settings.timeout
-        )
+    def _connect(self) -> Lines:
+        s = self.settings
+        if self._target is None:
+            resource = open_visa(self.url, self.address, s.backend, s.timeout)
+            return VisaLink(
+                resource, self.profile.terminator, s.timeout, s.spacing, s.timeouts, self.address
+            )
+        port = open_port(self.url, self._target, s.baud, s.timeout)
+        return Link(port, self.profile.terminator, s.timeout, s.spacing, s.timeouts, self.address)
 
     def _handshake(self) -> None:
         commands = self.profile.commands
@@ -250,21 +181,24 @@ class ScpiDriver(Driver):
         self._check_errors("connect")
         log.info("%s: %s, protections %s", self.url, self.identity, self.protections)
 
+    def check(self) -> None:
+        """The identity query: DriverError when nobody, or another instrument, answers."""
+        reply = self._link().query(self.profile.commands["identify"])
+        if reply != self.identity:
+            raise DriverError(
+                f"{self.url}: another instrument answers: {reply[:60]!r} (was {self.identity!r})"
+            )
+
+    # -- the step ----------------------------------------------------------------------------
     def apply(self, setpoints: Mapping[str, float], t: float) -> None:
-        for name, value in setpoints.items():
-            if name not in ("I", "P_ref"):
-                raise DriverError(f"{self.url}: no setpoint {name!r} (this driver takes I, P_ref)")
-            if not math.isfinite(value):
-                raise DriverError(f"{self.url}: setpoint {name} = {value!r} is not finite")
+        self._validate(setpoints)
         try:
             if self.settings.clock == "command":
-                self._advance_to(t)
-            if "I" in setpoints:
-                self._command_current(float(setpoints["I"]))
-            if "P_ref" in setpoints:
-                if setpoints["P_ref"] < 0:
-                    raise DriverError(f"{self.url}: a load cannot source P_ref < 0")
-                self._set("sink_power", float(setpoints["P_ref"]))
+                step = self._step_unit(t)
+                if step is not None:
+                    self._link().send(step)
+            for name, value in self._plan(setpoints):
+                self._set(name, value)
             if not self._output:
                 self._send("output_on")
                 self._output = True
@@ -275,14 +209,40 @@ class ScpiDriver(Driver):
             self._output = False
             raise
 
+    def exchange(self, setpoints: Mapping[str, float], t: float) -> dict[str, float]:
+        """One line per step where the profile allows it (two on a change of direction)."""
+        if not self.settings.compound or not self._output:
+            self.apply(setpoints, t)
+            return self.measure()
+        self._validate(setpoints)
+        try:
+            step = self._step_unit(t) if self.settings.clock == "command" else None
+            fmt = self.profile.format
+            writes = [
+                (name, fmt(value))
+                for name, value in self._plan(setpoints)
+                if self._written.get(name) != float(fmt(value))
+            ]
+            first = writes[0] if len(writes) > 1 else None
+            if first is not None and first[0] in CURRENTS and float(first[1]) == 0.0:
+                self._line([first], step, measure=False)  # the old direction off, verified
+                writes, step = writes[1:], None
+            return self._line(writes, step, measure=True)
+        except DriverError:
+            self._written.clear()
+            self._output = False
+            raise
+
     def measure(self) -> dict[str, float]:
-        out: dict[str, float] = {}
-        for signal in self.settings.measure:
-            value = self.read_number(SIGNALS[signal])
-            if signal == "I" and self.profile.measured_current == "source_positive":
-                value = 0.0 - value  # battery convention: + = discharge = the instrument sinks
-            out[signal] = value
-        return out
+        signals = self.settings.measure
+        if self.settings.compound and len(signals) > 1:
+            queries = [self.profile.commands[SIGNALS[sig]] for sig in signals]
+            line = scpi_line.program(queries)
+            fields = self._fields(line, len(queries))
+            values = [self._number(f, line) for f in fields]
+        else:
+            values = [self.read_number(SIGNALS[sig]) for sig in signals]
+        return {sig: self._signed(sig, v) for sig, v in zip(signals, values, strict=True)}
 
     def safe(self) -> None:
         """Current to zero, output off (and the contactor open); logs and records, never raises."""
@@ -338,6 +298,9 @@ class ScpiDriver(Driver):
             "identity": self.identity,
             "protections": dict(self.protections),
             "clock": self.settings.clock,
+            "compound": self.settings.compound,
+            "vmin": self.vmin,
+            "vmax": self.vmax,
             "counters": counters,
             "safe_errors": list(self.safe_errors),
         }
@@ -347,7 +310,83 @@ class ScpiDriver(Driver):
         """Query an operation of the profile and parse the one number of its reply."""
         return self._read(self.profile.commands[operation])
 
-    def _link(self) -> Link:
+    def _validate(self, setpoints: Mapping[str, float]) -> None:
+        for name, value in setpoints.items():
+            if name not in ("I", "P_ref"):
+                raise DriverError(f"{self.url}: no setpoint {name!r} (this driver takes I, P_ref)")
+            if not math.isfinite(value):
+                raise DriverError(f"{self.url}: setpoint {name} = {value!r} is not finite")
+        if setpoints.get("P_ref", 0.0) < 0:
+            raise DriverError(f"{self.url}: a load cannot source P_ref < 0")
+
+    def _plan(self, setpoints: Mapping[str, float]) -> list[tuple[str, float]]:
+        """The setpoints to hold, in order: the opposite direction zeroed first."""
+        plan: list[tuple[str, float]] = []
+        if "I" in setpoints:
+            current = float(setpoints["I"])
+            if current > 0:
+                plan += [("source_current", 0.0), ("voltage", self.vmin), ("sink_current", current)]
+            elif current < 0:
+                if self.vmax is None:
+                    raise DriverError(
+                        f"{self.url}: charging (I < 0) needs a charge voltage limit: "
+                        "add vmax=<volts> to the driver URL"
+                    )
+                plan += [
+                    ("sink_current", 0.0),
+                    ("voltage", self.vmax),
+                    ("source_current", -current),
+                ]
+            else:
+                plan += [("source_current", 0.0), ("sink_current", 0.0)]
+        if "P_ref" in setpoints:
+            plan.append(("sink_power", float(setpoints["P_ref"])))
+        return plan
+
+    def _line(
+        self, writes: list[tuple[str, str]], step: str | None, measure: bool
+    ) -> dict[str, float]:
+        """Setpoints, their read-backs, the error query and (optionally) the measurements in
+        one line; on a timeout only the queries are repeated."""
+        p = self.profile
+        gets = [p.setpoints[name].get for name, _ in writes]
+        signals = self.settings.measure if measure else ()
+        queries = [*gets, p.commands["error"], *(p.commands[SIGNALS[s]] for s in signals)]
+        sets = [p.setpoints[name].set.format(value=text) for name, text in writes]
+        line = scpi_line.program([*([step] if step else []), *sets, *queries])
+        fields = self._fields(line, len(queries), retry=scpi_line.program(queries))
+        errors = self._entries(fields[len(writes)])
+        why = f" (instrument: {'; '.join(errors)})" if errors else ""
+        for (name, text), field, get in zip(writes, fields, gets, strict=False):
+            read = self._number(field, get)
+            if not p.close_enough(float(text), read):
+                raise DriverError(f"{self.url}: {name} set to {text}, reads back {read:g}{why}")
+            self._written[name] = float(text)
+        if errors:
+            raise DriverError(f"{self.url}: instrument reports after setpoint: {'; '.join(errors)}")
+        values = fields[len(writes) + 1 :]
+        return {
+            s: self._signed(s, self._number(v, line)) for s, v in zip(signals, values, strict=True)
+        }
+
+    def _fields(self, line: str, expected: int, retry: str | None = None) -> list[str]:
+        link = self._link()
+        reply = link.query(line, retry=retry if retry != line else None)
+        fields = scpi_line.responses(reply)
+        if len(fields) != expected:
+            link.garbage += 1
+            raise DriverError(
+                f"{self.url}: {len(fields)} replies to {expected} queries of {line!r}: "
+                f"{reply[:80]!r}{self._why()}"
+            )
+        return fields
+
+    def _signed(self, signal: str, value: float) -> float:
+        if signal == "I" and self.profile.measured_current == "source_positive":
+            return 0.0 - value  # battery convention: + = discharge = the instrument sinks
+        return value
+
+    def _link(self) -> Lines:
         if self.link is None:
             raise DriverError(f"{self.url}: not open")
         return self.link
@@ -356,12 +395,13 @@ class ScpiDriver(Driver):
         self._link().send(self.profile.command(operation, value))
 
     def _read(self, line: str) -> float:
-        link = self._link()
-        reply = link.query(line)
+        return self._number(self._link().query(line), line)
+
+    def _number(self, reply: str, line: str) -> float:
         match = self.profile.number.fullmatch(reply)
         value = float(match.group(1)) if match else math.nan
         if not math.isfinite(value):
-            link.garbage += 1
+            self._link().garbage += 1
             raise DriverError(f"{self.url}: garbage reply to {line!r}: {reply[:60]!r}")
         return value
 
@@ -378,44 +418,19 @@ class ScpiDriver(Driver):
         self._link().send(setpoint.set.format(value=text))
         read = self._read(setpoint.get)
         if not self.profile.close_enough(sent, read):
-            errors = self._drain_errors()
-            why = f" (instrument: {'; '.join(errors)})" if errors else ""
-            raise DriverError(f"{self.url}: {name} set to {text}, reads back {read:g}{why}")
+            raise DriverError(f"{self.url}: {name} set to {text}, reads back {read:g}{self._why()}")
         self._written[name] = sent
         return read
 
-    def _command_current(self, current: float) -> None:
-        # Zero the opposite direction first so the instrument never holds both at once.
-        if current > 0:
-            plan = [
-                ("source_current", 0.0),
-                ("voltage", self.settings.vmin),
-                ("sink_current", current),
-            ]
-        elif current < 0:
-            if self.settings.vmax is None:
-                raise DriverError(
-                    f"{self.url}: charging (I < 0) needs a charge voltage limit: "
-                    "add vmax=<volts> to the driver URL"
-                )
-            plan = [
-                ("sink_current", 0.0),
-                ("voltage", self.settings.vmax),
-                ("source_current", -current),
-            ]
-        else:
-            plan = [("source_current", 0.0), ("sink_current", 0.0)]
-        for name, value in plan:
-            self._set(name, value)
-
-    def _advance_to(self, t: float) -> None:
-        if self._t_last is not None:
-            dt = t - self._t_last
-            if dt < 0:
-                raise DriverError(f"{self.url}: time went backwards ({self._t_last} -> {t})")
-            if dt > 0:
-                self._send("step", dt)
-        self._t_last = t
+    def _step_unit(self, t: float) -> str | None:
+        """The simulated instrument's `SIM:STEP dt` for time t (None when no time passed)."""
+        last, self._t_last = self._t_last, t
+        if last is None:
+            return None
+        if t < last:
+            self._t_last = last
+            raise DriverError(f"{self.url}: time went backwards ({last} -> {t})")
+        return self.profile.command("step", t - last) if t > last else None
 
     def _confirm_output(self, on: bool) -> None:
         if "output" not in self.profile.commands:
@@ -426,11 +441,21 @@ class ScpiDriver(Driver):
             other = self.profile.off if on else self.profile.on
             if not other.fullmatch(reply):
                 self._link().garbage += 1
-            errors = self._drain_errors()
-            why = f" (instrument: {'; '.join(errors)})" if errors else ""
             raise DriverError(
-                f"{self.url}: output did not turn {'on' if on else 'off'}: {reply[:60]!r}{why}"
+                f"{self.url}: output did not turn {'on' if on else 'off'}: "
+                f"{reply[:60]!r}{self._why()}"
             )
+
+    def _entries(self, reply: str) -> list[str]:
+        """An error-queue reply read in a compound line, and when it is not 0 the rest of the
+        queue: every entry found (none when the queue was empty)."""
+        match = self.profile.error.fullmatch(reply)
+        if match is None:
+            self._link().garbage += 1
+            raise DriverError(f"{self.url}: garbage error-queue reply: {reply[:60]!r}")
+        if int(match.group(1)) == 0:
+            return []
+        return [f"{match.group(1)} {match.group(2)}", *self._drain_errors()]
 
     def _drain_errors(self) -> list[str]:
         """Read the error queue until it reports no error; the entries found."""
@@ -447,6 +472,11 @@ class ScpiDriver(Driver):
             found.append(f"{match.group(1)} {match.group(2)}")
         raise DriverError(f"{self.url}: error queue does not empty: {'; '.join(found[-3:])}")
 
+    def _why(self) -> str:
+        """` (instrument: ...)` with what the error queue holds, for a refusal's message."""
+        errors = self._drain_errors()
+        return f" (instrument: {'; '.join(errors)})" if errors else ""
+
     def _check_errors(self, after: str) -> None:
         errors = self._drain_errors()
         if errors:
@@ -462,35 +492,8 @@ class ScpiDriver(Driver):
             self.link = None
 
 
-def address_of(url: str, transport: str) -> str:
-    """The device path (serial) or host:port (tcp) of a driver URL."""
-    parts = urlsplit(url)
-    if transport == "serial":
-        address = parts.path or parts.netloc
-        if not address:
-            raise ConfigError(url, "no serial device path")
-        return address
-    if not parts.hostname or not parts.port:
-        raise ConfigError(url, "a TCP instrument needs host:port")
-    return f"{parts.hostname}:{parts.port}"
+def factory(url: str, query: Mapping[str, str]) -> ScpiDriver:
+    """`scpi+<transport>://...`: serial, tcp, visa or a pyserial URL handler."""
+    from hilmesh.stations.driver import scheme_of
 
-
-def open_port(
-    url: str, transport: str, address: str, baud: int, timeout: float
-) -> serial.SerialBase:
-    """A pyserial port on a device (exclusive) or a raw socket; never without timeouts."""
-    wait = max(timeout / 4, 1e-3)  # one read's wait; Link reads loop to the full timeout
-    try:
-        if transport == "serial":
-            return serial.Serial(address, baud, timeout=wait, write_timeout=timeout, exclusive=True)
-        port = serial.serial_for_url(f"socket://{address}", timeout=wait, write_timeout=timeout)
-        sock = getattr(port, "_socket", None)
-        if sock is not None:  # small request/reply lines: Nagle would add 40 ms
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        return port
-    except (serial.SerialException, OSError, ValueError) as exc:
-        raise DriverError(f"{url}: cannot open instrument: {exc}") from None
-
-
-register("scpi+serial", lambda url, query: ScpiDriver(url, query, "serial"))
-register("scpi+tcp", lambda url, query: ScpiDriver(url, query, "tcp"))
+    return ScpiDriver(url, query, scheme_of(url).partition("+")[2])

@@ -10,6 +10,9 @@ by writing a profile from its manual. A profile has
 - `[replies]`: regular expressions for numbers, the error queue and the output state, and the
   tolerance a read-back may differ from the value sent;
 - `[settings]`: defaults for the driver's URL settings (spacing, timeout, protections ...);
+- `compound` in `[profile]` (default true): the instrument takes several commands and queries in
+  one line separated by `;` and answers the queries in one line, as SCPI allows; then a step is
+  one exchange. False makes the driver send every command and query on its own line;
 - `[instrument]`: what the instrument simulator emulates under this profile (identity, ranges,
   reply format).
 
@@ -89,6 +92,9 @@ SETTINGS = (
     "vmin",
     "vmax",
     "measure",
+    "compound",
+    "trace",
+    "backend",
     *PROTECTIONS,
 )
 DEFAULTS: dict[str, Any] = {
@@ -97,7 +103,6 @@ DEFAULTS: dict[str, Any] = {
     "timeouts": 3,
     "spacing": 0.005,
     "clock": "wall",
-    "vmin": 0.0,
     "measure": "V,I",
 }
 
@@ -141,6 +146,7 @@ class Profile:
     abs_tolerance: float
     rel_tolerance: float
     measured_current: str  # which sign the instrument's MEAS:CURR? reports as positive
+    compound: bool = True  # several `;`-separated commands and queries in one line
     settings: Mapping[str, Any] = field(default_factory=dict)
     emulation: Emulation = field(default_factory=Emulation)
 
@@ -167,10 +173,13 @@ class Settings:
     spacing: float  # minimum time between commands
     watchdog: float | None  # instrument communication watchdog to arm (None: leave it)
     clock: str  # wall | command (send the profile's step before each setpoint)
-    vmin: float  # voltage setpoint while discharging (sinking)
-    vmax: float | None  # voltage setpoint while charging (sourcing); needed to charge
+    vmin: float | None  # voltage setpoint while discharging (sinking); None: from the V limit
+    vmax: float | None  # voltage setpoint while charging (sourcing); None: from the V limit
     measure: tuple[str, ...]  # signals measure() returns
     armed: Mapping[str, float]  # protections to arm and read back on connect
+    compound: bool = True  # one line per step (the profile's flag unless the URL says)
+    trace: str | None = None  # pyserial spy output file of a serial port ("" = stderr)
+    backend: str | None = None  # VISA library (`@py` for pyvisa-py); None: PyVISA's default
 
 
 def resolve(url: str, query: Mapping[str, str]) -> tuple[Profile, Settings]:
@@ -199,7 +208,9 @@ def resolve(url: str, query: Mapping[str, str]) -> tuple[Profile, Settings]:
     for name in PROTECTIONS:
         if merged.get(name) is not None:
             armed[name] = number_setting(url, name, merged[name], 0.0, 1e9)
-    watchdog, vmax = merged.get("watchdog"), merged.get("vmax")
+    watchdog, vmin, vmax = merged.get("watchdog"), merged.get("vmin"), merged.get("vmax")
+    compound = flag_setting(url, "compound", merged.get("compound", profile.compound))
+    trace, backend = merged.get("trace"), merged.get("backend")
     settings = Settings(
         baud=int(number_setting(url, "baud", merged["baud"], 1, 10_000_000)),
         timeout=seconds_setting(url, "timeout", merged["timeout"], 1e-3, 60.0),
@@ -209,12 +220,27 @@ def resolve(url: str, query: Mapping[str, str]) -> tuple[Profile, Settings]:
         if watchdog is None
         else seconds_setting(url, "watchdog", watchdog, 0.0, 3600.0),
         clock=clock,
-        vmin=number_setting(url, "vmin", merged["vmin"], 0.0, 1e6),
+        vmin=None if vmin is None else number_setting(url, "vmin", vmin, 0.0, 1e6),
         vmax=None if vmax is None else number_setting(url, "vmax", vmax, 0.0, 1e6),
         measure=measure,
         armed=armed,
+        compound=compound,
+        trace=None if trace is None else str(trace),
+        backend=None if backend is None else str(backend),
     )
     return profile, settings
+
+
+def flag_setting(url: str, key: str, raw: object) -> bool:
+    """true/false, 1/0, yes/no, on/off (URL text or a TOML boolean)."""
+    if isinstance(raw, bool):
+        return raw
+    text = str(raw).strip().lower()
+    if text in ("1", "true", "yes", "on"):
+        return True
+    if text in ("0", "false", "no", "off"):
+        return False
+    raise ConfigError(url, f"must be true or false, got {raw!r}", key)
 
 
 def number_setting(url: str, key: str, raw: object, lo: float, hi: float) -> float:
@@ -273,7 +299,15 @@ def profile_from_dict(data: Mapping[str, Any], where: str) -> Profile:
     head = _table(data, "profile", where)
     _only(
         head,
-        ("name", "description", "identity", "terminator", "value_format", "measured_current"),
+        (
+            "name",
+            "description",
+            "identity",
+            "terminator",
+            "value_format",
+            "measured_current",
+            "compound",
+        ),
         where,
         "profile",
     )
@@ -303,6 +337,9 @@ def profile_from_dict(data: Mapping[str, Any], where: str) -> Profile:
     if terminator not in ("\n", "\r\n", "\r"):
         raise ConfigError(where, "must be \\n, \\r\\n or \\r", "profile.terminator")
     settings = _table(data, "settings", where)
+    compound = head.get("compound", True)
+    if not isinstance(compound, bool):
+        raise ConfigError(where, "must be true or false", "profile.compound")
     return Profile(
         name=_str(head, "name", where, "profile", Path(where).stem),
         origin=where,
@@ -319,6 +356,7 @@ def profile_from_dict(data: Mapping[str, Any], where: str) -> Profile:
         abs_tolerance=_nonneg(replies, "abs_tolerance", 1e-6, where),
         rel_tolerance=_nonneg(replies, "rel_tolerance", 1e-6, where),
         measured_current=convention,
+        compound=compound,
         settings=dict(settings),
         emulation=_emulation(_table(data, "instrument", where), where),
     )

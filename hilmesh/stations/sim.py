@@ -31,7 +31,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from hilmesh.errors import ConfigError, HilmeshError
-from hilmesh.stations.driver import Driver, DriverError, register
+from hilmesh.stations.driver import Driver, DriverError
 
 _INT_OPTIONS = ("seed", "fail_after", "freeze_after", "fail_measure_after", "fail_open")
 _FLOAT_OPTIONS = ("tau_cmd", "freeze_s")
@@ -226,13 +226,10 @@ def _number(text: str, where: str, key: str) -> float:
     return number
 
 
-def _factory(url: str, query: Mapping[str, str]) -> Driver:
+def factory(url: str, query: Mapping[str, str]) -> Driver:
     try:
         return SimDriver(url, query)
     except HilmeshError:
         raise
     except KeyError as exc:  # a registry miss surfaces as the name it could not find
         raise HilmeshError(f"driver URL {url!r}: not found: {exc}") from None
-
-
-register("sim", _factory)

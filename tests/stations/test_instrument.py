@@ -114,14 +114,39 @@ def test_out_of_range_setpoint_keeps_the_old_one_and_the_output() -> None:
     assert inst.port() == before
 
 
+def test_compound_line_follows_the_scpi_header_path() -> None:
+    inst, _ = make()
+    # `;` continues from the current path, `;:` goes back to the root, `*` commands keep it.
+    assert inst.handle("SOUR:VOLT 2;CURR 3;*CLS;VOLT?;CURR?") == "+2.00000000E+00;+3.00000000E+00"
+    assert inst.handle("MEAS:VOLT?;CURR?") == inst.handle("MEAS:VOLT?;:MEAS:CURR?")
+    assert (
+        inst.handle("SINK:CURR 4;:SINK:CURR?;:SYST:ERR?;:OUTP?") == '+4.00000000E+00;0,"No error";0'
+    )
+    # Without the colon MEAS is looked up under SOUR: an undefined header, as on a real unit.
+    assert inst.handle("SOUR:CURR 1;MEAS:VOLT?") is None
+    assert drain(inst) == ['-113,"Undefined header"']
+
+
+def test_compound_line_after_an_error() -> None:
+    inst, _ = make()
+    inst.handle("SINK:CURR 10")
+    # An execution error (-222) leaves the setpoint as it was and the next units still run.
+    reply = inst.handle("SINK:CURR 500;:SINK:CURR?;:SYST:ERR?;:SYST:ERR?")
+    assert reply == '+1.00000000E+01;-222,"Data out of range";0,"No error"'
+    # A command error (-1xx) discards the rest of the line; earlier replies still go out.
+    assert inst.handle("SINK:CURR?;:BOGUS 1;:SINK:CURR 20;:SINK:CURR?") == "+1.00000000E+01"
+    assert num(inst.handle("SINK:CURR?")) == 10.0
+    assert drain(inst) == ['-113,"Undefined header"']
+
+
 def test_sign_convention_and_cc_cv() -> None:
     inst, _ = make()
     # Discharge: the instrument sinks, the battery current is +, MEAS:CURR? (source positive) is -.
-    inst.handle("SOUR:CURR 0;SOUR:VOLT 0;SINK:CURR 20;OUTP ON")
+    inst.handle("SOUR:CURR 0;:SOUR:VOLT 0;:SINK:CURR 20;:OUTP ON")
     assert inst.port().I == 20.0
     assert num(inst.handle("MEAS:CURR?")) == -20.0
     # Charge toward 13.0 V with a large source limit: the supply holds the voltage (CV).
-    inst.handle("SINK:CURR 0;SOUR:VOLT 13.0;SOUR:CURR 150")
+    inst.handle("SINK:CURR 0;:SOUR:VOLT 13.0;:SOUR:CURR 150")
     port = inst.port()
     assert -150.0 < port.I < 0.0
     assert port.V == pytest.approx(13.0, abs=1e-9)
@@ -131,7 +156,7 @@ def test_sign_convention_and_cc_cv() -> None:
 def test_wall_clock_advances_the_model_between_commands() -> None:
     inst, now = make()
     q = registry.rating(RATING)["Q"]
-    inst.handle("SINK:CURR 10;OUTP ON")
+    inst.handle("SINK:CURR 10;:OUTP ON")
     soc0 = float(inst.handle("SIM:STAT?").split(",")[0].split("=")[1])  # type: ignore[union-attr]
     now.t += 2.0
     soc1 = float(inst.handle("SIM:STAT?").split(",")[0].split("=")[1])  # type: ignore[union-attr]
@@ -144,7 +169,7 @@ def test_command_clock_steps_exactly_like_the_model() -> None:
     inst, now = make(clock="command")
     model = registry.model(registry.rating(RATING))
     state = model.initial(SOC=0.8)
-    inst.handle("SOUR:VOLT 0;SINK:CURR 0;OUTP ON")
+    inst.handle("SOUR:VOLT 0;:SINK:CURR 0;:OUTP ON")
     for k, current in enumerate([5.0, 12.5, 40.0, 0.0, 3.25]):
         now.t += 7.0  # wall time passes; the model must not see it
         inst.handle(f"SINK:CURR {current}")
@@ -158,7 +183,7 @@ def test_command_clock_steps_exactly_like_the_model() -> None:
 
 def test_watchdog_turns_the_output_off() -> None:
     inst, now = make(watchdog=2.0)
-    inst.handle("SINK:CURR 5;OUTP ON")
+    inst.handle("SINK:CURR 5;:OUTP ON")
     now.t += 1.5
     assert inst.poll() == pytest.approx(0.1)  # model/protection tick while the output is on
     assert inst.handle("OUTP?") == "1"
@@ -174,15 +199,15 @@ def test_watchdog_turns_the_output_off() -> None:
 
 def test_protection_trips_and_latches_until_cleared() -> None:
     inst, _ = make()
-    inst.handle("CURR:PROT 30;SINK:CURR:PROT 30;SOUR:VOLT 0;SINK:CURR 25;OUTP ON")
+    inst.handle("CURR:PROT 30;:SINK:CURR:PROT 30;:SOUR:VOLT 0;:SINK:CURR 25;:OUTP ON")
     assert inst.handle("OUTP?") == "1"
     inst.handle("SINK:CURR 35")
     assert inst.handle("OUTP?") == "0"
     assert drain(inst) == ['204,"Sink overcurrent protection tripped"']
-    inst.handle("SINK:CURR 10;OUTP ON")
+    inst.handle("SINK:CURR 10;:OUTP ON")
     assert inst.handle("OUTP?") == "0"
     assert drain(inst) == ['-221,"Settings conflict"']
-    inst.handle("OUTP:PROT:CLE;OUTP ON")
+    inst.handle("OUTP:PROT:CLE;:OUTP ON")
     assert inst.handle("OUTP?") == "1"
     inst.handle("*RST")
     assert inst.handle("OUTP?") == "0" and num(inst.handle("SINK:CURR?")) == 0.0
@@ -193,7 +218,7 @@ def test_ea_profile_needs_the_remote_lock_and_replies_with_units() -> None:
     assert str(inst.handle("*IDN?")).startswith("EA ")
     inst.handle("SINK:CURR 5")
     assert drain(inst) == ['-203,"Command protected"']
-    inst.handle("SYST:LOCK ON;SINK:CURR 5")
+    inst.handle("SYST:LOCK ON;:SINK:CURR 5")
     assert inst.handle("SINK:CURR?") == "5.000 A"
     assert drain(inst) == []
 

@@ -151,9 +151,9 @@ def test_dialogue_over_a_pty_is_byte_exact(spawn: Spawner) -> None:
             "SOUR:CURR?",
             "SYST:ERR?",
         ]
-        got = driver.measure()
+        got = driver.measure()  # one compound line, one reply line
         assert got["I"] == -4.0 and 11.0 < got["V"] < 14.4  # battery convention: charging < 0
-        wait_received(proc, "MEAS:CURR?", mark)
+        assert wait_received(proc, "MEAS:VOLT?;:MEAS:CURR?", mark)[-1] == "MEAS:VOLT?;:MEAS:CURR?"
         mark = len(proc.lines("stderr"))
     assert wait_received(proc, "SYST:LOCK OFF", mark) == [
         "SOUR:CURR 0",

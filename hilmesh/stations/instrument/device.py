@@ -91,16 +91,19 @@ class Instrument:
         self.commands += 1
         self._advance_wall(now)
         replies: list[str] = []
-        units = scpi.split_units(line)
-        for text in units:
+        path: list[str] = []
+        for text in scpi.split_units(line):
             try:
-                reply = self._execute(scpi.parse_unit(text))
+                unit, path = scpi.resolve_path(scpi.parse_unit(text), path)
+                reply = self._execute(unit)
             except ScpiError as exc:
                 self.push_error(exc.code, exc.message)
-                break  # the rest of the message is discarded, as IEEE 488.2 parsers do
+                if scpi.is_command_error(exc):
+                    break  # the parser is lost: the rest of the line is discarded
+                continue  # an execution error: the next unit still runs
             except Exception as exc:  # a model refusing its input must not kill the instrument
                 self.push_error(-300, f"Device-specific error: {type(exc).__name__}")
-                break
+                continue
             if reply is not None:
                 replies.append(reply)
             self._check_protections()

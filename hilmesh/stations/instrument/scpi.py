@@ -4,6 +4,10 @@ A header pattern is written the way instrument manuals write it, `[SOURce:]CURRe
 upper-case letters are the short form, the whole word the long form, brackets mark optional
 nodes. `SOUR:CURR`, `source:current:level` and `CURR` all match that pattern. Parsing is pure;
 an `ScpiError` carries the SCPI error code and message the instrument puts in its queue.
+
+One line may hold several message units separated by `;`. As in SCPI-99, a unit after a `;`
+continues from the current path (`SOUR:VOLT 1;CURR 2` sets SOUR:CURR), a leading `:` goes back
+to the root (`SOUR:CURR 2;:MEAS:VOLT?`), and common commands (`*IDN?`) leave the path alone.
 """
 
 from __future__ import annotations
@@ -70,6 +74,22 @@ class Unit:
     tokens: list[str]
     query: bool
     params: list[str]
+    rooted: bool = False  # written with a leading `:`
+    common: bool = False  # an IEEE 488.2 common command (`*IDN?`)
+
+
+def resolve_path(unit: Unit, path: list[str]) -> tuple[Unit, list[str]]:
+    """The unit with the current path applied, and the path the next unit continues from."""
+    if unit.common:
+        return unit, path
+    tokens = unit.tokens if unit.rooted else [*path, *unit.tokens]
+    return Unit(tokens, unit.query, unit.params, True, False), tokens[:-1]
+
+
+def is_command_error(error: ScpiError) -> bool:
+    """-1xx errors: the parser cannot go on, so the rest of the line is discarded (IEEE 488.2);
+    execution errors (-2xx, device errors) leave the following units to run."""
+    return -200 < error.code <= -100
 
 
 _HEADER = re.compile(r"^:?(\*[A-Za-z]+\??|[A-Za-z][A-Za-z0-9]*(?::[A-Za-z][A-Za-z0-9]*)*\??)")
@@ -95,7 +115,7 @@ def parse_unit(text: str) -> Unit:
     params = [p.strip() for p in rest.split(",")] if rest.strip() else []
     if any(not p for p in params):
         raise SYNTAX
-    return Unit(tokens, query, params)
+    return Unit(tokens, query, params, text.startswith(":"), header.startswith("*"))
 
 
 _NUMBER = re.compile(r"^([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z]*)$")
