@@ -2,40 +2,52 @@
 
 Thesis Sec. 5.1.1 asks whether the Odyssey's groups are close enough to the Deka's and Sec. 6.3
 leaves a condition open. Here the answer is computed rather than measured: the run is simulated
-from the two ratings (`simulate`), and the error is the rescaled hardware voltage minus the
-prototype's, bias removed (as the demo and Sec. 5.2 report it).
+from the two ratings (`simulate`), for any component kind, and the error of each output signal is
+the rescaled hardware output minus the prototype's (bias, bias-removed RMS, max, drift).
 
-Which group causes the error: `similar.blend` builds the hardware-sized unit with every group from
-the prototype (error zero to rounding) and then with one group (or one pair) from the hardware; the
-error each causes alone, its share of the sum of squares, and the pairs' interaction (the pair's
-error trace minus the two single ones) say which groups must match for a given cycle.
+Which cause is to blame, each on its own line:
+- the window: commands the hardware's window held at a limit. Its part is the run with the window
+  minus the same run without it, so clipping is never spread over groups that match;
+- each group: `similar.blend` builds the hardware-sized unit with every group from the prototype
+  (error zero to rounding) and then with one group (or one pair) from the hardware, without the
+  window. The error each causes alone, its share, and the pairs' interaction (the pair's error
+  trace minus the two single ones) say which groups must match for a given cycle.
+Shares are of the sum of squared errors in pi-group units (each signal's error over its
+characteristic value), so a motor's torque and current add up; for a storage unit (one signal)
+that is the share of the sum of squares in volts.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from itertools import combinations
 from typing import Any
 
 import numpy as np
 
+from hilmesh.characterize.report import prediction_dict
+from hilmesh.characterize.signals import SignalError, centred_rms, signal_error
 from hilmesh.characterize.similar import GroupRef, Side, blend, groups
 from hilmesh.characterize.simulate import (
     LOOPS,
+    STORAGE,
     Loop,
     Predictor,
     Setup,
     Trace,
     repeated,
+    sized_part,
     sized_storage,
 )
+from hilmesh.characterize.window import Trip
 from hilmesh.record.analysis import Comparison
 from hilmesh.similitude.spec import Rating
 
 __all__ = [
     "LOOPS",
+    "WINDOW",
     "Effect",
     "Loop",
     "Prediction",
@@ -44,21 +56,32 @@ __all__ = [
     "Trace",
     "predict",
     "repeated",
+    "sized_part",
     "sized_storage",
 ]
+
+WINDOW = "window"  # the name of the clipping line, beside the groups
+MATCHED = 1e-6  # |ln(H/P)| below this: a group the hardware matches
 
 
 @dataclass(frozen=True)
 class Effect:
-    """What one group (or pair) from the hardware causes, the other groups at the prototype's."""
+    """What one cause produces: a group (or pair) from the hardware with the others at the
+    prototype's, or the window's clipping. rms, bias, drift: the leading signal's."""
 
     groups: tuple[str, ...]
-    rms: float  # bias-removed RMS error, V (prototype domain)
+    rms: float  # bias-removed RMS error (prototype units)
     bias: float
-    drift: float  # least-squares linear trend of the error, end minus start of the run (V)
-    share: float = math.nan  # of the sum of the single groups' squared errors
+    drift: float  # least-squares linear trend of the error, end minus start of the run
+    share: float = math.nan  # of the summed squared errors of every cause (pi-group units)
     interaction: float = math.nan  # RMS of (pair error - the two single errors), bias removed
     half: float = math.nan  # bias-removed RMS with the group half-way (geometrically) to H
+    signals: Mapping[str, SignalError] = field(default_factory=dict)
+
+    @property
+    def weight(self) -> float:
+        """Summed squared error over the signals in pi-group units (what shares divide)."""
+        return sum(e.normalised() ** 2 for e in self.signals.values())
 
 
 @dataclass(frozen=True)
@@ -66,7 +89,7 @@ class Prediction:
     prototype: str
     hardware: str
     setup: Setup
-    error: Comparison
+    error: Comparison  # of the leading signal
     similar: Comparison  # hardware-sized unit with every group from the prototype (~0)
     groups: tuple[GroupRef, ...]
     effects: tuple[Effect, ...]
@@ -74,17 +97,44 @@ class Prediction:
     clamped: int
     trace: Trace = field(repr=False)
     target_pct: float = 0.1
+    component: str = "battery"
+    signals: Mapping[str, SignalError] = field(default_factory=dict)
+    similar_signals: Mapping[str, SignalError] = field(default_factory=dict)
+    window: Effect | None = None  # the clipping's part (None: nothing was held)
+    trip: Trip | None = None
+
+    @property
+    def primary(self) -> str:
+        return self.trace.primary
+
+    @property
+    def storage(self) -> bool:
+        return self.component in STORAGE
+
+    @property
+    def reference(self) -> float:
+        """What target_pct is a percentage of: a storage unit's initial voltage, else the
+        leading signal's characteristic value (T_max, P_max_h, ...)."""
+        if self.storage:
+            return abs(self.error.initial)
+        e = self.signals.get(self.primary)
+        return abs(e.scale) if e is not None else math.nan
+
+    @property
+    def all_matched(self) -> bool:
+        """Every group the hardware could differ in matches (or the scaling forces them all)."""
+        return all(g.mismatch < MATCHED for g in self.groups)
 
     def allowed(self, effect: Effect) -> tuple[float, float] | None:
         """The H/P window of one group that keeps its error alone within target_pct % of the
-        initial voltage, from its error's growth with |ln(H/P)| (None: no mismatch, no error).
+        reference, from its error's growth with |ln(H/P)| (None: no mismatch, no error).
 
         An interpolation between the runs made (or an extrapolation beyond them), symmetric in
         ln(H/P): a guide to how close the group must be, not a bound."""
         ref = next(g for g in self.groups if g.name == effect.groups[0])
-        span = abs(math.log(ref.ratio)) if ref.ratio > 0 else math.nan
-        target = self.target_pct / 100.0 * abs(self.error.initial)
-        floor = 1e-9 * abs(self.error.initial)  # below this the error is rounding
+        span = ref.mismatch
+        target = self.target_pct / 100.0 * self.reference
+        floor = 1e-9 * self.reference  # below this the error is rounding
         if not (span > 0 and effect.rms > floor and math.isfinite(span)):
             return None
         # The error's growth with |ln(H/P)| as a power law through the half-way run and the full
@@ -98,85 +148,15 @@ class Prediction:
         return math.exp(-width), math.exp(width)
 
     def dominant(self) -> str | None:
-        """The group whose error alone is largest (None without a sensitivity run, or when the
-        errors are all rounding)."""
-        if not self.effects or not any(math.isfinite(e.share) for e in self.effects):
+        """The cause (group, or the window) whose error is largest (None without a sensitivity
+        run, or when the errors are all rounding)."""
+        causes = [*self.effects, *([self.window] if self.window is not None else [])]
+        if not causes or not any(math.isfinite(e.share) for e in causes):
             return None
-        return max(self.effects, key=lambda e: e.rms).groups[0]
+        return max(causes, key=lambda e: e.weight).groups[0]
 
     def to_dict(self) -> dict[str, Any]:
-        s = self.setup
-
-        def stats(c: Comparison) -> dict[str, float]:
-            return {
-                "bias_v": c.bias,
-                "rms_v": c.rms_unbiased,
-                "rms_biased_v": c.rms,
-                "max_v": c.max_abs,
-                "rms_pct": c.pct_of_initial,
-                "steps": c.n,
-            }
-
-        return {
-            "prototype": self.prototype,
-            "hardware": self.hardware,
-            "vehicle": s.params.name,
-            "cycle": s.cycle.name,
-            "dt": s.dt,
-            "duration": float(self.trace.t[-1] + s.dt) if len(self.trace.t) else 0.0,
-            "loop": s.loop,
-            "time_scaling": s.time_scaling,
-            "initial": dict(s.initial),
-            **stats(self.error),
-            "rms_pct": _finite(self.error.pct_of_initial),
-            "clamped": self.clamped,
-            "similar_rms_v": self.similar.rms_unbiased,
-            "groups": [
-                {
-                    "group": g.name,
-                    "formula": g.formula,
-                    "prototype": g.prototype,
-                    "hardware": g.hardware,
-                    "ratio": g.ratio,
-                    "time": g.time,
-                }
-                for g in self.groups
-            ],
-            "drift_v": self.trace.drift(),
-            "sensitivity": [
-                {
-                    "group": e.groups[0],
-                    "rms_v": e.rms,
-                    "bias_v": e.bias,
-                    "drift_v": e.drift,
-                    "share": _finite(e.share),
-                    "half_rms_v": e.half,
-                    "growth": _finite(math.log2(e.rms / e.half)) if e.half > 0 else None,
-                    "allowed_ratio": self.allowed(e),
-                }
-                for e in self.effects
-            ],
-            "target_pct": self.target_pct,
-            "pairs": [
-                {
-                    "groups": list(e.groups),
-                    "rms_v": e.rms,
-                    "drift_v": e.drift,
-                    "interaction_v": e.interaction,
-                }
-                for e in self.pairs
-            ],
-            "dominant": self.dominant(),
-        }
-
-
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
-
-
-def _centred_rms(x: np.ndarray) -> float:
-    c = x - float(np.mean(x))
-    return float(np.sqrt(np.mean(c * c)))
+        return prediction_dict(self)
 
 
 def predict(
@@ -188,46 +168,59 @@ def predict(
     only: Sequence[str] | None = None,
     target_pct: float = 0.1,
 ) -> Prediction:
-    """The predicted error of `hardware` standing in for `prototype`, and each group's part.
+    """The predicted error of `hardware` standing in for `prototype`, and each cause's part.
 
     With `sensitivity`, each group is also run half-way to the hardware's value, which shows how
     the error grows with the mismatch; if in proportion to |ln(H/P)|, the group may differ by
     exp(+-|ln(H/P)| * target/error_alone) for its error alone to stay within `target_pct` % of
-    the initial voltage (Prediction.allowed).
+    the reference (Prediction.allowed).
     """
     pred = Predictor(setup, prototype)
+    spec, scales = pred.spec, pred.scales()
     law = pred.law(hardware)
     refs = groups(law)
     names = [g.name for g in refs if only is None or g.name in only]
     full = pred.simulate(hardware)
     all_p: dict[str, Side] = dict.fromkeys((g.name for g in refs), "P")
-    base = pred.simulate(blend(law, all_p))
+    base = pred.simulate(blend(law, all_p), window=False)
+
+    def effect(tr: Trace, name: tuple[str, ...], half: float = math.nan) -> Effect:
+        sig = tr.signal_errors(spec, scales)
+        lead = sig[tr.primary]
+        return Effect(name, lead.rms, lead.bias, lead.drift, half=half, signals=sig)
+
+    window: Effect | None = None
+    if full.clamped:
+        free = pred.simulate(hardware, window=False)
+        sig = {}
+        for s in full.signal_errors(spec, scales):
+            unit = spec.variable(s).unit
+            sig[s] = signal_error(s, unit, full.t, full.hardware[s], free.hardware[s], scales[s])
+        lead = sig[full.primary]
+        window = Effect((WINDOW,), lead.rms, lead.bias, lead.drift, signals=sig)
     effects: list[Effect] = []
     pair_effects: list[Effect] = []
     if sensitivity:
-        single: dict[str, np.ndarray] = {}
+        single: dict[str, dict[str, np.ndarray]] = {}
         for name in names:
-            tr = pred.simulate(blend(law, {**all_p, name: "H"}))
-            single[name] = tr.error - base.error
-            c = tr.stats()
-            half = pred.simulate(blend(law, {**all_p, name: 0.5})).stats().rms_unbiased
-            effects.append(Effect((name,), c.rms_unbiased, c.bias, tr.drift(), half=half))
-        total = sum(e.rms**2 for e in effects)
-        # Below rounding (matched hardware) the shares say nothing.
-        floor = (1e-9 * abs(full.stats().initial)) ** 2
+            tr = pred.simulate(blend(law, {**all_p, name: "H"}), window=False)
+            single[name] = {s: tr.errors(s) - base.errors(s) for s in spec.outputs}
+            half = pred.simulate(blend(law, {**all_p, name: 0.5}), window=False)
+            effects.append(effect(tr, (name,), half.stats().rms_unbiased))
+        causes = [*effects, *([window] if window is not None else [])]
+        total = sum(e.weight for e in causes)
+        floor = 1e-18  # in pi-group units: below this the shares say nothing (rounding)
         effects = [
-            replace(e, share=e.rms**2 / total if total > floor else math.nan) for e in effects
+            replace(e, share=e.weight / total if total > floor else math.nan) for e in effects
         ]
+        if window is not None:
+            window = replace(window, share=window.weight / total if total > floor else math.nan)
         if pairs:
             for a, b in combinations(names, 2):
-                tr = pred.simulate(blend(law, {**all_p, a: "H", b: "H"}))
-                c = tr.stats()
-                inter = tr.error - base.error - single[a] - single[b]
-                pair_effects.append(
-                    Effect(
-                        (a, b), c.rms_unbiased, c.bias, tr.drift(), math.nan, _centred_rms(inter)
-                    )
-                )
+                tr = pred.simulate(blend(law, {**all_p, a: "H", b: "H"}), window=False)
+                inter = tr.error - base.error - single[a][tr.primary] - single[b][tr.primary]
+                e = effect(tr, (a, b))
+                pair_effects.append(replace(e, interaction=centred_rms(inter)))
     return Prediction(
         prototype=prototype.name,
         hardware=hardware.name,
@@ -240,4 +233,9 @@ def predict(
         clamped=full.clamped,
         trace=full,
         target_pct=target_pct,
+        component=prototype.component,
+        signals=full.signal_errors(spec, scales),
+        similar_signals=base.signal_errors(spec, scales),
+        window=window,
+        trip=full.trip,
     )

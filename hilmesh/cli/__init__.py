@@ -32,6 +32,7 @@ COMMANDS: tuple[str, ...] = (
     "analyze",
     "characterize",
     "similarity",
+    "validate",
     "certs",
     "acl",
     "relay",
