@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from hilmesh.stations.instrument import scpi
-from hilmesh.stations.instrument.plant import Drive, Plant, Port
+from hilmesh.stations.instrument.plant import Drive, Plant, PlantTrip, Port
 from hilmesh.stations.instrument.scpi import ScpiError
 from hilmesh.stations.scpi_profile import Emulation
 
@@ -44,6 +44,7 @@ ALARMS = {
     "opp": (203, "Overpower protection tripped"),
     "sink_ocp": (204, "Sink overcurrent protection tripped"),
     "watchdog": (301, "Communication watchdog expired"),
+    "plant": (205, "Battery protection tripped"),  # the unit cannot take the current (PlantTrip)
 }
 
 
@@ -127,7 +128,21 @@ class Instrument:
 
     # -- state -------------------------------------------------------------------------------
     def port(self) -> Port:
-        return self.plant.port(self.drive)
+        try:
+            return self.plant.port(self.drive)
+        except PlantTrip as exc:
+            self._trip("plant", str(exc))
+        try:
+            return self.plant.port(self.drive)  # output off: at rest
+        except PlantTrip:
+            return Port(math.nan, 0.0)
+
+    def _advance(self, dt: float) -> None:
+        """One model step; a unit that cannot take it trips the output and keeps its state."""
+        try:
+            self.plant.advance(self.drive, dt)
+        except PlantTrip as exc:
+            self._trip("plant", str(exc))
 
     def _default_protections(self) -> Protections:
         e = self.emulation
@@ -146,7 +161,7 @@ class Instrument:
         self._t_model = now
         while dt > 0:
             piece = min(dt, MAX_WALL_STEP)
-            self.plant.advance(self.drive, piece)
+            self._advance(piece)
             dt -= piece
             if self.drive.output:
                 self._check_protections()
@@ -165,12 +180,15 @@ class Instrument:
         elif abs(port.P) > p.opp:
             self._trip("opp")
 
-    def _trip(self, alarm: str) -> None:
+    def _trip(self, alarm: str, detail: str = "") -> None:
         self.drive.output = False
         self.alarm = alarm
         self.trips += 1
-        self.events.append(f"{alarm} tripped: output off")
-        self.push_error(*ALARMS[alarm])
+        self.events.append(f"{alarm} tripped: output off" + (f" ({detail})" if detail else ""))
+        code, message = ALARMS[alarm]
+        if detail:
+            message = f"{message}: {detail}".replace('"', "'")[:200]
+        self.push_error(code, message)
 
     def reset(self) -> None:
         self.drive = Drive()
@@ -357,7 +375,7 @@ class Instrument:
         if self.clock != "command":
             raise scpi.CONFLICT
         if dt > 0:
-            self.plant.advance(self.drive, dt)  # one model step: the same trace as sim://
+            self._advance(dt)  # one model step: the same trace as sim://
         return None
 
     def _observe(self) -> str:

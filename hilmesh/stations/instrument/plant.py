@@ -4,7 +4,13 @@ A bidirectional supply connected to a battery regulates toward its voltage setpo
 current limits (constant current until the voltage limit, then constant voltage). The plant
 finds that operating point from the model's own algebraic output: a two-terminal model's
 terminal voltage is affine in current within one instant (V = E - r*I), so two evaluations at
-dt = 0 give E and r. A fuel cell bench is driven through its load in power mode.
+dt = 0 give E and r. An electrochemical model (`linear_port = False`, see hilmesh.plants) is not:
+its operating point is found by bisection on V(I), which falls with I. A fuel cell bench is
+driven through its load in power mode.
+
+Which model stands behind the terminals is chosen by `hilmesh.plants.plant_model`: the rating's
+own Model (`1rc`) or PyBaMM's lead-acid battery (`pybamm`, LOQS or Full). A model that cannot take
+a step raises PlantTrip; the instrument trips its output on it, as a cycler does.
 """
 
 from __future__ import annotations
@@ -14,6 +20,11 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from hilmesh.components.base import Model
+from hilmesh.plants import PlantTrip
+
+__all__ = ["Drive", "Plant", "PlantTrip", "Port", "PowerLoad", "TwoTerminal", "plant_for"]
+
+BISECTIONS = 48  # of the current range: below a nanoampere for any instrument
 
 
 @dataclass
@@ -61,6 +72,7 @@ class TwoTerminal:
     def __init__(self, model: Model, **conditions: float) -> None:
         self.model = model
         self.state: Any = model.initial(**conditions)
+        self.linear = bool(getattr(model, "linear_port", True))
         self._line: tuple[float, float] | None = None
         self._port: tuple[tuple[object, ...], Port] | None = None
 
@@ -74,6 +86,8 @@ class TwoTerminal:
         lo, hi = -drive.source_current, drive.sink_current
         if lo == hi:
             return lo
+        if not self.linear:
+            return self._operating_point(lo, hi, drive.voltage)
         if self._line is None:
             e = self._voltage(0.0)
             self._line = (e, e - self._voltage(1.0))
@@ -83,6 +97,21 @@ class TwoTerminal:
         else:
             wanted = math.inf if e > drive.voltage else -math.inf
         return min(hi, max(lo, wanted))
+
+    def _operating_point(self, lo: float, hi: float, setpoint: float) -> float:
+        """CC at a current limit while the voltage allows it, else the current that holds V at
+        the setpoint (V(I) falls with I: discharge lowers the terminal voltage)."""
+        if self._voltage(hi) >= setpoint:
+            return hi
+        if self._voltage(lo) <= setpoint:
+            return lo
+        for _ in range(BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            if self._voltage(mid) >= setpoint:
+                lo = mid
+            else:
+                hi = mid
+        return lo
 
     def port(self, drive: Drive) -> Port:
         key = (drive.output, drive.voltage, drive.source_current, drive.sink_current)
