@@ -37,6 +37,12 @@ class StationConfig:
     miss_limit: int = 5
     cmd_timeout: float = 2.0
     units: Mapping[str, str] = field(default_factory=dict)  # "limits.I" -> the unit text given
+    simulator: tuple[str, ...] = ()  # `hilmesh instrument-sim` arguments `hilmesh up` starts
+
+    @property
+    def needs_simulator(self) -> bool:
+        """The driver URL has a `{pty}`, `{host}` or `{port}` that a simulator fills in."""
+        return any(f"{{{p}}}" in self.driver for p in ("pty", "host", "port"))
 
 
 @dataclass(frozen=True)
@@ -247,7 +253,16 @@ def _station(name: str, data: Any, where: str) -> StationConfig:
         raise ConfigError(where, "must be a table", at)
     _only(
         data,
-        {"component", "driver", "rating", "limits", "rate_limits", "miss_limit", "cmd_timeout"},
+        {
+            "component",
+            "driver",
+            "rating",
+            "limits",
+            "rate_limits",
+            "miss_limit",
+            "cmd_timeout",
+            "simulator",
+        },
         where,
         at,
     )
@@ -279,6 +294,11 @@ def _station(name: str, data: Any, where: str) -> StationConfig:
     if not isinstance(miss_limit, int) or isinstance(miss_limit, bool) or miss_limit < 1:
         raise ConfigError(where, "must be a whole number >= 1", f"{at}.miss_limit")
     cmd_timeout = _quantity(data.get("cmd_timeout", 2.0), "s", where, f"{at}.cmd_timeout")
+    simulator = data.get("simulator", [])
+    if not isinstance(simulator, list) or not all(isinstance(a, str) for a in simulator):
+        raise ConfigError(
+            where, "must be a list of `hilmesh instrument-sim` arguments", f"{at}.simulator"
+        )
     return StationConfig(
         name=name,
         component=component,
@@ -289,6 +309,7 @@ def _station(name: str, data: Any, where: str) -> StationConfig:
         miss_limit=miss_limit,
         cmd_timeout=cmd_timeout,
         units=units,
+        simulator=tuple(simulator),
     )
 
 

@@ -17,6 +17,8 @@ from hilmesh.errors import HilmeshError
 # Module names under hilmesh.cli, in the order `hilmesh --help` lists them.
 COMMANDS: tuple[str, ...] = (
     "demo",
+    "up",
+    "node",
     "scale",
     "components",
     "groups",

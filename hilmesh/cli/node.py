@@ -1,0 +1,60 @@
+"""`hilmesh node --rig FILE NODE...`: run one or more nodes of a rig in this process.
+
+The nodes share one Zenoh session; a sim host composed with its coordinator calls it directly.
+`hilmesh up` starts one of these per process of the rig's `[processes]` layout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from hilmesh.cli.common import add_rig_options, rig_from_args
+from hilmesh.errors import ConfigError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "node",
+        help="run nodes of a rig in one process (station:NAME, coordinator, recorder, simhost)",
+        description="Run the named nodes of a rig in this process, on one shared session, until "
+        "the run ends or SIGTERM/SIGINT (twice: at once, instruments still safe).",
+        epilog="example: hilmesh node --rig deploy/rigs/battery.toml simhost coordinator recorder",
+    )
+    p.add_argument("nodes", nargs="+", metavar="NODE", help="station:NAME, coordinator, ...")
+    add_rig_options(p)
+    p.add_argument("--out", metavar="DIR", help="the recorder's output directory")
+    p.add_argument(
+        "--driver",
+        action="append",
+        default=[],
+        metavar="STATION=URL",
+        help="a station's driver URL instead of the rig's (repeatable)",
+    )
+    p.add_argument("--steps", type=int, metavar="N", help="sim host: stop after N steps")
+    p.add_argument("--wait", type=float, default=20.0, metavar="S", help="start-up wait (s)")
+    p.add_argument("--json", action="store_true", help="print every node's summary as JSON last")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hilmesh.cli.serve import serve
+    from hilmesh.nodes import NodeOptions, make_node
+
+    rig = rig_from_args(args)
+    drivers = {}
+    for item in args.driver:
+        name, sep, url = item.partition("=")
+        if not sep or not name or not url:
+            raise ConfigError("--driver", f"must be STATION=URL, got {item!r}")
+        drivers[name] = url
+    options = NodeOptions(out_dir=args.out, drivers=drivers, steps=args.steps, wait=args.wait)
+    nodes = [make_node(rig, spec, options) for spec in args.nodes]
+    process, code = serve(rig, nodes)
+    for node in process.nodes:
+        how = "cleanly" if node.exit_status == 0 else f"with status {node.exit_status}"
+        print(f"hilmesh {node.name}: stopped {how}", file=sys.stderr, flush=True)
+    if args.json:
+        print(json.dumps({"nodes": process.summaries()}, default=str), flush=True)
+    return code

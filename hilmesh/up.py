@@ -1,0 +1,226 @@
+"""Bring a whole rig up on one machine: router, instrument simulators, stations, coordinator,
+recorder, then the sim host; and down again in order.
+
+Each process of the rig's layout (`Rig.layout()`, from `[processes]`) is one
+`hilmesh node --rig RIG NODE...` child. The children that do not run the sim host start first
+and must all report ready; the sim host's process starts last. When its run ends (or on
+Ctrl-C) the others stop in order: sim host, view, coordinator, recorder, stations last with
+their instruments safe. A child that dies before it is ready stops the others, and the error
+names it. Like `ros2 launch` with component containers, but for one rig file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+import signal
+import socket
+import sys
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hilmesh.errors import HilmeshError
+from hilmesh.launch import Child, Launcher
+from hilmesh.rig import Rig
+
+RANK = {"station": 0, "recorder": 1, "coordinator": 2, "view": 3, "simhost": 4}
+READY_S = 60.0
+"""How long a process may take to report every node ready."""
+STOP_GRACE_S = 30.0
+"""How long a process may take to stop after SIGTERM (the recorder finishes its file)."""
+
+Log = Callable[[str], None]
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def listening(endpoint: str, timeout: float = 0.3) -> bool:
+    """Whether something accepts TCP connections at a `tcp/HOST:PORT` (or tls/) endpoint."""
+    _, _, address = endpoint.partition("/")
+    host, _, port = address.split("?")[0].rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+def _kind(node: str) -> str:
+    return node.split(":", 1)[0]
+
+
+@dataclass
+class Group:
+    """One process of the layout and what it reported."""
+
+    name: str
+    nodes: tuple[str, ...]
+    child: Child | None = None
+    status: int | None = None
+    report: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def rank(self) -> int:
+        return max(RANK.get(_kind(n), 2) for n in self.nodes)
+
+    @property
+    def has_simhost(self) -> bool:
+        return "simhost" in self.nodes
+
+
+class Up:
+    """One rig's processes on `endpoint`, started by `launcher` (which always stops them)."""
+
+    def __init__(
+        self,
+        rig: Rig,
+        endpoint: str,
+        launcher: Launcher,
+        out_dir: Path,
+        log: Log = _stderr,
+        steps: int | None = None,
+    ) -> None:
+        self.rig = rig
+        self.endpoint = endpoint
+        self.launcher = launcher
+        self.out_dir = out_dir
+        self.log = log
+        self.steps = steps
+        self.groups = [Group(name, nodes) for name, nodes in rig.layout().items()]
+        self.simulators: dict[str, Child] = {}
+        self.drivers: dict[str, str] = {}
+
+    # -- start ----------------------------------------------------------------------------------
+    def start_simulators(self) -> None:
+        """Start the instrument simulators the rig names; fill their pty/port into the URLs."""
+        for name, st in self.rig.stations.items():
+            if not st.simulator:
+                if st.needs_simulator:
+                    raise HilmeshError(
+                        f"{self.rig.path}: stations.{name}.driver has a placeholder "
+                        f"({st.driver}) but no simulator = [...] to fill it in"
+                    )
+                continue
+            child = self.launcher.hilmesh(
+                f"{self.rig.name}-{name}-instrument", "instrument-sim", *st.simulator
+            )
+            self.simulators[name] = child
+            m = child.wait_line(r"instrument-sim: (?:pty (\S+)|tcp (\S+):(\d+))", READY_S)
+            pty, host, port = m.group(1), m.group(2), m.group(3)
+            url = st.driver
+            for key, value in (("pty", pty), ("host", host), ("port", port)):
+                if value is not None:
+                    url = url.replace(f"{{{key}}}", value)
+            self.drivers[name] = url
+            self.log(f"hilmesh up: {name}: instrument simulator on {pty or f'{host}:{port}'}")
+
+    def _args(self, group: Group) -> list[str]:
+        args = ["node", "--rig", self.rig.path, "--connect", self.endpoint, "--json"]
+        args += ["--out", str(self.out_dir)]
+        for node in group.nodes:
+            if node.startswith("station:") and node[8:] in self.drivers:
+                args += ["--driver", f"{node[8:]}={self.drivers[node[8:]]}"]
+        if self.steps is not None and group.has_simhost:
+            args += ["--steps", str(self.steps)]
+        return [*args, *group.nodes]
+
+    def _spawn(self, group: Group) -> None:
+        group.child = self.launcher.hilmesh(f"{self.rig.name}-{group.name}", *self._args(group))
+
+    def _ready(self, group: Group) -> None:
+        assert group.child is not None
+        for node in group.nodes:
+            line = group.child.wait_line(rf"hilmesh {re.escape(label(node))}:.*\bready\b", READY_S)
+            self.log(line.string)
+
+    def start(self) -> None:
+        """Everything but the sim host's process, each ready; then the sim host's."""
+        self.start_simulators()
+        first = [g for g in self.groups if not g.has_simhost]
+        last = [g for g in self.groups if g.has_simhost]
+        for g in sorted(first, key=lambda g: g.rank):
+            self._spawn(g)
+        for g in sorted(first, key=lambda g: g.rank):
+            self._ready(g)
+        for g in last:
+            self._spawn(g)
+            self._ready(g)
+
+    # -- run and stop ---------------------------------------------------------------------------
+    def wait(self, stop: threading.Event) -> None:
+        """Until the sim host's process ends, any process dies, or `stop` is set."""
+        while not stop.wait(0.1):
+            for g in self.groups:
+                if g.child is not None and g.child.proc.poll() is not None:
+                    if not g.has_simhost:
+                        self.log(
+                            f"hilmesh up: process {g.name} ({', '.join(g.nodes)}) ended early "
+                            f"with {g.child.proc.returncode}: {g.child.tail()}"
+                        )
+                    return
+
+    def stop(self, urgent: threading.Event | None = None) -> None:
+        """Stop every process, sim host first, stations last (and their simulators after)."""
+        for g in sorted(self.groups, key=lambda g: -g.rank):
+            if g.child is None:
+                continue
+            if urgent is not None and urgent.is_set():
+                g.child.signal(signal.SIGINT)  # a second signal to each: instruments safe, out
+            grace = STOP_GRACE_S if g.rank >= 1 else 10.0
+            g.status = self.launcher.stop(g.child, grace=grace)
+            g.report = _report(g.child)
+        for child in self.simulators.values():
+            self.launcher.stop(child)
+
+    # -- results --------------------------------------------------------------------------------
+    def result(self) -> dict[str, Any]:
+        """The sim host's summary, each node's exit status, the recordings."""
+        out: dict[str, Any] = {}
+        nodes: dict[str, Any] = {}
+        recordings: list[str] = []
+        for g in self.groups:
+            reported = g.report.get("nodes", {})
+            for node in g.nodes:
+                name = node.split(":", 1)[-1]
+                r = reported.get(name, {})
+                nodes[node] = {
+                    "status": r.get("status", g.status),
+                    "process": g.name,
+                    "exit": g.status,
+                    **({"error": r["error"]} if r.get("error") else {}),
+                }
+                if name == "simhost":
+                    out.update({k: v for k, v in r.items() if k not in ("status", "error")})
+                if name == "recorder":
+                    recordings += list(r.get("files", []))
+        out["nodes"] = nodes
+        out["recordings"] = recordings
+        return out
+
+    @property
+    def clean(self) -> bool:
+        return all(g.status == 0 for g in self.groups)
+
+
+def label(node: str) -> str:
+    """How a node names itself in its lines (`station cycler`, `record`, `coordinator`)."""
+    if node.startswith("station:"):
+        return f"station {node[8:]}"
+    return "record" if node == "recorder" else node
+
+
+def _report(child: Child) -> dict[str, Any]:
+    for line in reversed(child.lines):
+        if line.startswith("{"):
+            with contextlib.suppress(json.JSONDecodeError):
+                report = json.loads(line)
+                if isinstance(report, dict) and "nodes" in report:
+                    return report
+    return {}
+
