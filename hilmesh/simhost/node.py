@@ -298,7 +298,8 @@ class SimHostNode(Node):
     def run_summary(self) -> dict[str, Any]:
         summary = self.stats.summary()
         summary["bindings"] = {name: dict(c) for name, c in self.answers.items()}
-        summary["fell_back"] = any(c["local"] or c["model"] for c in self.answers.values())
+        # The sim host's own model answered: the mesh or the coordinator was gone for a while.
+        summary["fell_back"] = any(c["local"] for c in self.answers.values())
         return summary
 
     def summary(self) -> dict[str, Any]:
