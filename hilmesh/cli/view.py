@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 EPILOG = """\
 example:
@@ -47,28 +46,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hilmesh.cli.common import client_session
+    from hilmesh.cli.serve import serve
     from hilmesh.errors import ConfigError
-    from hilmesh.mesh.session import stop_on_signals
     from hilmesh.rig import check, load_rig
-    from hilmesh.view.server import ViewServer
+    from hilmesh.view.node import ViewNode
 
     if not 0 <= args.port <= 65535:
         raise ConfigError("--port", f"must be 0..65535, got {args.port}")
     rig = load_rig(args.rig, connect=tuple(args.connect) if args.connect else None)
     check(rig)
-    view = ViewServer(
+    view = ViewNode(
         rig, port=args.port, host=args.host, rate=args.rate, status_period=args.status_period
     )
-    with stop_on_signals() as stop, client_session(rig) as session:
-        try:
-            view.activate(session)
-            print(view.ready_line(), flush=True)
-            view.run(stop)
-        finally:
-            errors = view.close()
-    for line in errors:
-        print(f"hilmesh view: {line}", file=sys.stderr)
-    c = {**view.throttle.counters(), **view.counters}
-    print("hilmesh view: stopped (" + ", ".join(f"{k} {v}" for k, v in c.items()) + ")", flush=True)
-    return 0
+    _, code = serve(rig, [view])
+    if code != 2:
+        counts = ", ".join(f"{k} {v}" for k, v in view.summary().items())
+        print(f"hilmesh view: stopped ({counts})", flush=True)
+    return code

@@ -45,8 +45,8 @@ def test_view_shows_the_rig_and_switches_a_binding(
     station.wait_line("ready", timeout=30)
     coord.wait_line("ready", timeout=30)
     recorder = spawn.hilmesh("record", "--rig", str(rig), "-o", str(tmp_path / "rec"))
-    line = recorder.wait_line(r"^hilmesh record: writing ", timeout=30)
-    log_path = Path(line.split("writing ", 1)[1])
+    line = recorder.wait_line(r"^hilmesh record: (ready, )?writing ", timeout=30)
+    log_path = Path(line.split("writing ", 1)[1].split(" (warning", 1)[0])
     view, port = _start_view(spawn, rig, "--rate", "20", "--status-period", "0.3")
 
     fox = FoxClient(f"ws://127.0.0.1:{port}")

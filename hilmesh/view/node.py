@@ -1,16 +1,15 @@
-"""The Foxglove bridge of one rig: a subscriber on the mesh, a WebSocket server for Foxglove.
+"""The Foxglove bridge of one rig as a node: a subscriber on the mesh, a WebSocket server.
 
 Zenoh callbacks only hand a sample to the display throttle (or, for events, to a bounded
 queue), so the bridge cannot slow the rig; one display thread encodes JSON and logs to the
 Foxglove channels, one status thread asks the coordinator and the stations once a period.
-Lifecycle as every node's: configure (constructor, no I/O) -> activate(session) -> run(stop)
--> deactivate -> close.
+A node like every other (configure, activate, run, deactivate, close), so a rig's `[processes]`
+may run it beside the coordinator (`host = [..., "view"]`) or `hilmesh view` on its own.
 """
 
 from __future__ import annotations
 
 import collections
-import contextlib
 import json
 import logging
 import threading
@@ -23,6 +22,7 @@ import zenoh
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, decode, decode_obj
 from hilmesh.mesh.keys import Keys
+from hilmesh.node import Node
 from hilmesh.rig import Rig
 from hilmesh.view import schemas
 from hilmesh.view.ask import NoAnswer, ask, ask_many
@@ -63,8 +63,8 @@ class _FoxgloveLog(logging.Handler):
             pass
 
 
-class ViewServer:
-    """Foxglove WebSocket server for one rig (configure, activate, run, deactivate, close)."""
+class ViewNode(Node):
+    """Foxglove WebSocket server for one rig."""
 
     kind = "view"
 
@@ -75,19 +75,20 @@ class ViewServer:
         host: str = "127.0.0.1",
         rate: float = 30.0,
         status_period: float = 1.0,
-        log: Callable[[str], None] = lambda line: print(line, flush=True),
+        log: Callable[[str], None] | None = None,
     ) -> None:
+        super().__init__("view")
+        if log is not None:
+            self.log = log
         if rate < 0:
             raise ViewError(f"--rate must be >= 0 (0: every message), got {rate:g}")
         if not status_period > 0:
             raise ViewError(f"status period must be > 0, got {status_period:g}")
         self.rig = rig
-        self.name = "view"
         self.port = port
         self.host = host
         self.rate = rate
         self.status_period = status_period
-        self.log = log
         self.keys = Keys(rig.name)
         self.throttle = Throttle(rate)
         self.counters = {"malformed": 0, "unknown": 0, "events": 0, "events_dropped": 0}
@@ -105,12 +106,11 @@ class ViewServer:
         self._ctx: Any = None
         self._channels: dict[str, Any] = {}  # topic -> foxglove Channel
         self._kinds: dict[str, tuple[str, str]] = {}  # key -> (key kind, binding or station)
-        self._decls: list[Any] = []
         self._fox_log: _FoxgloveLog | None = None
         self.status: dict[str, Any] = {}
 
     # -- lifecycle ------------------------------------------------------------------------------
-    def activate(self, session: zenoh.Session) -> None:
+    def on_activate(self, session: zenoh.Session) -> None:
         """Start the WebSocket server, advertise the channels and services, subscribe."""
         import foxglove
         from foxglove.websocket import Capability
@@ -153,8 +153,8 @@ class ViewServer:
             k.cmd_all(),
             k.meas_all(),
         ):
-            self._decls.append(session.declare_subscriber(expr, self._on_step))
-        self._decls.append(session.declare_subscriber(k.events(), self._on_event))
+            self.decls.subscriber(expr, self._on_step)
+        self.decls.subscriber(k.events(), self._on_event)
 
     def run(self, stop: threading.Event) -> None:
         """Display loop here, status loop on a thread, until `stop` is set."""
@@ -170,16 +170,8 @@ class ViewServer:
         finally:
             status.join(timeout=self.status_period + 2.0)
 
-    def deactivate(self) -> None:
-        """Stop taking samples (the subscribers go first, then nothing more is shown)."""
-        for d in reversed(self._decls):
-            with contextlib.suppress(Exception):
-                d.undeclare()
-        self._decls.clear()
-
-    def close(self) -> list[str]:
-        """Stop the WebSocket server; returns what failed."""
-        self.deactivate()
+    def on_close(self) -> list[str]:
+        """Stop the WebSocket server (the subscribers are undeclared after this)."""
         errors = []
         if self._server is not None:
             try:
@@ -189,6 +181,9 @@ class ViewServer:
             self._server = None
         self._detach_sdk_log()
         return errors
+
+    def summary(self) -> dict[str, Any]:
+        return {**self.throttle.counters(), **self.counters}
 
     @property
     def bound_port(self) -> int:
