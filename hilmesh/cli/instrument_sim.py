@@ -17,6 +17,7 @@ import sys
 from typing import TYPE_CHECKING, Any, TextIO
 
 from hilmesh.errors import ConfigError, HilmeshError
+from hilmesh.plants import FORMS, PLANTS  # PyBaMM itself is imported only for --plant pybamm
 
 if TYPE_CHECKING:
     from hilmesh.stations.instrument import Server
@@ -69,6 +70,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--soc", type=float, metavar="X", help="initial SOC of a battery (0..1)")
     parser.add_argument(
+        "--plant",
+        choices=PLANTS,
+        default="1rc",
+        help="what is on the terminals: 1rc (the rating's model, default) or pybamm (an "
+        "electrochemical lead-acid battery scaled to the rating; --initial V_rest=V starts it "
+        "at a rest voltage)",
+    )
+    parser.add_argument(
+        "--plant-model",
+        choices=FORMS,
+        help="PyBaMM's lead-acid model for --plant pybamm (default loqs)",
+    )
+    parser.add_argument(
         "--initial",
         action="append",
         default=[],
@@ -108,13 +122,14 @@ def _conditions(args: argparse.Namespace) -> dict[str, float]:
 
 
 def _scpi_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> Server:
-    from hilmesh.components import registry
+    from hilmesh.plants import plant_model
     from hilmesh.stations.instrument import Instrument, Server, plant_for
     from hilmesh.stations.scpi_profile import load_profile
 
     profile = load_profile(args.profile)
+    model = plant_model(rating, args.plant, args.plant_model)
     try:
-        plant = plant_for(registry.model(rating), **_conditions(args))
+        plant = plant_for(model, **_conditions(args))
     except ValueError as exc:
         raise HilmeshError(str(exc)) from None
     ranges = {
@@ -139,6 +154,8 @@ def _ak_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> S
     from hilmesh.stations.instrument import Server
     from hilmesh.stations.instrument.ak import AkDyno
 
+    if args.plant != "1rc" or args.plant_model is not None:
+        raise ConfigError("instrument-sim", f"a {args.model} dyno has no --plant choice")
     if args.clock != "wall" or args.initial or args.soc is not None:
         raise ConfigError(
             "instrument-sim",

@@ -19,7 +19,15 @@ FORMS = ("loqs", "full")  # PyBaMM's lead-acid models
 
 class PlantTrip(HilmeshError):
     """The unit cannot do what it is asked (voltage out of its window, electrolyte depleted, the
-    solver cannot take the step): a real cycler trips its output on this, so the instrument does."""
+    solver cannot take the step): a real cycler trips its output on this, so the instrument does.
+
+    `state` is where the unit got to (the instant it reached its limit), or None when the step
+    was not taken at all and the state is as it was.
+    """
+
+    def __init__(self, message: str, state: object = None) -> None:
+        super().__init__(message)
+        self.state = state
 
 
 def plant_model(rating: Rating, plant: str = "1rc", form: str | None = None) -> Model:

@@ -47,6 +47,7 @@ PLATES = "Number of electrodes connected in parallel to make a cell"
 REST_FULL = 4 * 3600.0  # s of rest that make the Full model's electrolyte uniform
 TABLE_POINTS = 400
 LOWEST_SOC = 0.1  # the table of states reaches down to here (C/20 from full)
+EXHAUSTED = 0.02  # of the initial electrolyte concentration: below it the cell is empty
 MAX_C_RATE = 1000.0  # |I| beyond 1000 C is held there (the solver refuses long before)
 TINY = 1e-6  # s: the step that gives the Full model's consistent voltage under a new current
 
@@ -93,7 +94,13 @@ class LeadAcid(ModelBase):
             }
         )
         self.window = (lo * self.n_cells, hi * self.n_cells)
-        sim = pybamm.Simulation(models[form](), parameter_values=params)
+        model = models[form]()
+        c_e = model.variables["Electrolyte concentration [mol.m-3]"]
+        c_init = pybamm.Parameter("Initial concentration in electrolyte [mol.m-3]")
+        model.events.append(  # PyBaMM has none: past it the solver runs into c_e < 0
+            pybamm.Event("electrolyte exhausted", pybamm.min(c_e) - EXHAUSTED * c_init)
+        )
+        sim = pybamm.Simulation(model, parameter_values=params)
         sim.build()
         self._model = sim.built_model
         self._solver = sim.solver
@@ -203,9 +210,12 @@ class LeadAcid(ModelBase):
         if solution.termination != "final time":
             why = str(solution.termination).removeprefix("event: ")
             into = float(solution.t[-1]) - state.t
-            raise PlantTrip(
-                f"{self.rating.name}: {why} at {current:.6g} A, {into:.3g} s into a {dt:.3g} s step"
-            )
+            message = f"{self.rating.name}: {why} at {current:.6g} A, {into:.3g} s into the step"
+            try:
+                reached = self._from(solution)  # the instant it got there
+            except PlantTrip:
+                reached = None
+            raise PlantTrip(message, reached)
         return solution
 
     def _from(self, solution: Any) -> LeadAcidState:

@@ -123,9 +123,15 @@ class TwoTerminal:
         return port
 
     def advance(self, drive: Drive, dt: float) -> None:
-        self.state, _ = self.model.step(self.state, {"I": self.current(drive)}, dt)
-        self._line = None
-        self._port = None
+        try:
+            self.state, _ = self.model.step(self.state, {"I": self.current(drive)}, dt)
+        except PlantTrip as exc:
+            if exc.state is not None:  # the unit got as far as its limit
+                self.state = exc.state
+            raise
+        finally:
+            self._line = None
+            self._port = None
 
     def observe(self) -> dict[str, float]:
         return dict(self.model.observe(self.state))
