@@ -15,6 +15,9 @@ Query options (all off by default so tests can compare exactly):
 - faults for tests: `fail_open=1` makes open() raise DriverError, `fail_after=N` the N-th apply,
   `fail_measure_after=N` the N-th measure; `freeze_after=N`: the N-th apply blocks (for
   `freeze_s` seconds, default until close);
+- `plant=pybamm` (battery): the unit is PyBaMM's electrochemical lead-acid battery scaled to the
+  rating (hilmesh.plants), not the rating's model; `model=loqs` (default) or `full` picks PyBaMM's
+  model, `V_rest=V` starts it at a rest voltage; a step it cannot take is a DriverError;
 - `marker=PATH`: append a line per apply (with its setpoints), safe(), close() and freeze to
   PATH, so a test can see from outside what reached the instrument;
 - anything else is an initial condition for the model (e.g. `SOC=0.5`).
@@ -31,6 +34,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from hilmesh.errors import ConfigError, HilmeshError
+from hilmesh.plants import PlantTrip, plant_model
 from hilmesh.stations.driver import Driver, DriverError
 
 _INT_OPTIONS = ("seed", "fail_after", "freeze_after", "fail_measure_after", "fail_open")
@@ -55,7 +59,12 @@ class SimDriver(Driver):
         self.spec = registry.spec(component)
         self.component = component
         self.rating = registry.rating(rating_name, kind=component)
-        self.model = registry.model(self.rating)
+        plant = query.get("plant", "1rc")
+        self.plant = plant
+        try:
+            self.model = plant_model(self.rating, plant, query.get("model"))
+        except ConfigError as exc:
+            raise ConfigError(where, exc.problem, "plant") from None
         self.inputs: tuple[str, ...] = tuple(self.spec.inputs)
         self.outputs: tuple[str, ...] = tuple(self.spec.outputs)
         signals = set(self.inputs) | set(self.outputs)
@@ -66,7 +75,7 @@ class SimDriver(Driver):
         options: dict[str, float] = {}
         self.conditions: dict[str, float] = {}
         for key, text in query.items():
-            if key in ("rating", "marker"):
+            if key in ("rating", "marker", "plant", "model"):
                 continue
             number = _number(text, where, key)
             prefix, _, sig = key.partition("_")
@@ -144,7 +153,7 @@ class SimDriver(Driver):
     def _advance(self, dt: float) -> None:
         """Step the model over dt with the held command (or its first-order lag)."""
         if self.tau_cmd == 0.0:
-            self.state, _ = self.model.step(self.state, self.command, dt)
+            self._step(self.command, dt)
             return
         decay = math.exp(-dt / self.tau_cmd)
         mean_frac = self.tau_cmd / dt * (1.0 - decay)  # mean of the lag's residual over dt
@@ -153,7 +162,15 @@ class SimDriver(Driver):
             start = self.actual[sig]
             held[sig] = target + (start - target) * mean_frac
             self.actual[sig] = target + (start - target) * decay
-        self.state, _ = self.model.step(self.state, held, dt)
+        self._step(held, dt)
+
+    def _step(self, inputs: Mapping[str, float], dt: float) -> None:
+        try:
+            self.state, _ = self.model.step(self.state, inputs, dt)
+        except PlantTrip as exc:  # the unit's own protection: the station faults on it
+            if exc.state is not None:
+                self.state = exc.state
+            raise DriverError(f"{self.url}: {exc}") from None
 
     def measure(self) -> dict[str, float]:
         if not self._opened:
@@ -161,7 +178,10 @@ class SimDriver(Driver):
         self.measures += 1
         if self.measures == self.fail_measure_after:
             raise DriverError(f"{self.url}: injected failure on measure #{self.measures}")
-        _, outputs = self.model.step(self.state, self.actual, 0.0)
+        try:
+            _, outputs = self.model.step(self.state, self.actual, 0.0)
+        except PlantTrip as exc:
+            raise DriverError(f"{self.url}: {exc}") from None
         out = {**outputs, **self.actual}
         for sig, g in self.gain.items():
             out[sig] *= g
@@ -190,6 +210,7 @@ class SimDriver(Driver):
         return {
             "url": self.url,
             "backend": "sim",
+            "plant": self.plant,
             "component": self.component,
             "rating": self.rating.name,
             "initial": dict(self.conditions),
