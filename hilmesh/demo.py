@@ -1,4 +1,4 @@
-"""The thesis's chapter-5 experiment, run end to end on this machine as separate processes.
+"""The thesis's chapter-5 experiment, run end to end on this machine, each run like `hilmesh up`.
 
 A prototype pack of 30 Deka 6TAGM batteries (180 cells) is emulated by one battery on a
 battery-cycler station, first an Odyssey PC680 (groups pi1, pi2 unmatched) and then a Deka
@@ -23,7 +23,7 @@ import numpy as np
 
 from hilmesh.components import registry
 from hilmesh.errors import HilmeshError
-from hilmesh.launch import Child, Launcher
+from hilmesh.launch import Launcher
 from hilmesh.mesh.codec import CodecError, decode_obj
 from hilmesh.mesh.config import session_config
 from hilmesh.mesh.keys import Keys
@@ -75,8 +75,9 @@ def soc_for_ocv(rating_name: str, pack_ocv: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def rig_text(run: RunSpec, endpoint: str, driver_url: str) -> str:
-    """The rig file of one run (written next to its outputs, so the run can be repeated)."""
+def rig_text(run: RunSpec, endpoint: str, driver_url: str, simulator: str = "") -> str:
+    """The rig file of one run (written next to its outputs, so the run can be repeated with
+    `hilmesh up FILE`). `simulator` is the instrument simulator line `hilmesh up` starts."""
     return f"""\
 # hilmesh demo: thesis chapter 5, {run.config} on {run.hardware} as hardware
 [rig]
@@ -99,12 +100,16 @@ rating = "{run.hardware}"
 # pulses, this bench allows 7.2 V, so the matched battery can run the whole EV cycle.
 limits = {{ V = ["7.2 V", "15 V"] }}
 miss_limit = 50
-
+{simulator}
 [bindings.battery]
 component = "battery"
 prototype = "{PROTOTYPE}"
 station = "cycler"
 initial = {{ SOC = {run.soc:.6f} }}
+
+[processes]
+# The sim host calls the coordinator's bindings directly; the recorder shares the session.
+host = ["simhost", "coordinator", "recorder"]
 """
 
 
@@ -134,51 +139,33 @@ def _watch(
         sub.undeclare()
 
 
-def _start_run(launcher: Launcher, run: RunSpec, endpoint: str, out: Path) -> list[Child]:
-    """The run's daemons; with the SCPI driver, the cycler station drives a simulated instrument
-    on a pty through pyserial: Zenoh -> station -> pyserial -> instrument, the whole real path."""
-    children: list[Child] = []
-    if run.driver == "scpi":
-        inst = launcher.hilmesh(
-            f"{run.rig_name}-instrument",
-            "instrument-sim",
-            "--model",
-            "battery",
-            "--rating",
-            run.hardware,
-            "--pty",
-            "--clock",
-            "command",
-            "--soc",
-            f"{run.soc:.6f}",
-            "--max-current",  # the range of the thesis's ABC-150: 530 A, 125 kW
-            "530",
-            "--max-power",
-            "125000",
-        )
-        pty = inst.wait_line(r"pty (\S+)", 60).group(1)
-        children.append(inst)
-        url = (
-            f"scpi+serial://{pty}?profile=generic&spacing=0&timeout=1&clock=command&vmin=6&vmax=15"
-        )
-    else:
+def _instrument(run: RunSpec) -> tuple[str, str]:
+    """The cycler's driver URL and, with the SCPI driver, the simulator `hilmesh up` starts:
+    Zenoh -> station -> pyserial -> a simulated SCPI instrument on a pty, the whole real path."""
+    if run.driver != "scpi":
         url = (
             f"sim://battery?rating={run.hardware}&SOC={run.soc:.6f}"
             "&noise_V=0.002&quant_V=0.001&seed=7"
         )
-    rig_path = out / f"{run.rig_name}.toml"
-    rig_path.write_text(rig_text(run, endpoint, url), encoding="utf-8")
-    rig = str(rig_path)
-    station = launcher.hilmesh(f"{run.rig_name}-station", "station", "cycler", "--rig", rig)
-    coord = launcher.hilmesh(f"{run.rig_name}-coordinator", "coordinator", "--rig", rig)
-    recorder = launcher.hilmesh(
-        f"{run.rig_name}-record", "record", "--rig", rig, "-o", str(out / run.rig_name)
-    )
-    station.wait_line(r"ready", 60)
-    coord.wait_line(r"ready", 60)
-    recorder.wait_line(r"writing", 60)
-    host = launcher.hilmesh(f"{run.rig_name}-simhost", "simhost", "--rig", rig)
-    return [*children, station, coord, recorder, host]
+        return url, ""
+    args = [
+        "--model",
+        "battery",
+        "--rating",
+        run.hardware,
+        "--pty",
+        "--clock",
+        "command",
+        "--soc",
+        f"{run.soc:.6f}",
+        "--max-current",  # the range of the thesis's ABC-150: 530 A, 125 kW
+        "530",
+        "--max-power",
+        "125000",
+    ]
+    simulator = "simulator = [" + ", ".join(f'"{a}"' for a in args) + "]\n"
+    url = "scpi+serial://{pty}?profile=generic&spacing=0&timeout=1&clock=command&vmin=6&vmax=15"
+    return url, simulator
 
 
 def run_demo(
@@ -189,7 +176,11 @@ def run_demo(
     driver: str = "scpi",
     log: Callable[[str], None] = lambda s: print(s, file=sys.stderr),
 ) -> dict[str, Any]:
-    """Run the four experiments; return {"runs": [...]} with the error statistics."""
+    """Run the four experiments, each brought up like `hilmesh up`, on one router; return
+    {"runs": [...]} with the error statistics."""
+    from hilmesh.rig import check, load_rig
+    from hilmesh.up import Up
+
     out.mkdir(parents=True, exist_ok=True)
     runs: list[RunSpec] = []
     for config in ("PAR", "EV"):
@@ -209,6 +200,7 @@ def run_demo(
             log(f"\r{line}" if sys.stderr.isatty() else line)
 
     t0 = time.monotonic()
+    quiet: Callable[[str], None] = lambda line: None  # noqa: E731 - the demo shows progress only
     with Launcher(out / "logs") as launcher:
         router = launcher.hilmesh("router", "router", "--listen", "tcp/127.0.0.1:0")
         endpoint = router.wait_line(r"listening on (\S+)", 60).group(1)
@@ -217,33 +209,39 @@ def run_demo(
             for i in range(0, len(runs), parallel):
                 batch = runs[i : i + parallel]
                 done: dict[str, dict[str, Any]] = {}
+                ups: dict[RunSpec, Up] = {}
                 with contextlib.ExitStack() as stack:
                     for r in batch:
                         stack.enter_context(_watch(session, r.rig_name, done, progress))
-                    children = {r: _start_run(launcher, r, endpoint, out) for r in batch}
                     for r in batch:
-                        host = children[r][-1]
-                        code = host.wait()
-                        if code != 0:
-                            raise HilmeshError(
-                                f"{r.rig_name}: simhost exited with {code}: {host.tail()}"
-                            )
+                        url, simulator = _instrument(r)
+                        rig_path = out / f"{r.rig_name}.toml"
+                        rig_path.write_text(rig_text(r, endpoint, url, simulator), "utf-8")
+                        rig = load_rig(rig_path)
+                        check(rig)
+                        ups[r] = Up(rig, endpoint, launcher, out / r.rig_name, log=quiet)
+                        ups[r].start()
+                    never = threading.Event()
+                    for r in batch:
+                        ups[r].wait(never)
+                    for r in batch:
+                        ups[r].stop()
+                        result = ups[r].result()
+                        if not ups[r].clean or result.get("steps") is None:
+                            bad = {n: v for n, v in result["nodes"].items() if v["status"]}
+                            raise HilmeshError(f"{r.rig_name}: the run did not end cleanly: {bad}")
                 for r in batch:
-                    recorder = children[r][-2]
-                    for child in reversed(children[r][:-2]):  # station before its instrument
-                        launcher.stop(child)
-                    launcher.stop(recorder, grace=30.0)  # SIGTERM: the file's summary is written
-                    results.append(_result(r, recorder, done.get(r.rig_name, {}), out))
+                    results.append(_result(r, ups[r].result(), done.get(r.rig_name, {}), out))
     if sys.stderr.isatty():
         log("")
     return {"runs": results, "wall_s": round(time.monotonic() - t0, 1), "out": str(out)}
 
 
-def _result(run: RunSpec, recorder: Child, done: dict[str, Any], out: Path) -> dict[str, Any]:
+def _result(run: RunSpec, up: dict[str, Any], done: dict[str, Any], out: Path) -> dict[str, Any]:
     """The run's error statistics, computed from its MCAP log by the analysis code."""
-    logs = sorted((out / run.rig_name).glob("*.mcap"))
+    logs = sorted(Path(p) for p in up.get("recordings", []))
     if not logs:
-        raise HilmeshError(f"{run.rig_name}: the recorder wrote no log ({recorder.tail()})")
+        raise HilmeshError(f"{run.rig_name}: the recorder wrote no log")
     log = logs[-1]
     (result,) = analyze(log, ["battery"], "model", ["V"])
     plot_comparisons([result], out / f"{run.rig_name}.png")
