@@ -1,34 +1,64 @@
 """The station's step path and lifecycle, without the mesh: payload in, measurement out.
 
-Lifecycle (explicit, like a ros2_control hardware component):
+Lifecycle (explicit, like a ros2_control hardware component; one table of transitions):
 - `standby`: driver open and in its safe state; commands are decoded, counted and ignored;
-- `armed`: commands are clamped to the envelope and go to the driver, each answered by a
-  measurement carrying the same k; once commands flow, a gap longer than `cmd_timeout` puts the
-  driver in its safe state and the station back in standby (armed before the first command, the
-  driver still holds its safe setpoints, so waiting for a sim host to start is no hazard);
-- `fault`: latched by a driver error or a measurement outside the envelope; the driver is put in
-  its safe state and only `reset` leaves it (to standby).
+- `armed`: commands are checked, clamped to the envelope and go to the driver, each answered
+  by a measurement carrying the same k; once commands flow, a gap longer than `cmd_timeout`
+  puts the driver in its safe state and the station back in standby (armed before the first
+  command, the driver still holds its safe setpoints, so waiting for a sim host is no hazard);
+- `fault`: latched by a driver error, a failed instrument check (`LinkDown`) or a measurement
+  outside the envelope; the driver is put in its safe state and only `reset` leaves it (to
+  standby), after closing and re-opening the driver so an instrument back on its URL is used.
 
 Everything that arrives is checked before the driver sees it: a payload that does not decode,
-names an unknown signal or carries a non-finite value is counted, reported as a "malformed"
-event and dropped. Only the main loop calls in here, so the driver is used from one thread.
+names an unknown signal or carries a non-finite value is counted and reported as a
+"malformed" event; a k that does not advance or a t off the station's own clock is counted
+and reported as "k_refused" / "t_refused" (hilmesh.stations.stream). While no commands flow
+the instrument is checked at least every CHECK_S, so an unplugged instrument is a fault within
+a second, not at the next arm. The caller serialises every call (one lock), so the driver is
+used by one thread at a time.
 """
 
 from __future__ import annotations
 
+import contextlib
+import enum
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, Message, decode, decode_obj, encode, make_event
 from hilmesh.similitude.spec import Rating
-from hilmesh.stations.driver import Driver
+from hilmesh.stations.driver import Driver, DriverError
+from hilmesh.stations.events import EVENT_INTERVAL, EventGate
 from hilmesh.stations.limits import Clamp, CommandLimiter, Envelope, first_non_finite, outside
+from hilmesh.stations.stream import MAX_GAP, CommandStream, Refused
 
-STANDBY, ARMED, FAULT = "standby", "armed", "fault"
-EVENT_INTERVAL = 0.1
-"""Repeated events of one kind (clamp, malformed) go out at most this often (s), with a count."""
+
+class StationState(enum.StrEnum):
+    STANDBY = "standby"
+    ARMED = "armed"
+    FAULT = "fault"
+
+
+STANDBY, ARMED, FAULT = StationState.STANDBY, StationState.ARMED, StationState.FAULT
+TRANSITIONS: Mapping[StationState, frozenset[StationState]] = {
+    STANDBY: frozenset({ARMED, FAULT}),
+    ARMED: frozenset({STANDBY, FAULT}),
+    FAULT: frozenset({STANDBY}),
+}
+"""The only state changes a station makes; anything else is a bug, raised at once."""
+
+__all__ = ["ARMED", "EVENT_INTERVAL", "FAULT", "STANDBY", "StationCore", "StationState"]
+
+PAUSE_S = 0.2
+"""No command for this long (station clock) and the stream is paused: see CommandStream."""
+CHECK_S = 0.5
+"""The instrument is talked to at least this often: commands, or `check()` while idle (s)."""
+OPS = ("arm", "safe", "reset", "status")
+MAX_WHY = 120
 
 COUNTERS = (
     "commands",
@@ -36,25 +66,22 @@ COUNTERS = (
     "clamped",
     "malformed",
     "ignored",
+    "k_refused",
+    "t_refused",
     "faults",
-    "overruns",
     "cmd_timeouts",
+    "checks",
+    "reopens",
+    "intruders",
 )
 
 
-class _Gate:
-    """First event of a kind at once, then at most one per EVENT_INTERVAL carrying a count."""
-
-    __slots__ = ("last", "pending", "suppressed")
-
-    def __init__(self) -> None:
-        self.last = -math.inf
-        self.suppressed = 0
-        self.pending: dict[str, Any] | None = None
-
-
 class StationCore:
-    """One station's state machine, counters and step path around one opened Driver."""
+    """One station's state machine, counters and step path around one opened Driver.
+
+    `step` is the station's hardware step dt_H (s): the rig's step, times the time factor of
+    the binding that uses the station when the rig scales time.
+    """
 
     def __init__(
         self,
@@ -68,6 +95,9 @@ class StationCore:
         cmd_timeout: float,
         put_meas: Callable[[bytes], None],
         put_event: Callable[[dict[str, Any]], None],
+        *,
+        step: float,
+        max_gap: int = MAX_GAP,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.name = name
@@ -78,22 +108,28 @@ class StationCore:
         self.driver = driver
         self.envelope = envelope
         self.cmd_timeout = cmd_timeout
+        self.step = step
         self._put_meas = put_meas
         self._put_event = put_event
         self._clock = clock
         self._allowed = frozenset(self.inputs)
         self._limiter = CommandLimiter(envelope)
         self._limiter.reset(dict.fromkeys(self.inputs, 0.0))
-        self._gates: dict[str, _Gate] = {}
+        self.stream = CommandStream(step, max_gap)
+        self.events = EventGate(self._send, clock)
         self.state = STANDBY
         self.fault: str | None = None
         self.counters: dict[str, int] = dict.fromkeys(COUNTERS, 0)
-        self._last_cmd: float | None = None  # wall time of the last command applied since arm
-        self._shutdown_errors: list[str] | None = None
+        self._last_cmd: float | None = None  # station time of the last command applied since arm
+        self._last_io = clock()  # station time the instrument was last talked to
+        exchange = getattr(driver, "exchange", None)
+        self._exchange: Callable[[Mapping[str, float], float], dict[str, float]] = (
+            exchange if callable(exchange) else self._apply_measure
+        )
 
     # -- step path ------------------------------------------------------------------------------
     def on_cmd(self, payload: bytes) -> None:
-        """Handle one command payload: decode, clamp, apply, measure, publish."""
+        """Handle one command payload: decode, check k and t, clamp, exchange, publish."""
         counters = self.counters
         counters["commands"] += 1
         try:
@@ -104,23 +140,29 @@ class StationCore:
             return
         if self.state != ARMED:
             counters["ignored"] += 1
-            self._limiter.observe_time(msg.t)
             return
-        self._last_cmd = self._clock()
-        setpoints, clamps = self._limiter(msg.signals, msg.t)
+        now = self._clock()
+        last = self._last_cmd
+        if last is not None and now - last >= PAUSE_S:
+            self.stream.pause()
+        verdict = self.stream.admit(msg.k, msg.t)
+        if isinstance(verdict, Refused):
+            self._refuse(msg, verdict)
+            return
+        self._last_cmd = now
+        setpoints, clamps = self._limiter(msg.signals, verdict.elapsed)
         if clamps:
             counters["clamped"] += 1
             self._limited("clamp", msg.k, signals=_clamp_detail(clamps, self.envelope))
-        driver = self.driver
         try:
-            driver.apply(setpoints, msg.t)
-            measured = driver.measure()
+            measured = self._exchange(setpoints, verdict.t)
         except Exception as exc:  # any driver failure latches a fault, whatever its type
             self.latch(f"driver: {type(exc).__name__}: {exc}", msg.k)
             return
+        self._last_io = now
         try:
             broken = first_non_finite(measured)
-        except TypeError as exc:
+        except (TypeError, AttributeError) as exc:
             broken = (f"{exc}", math.nan)
         if broken is not None:
             self.latch(f"driver measured {broken[0]} = {broken[1]!r}", msg.k)
@@ -138,25 +180,21 @@ class StationCore:
             self.latch(f"measured {sig} = {value:.6g} {where}", msg.k)
 
     def tick(self) -> None:
-        """Time-driven work between commands: the command timeout and held-back events."""
+        """Time-driven work between commands: command timeout, instrument check, held events."""
         now = self._clock()
         last = self._last_cmd
         if self.state == ARMED and last is not None and now - last > self.cmd_timeout:
             self.counters["cmd_timeouts"] += 1
             error = self._to_safe()
-            self.state = STANDBY
+            self._to(STANDBY)
             self._event(
                 "cmd_timeout", None, after_s=round(now - last, 6), cmd_timeout=self.cmd_timeout
             )
             if error:
                 self.latch(f"safe() failed after the command timeout: {error}", None)
-        for kind, gate in self._gates.items():
-            if gate.pending is not None and now - gate.last >= EVENT_INTERVAL:
-                event, gate.pending = gate.pending, None
-                event["suppressed"] = gate.suppressed - 1
-                gate.suppressed = 0
-                gate.last = now
-                self._send(kind, event)
+        if self.state != FAULT and now - self._last_io >= CHECK_S:
+            self._check(now)
+        self.events.flush()
 
     # -- lifecycle ------------------------------------------------------------------------------
     def arm(self) -> dict[str, Any]:
@@ -164,44 +202,48 @@ class StationCore:
             return self._reply(False, "fault latched; reset first")
         if self.state == STANDBY:
             self._last_cmd = None  # the timeout watches a command stream, once it has started
-            self.state = ARMED
+            self.stream.restart()
+            self._to(ARMED)
             self._event("armed", None)
         return self._reply(True)
 
-    def safe(self) -> dict[str, Any]:
+    def safe(self, why: str = "ctl safe") -> dict[str, Any]:
         error = self._to_safe()
         if self.state == ARMED:
-            self.state = STANDBY
-            self._event("standby", None, why="ctl safe")
+            self._to(STANDBY)
+            self._event("standby", None, why=why)
         if error:
             self.latch(f"safe() failed: {error}", None)
             return self._reply(False, self.fault)
         return self._reply(True)
 
     def reset(self) -> dict[str, Any]:
-        if self.state == FAULT:
-            error = self._to_safe()
-            if error:
-                return self._reply(False, f"safe() failed, fault stays latched: {error}")
-            cleared, self.fault = self.fault, None
-            self.state = STANDBY
-            self._event("reset", None, cleared=cleared)
+        """Leave a latched fault: close and re-open the driver, then standby; else nothing."""
+        if self.state != FAULT:
+            return self._reply(True)
+        error = self._reopen()
+        if error:
+            self._event("reset_failed", None, error=error, fault=self.fault)
+            return self._reply(False, f"re-open failed, fault stays latched: {error}")
+        cleared, self.fault = self.fault, None
+        self._to(STANDBY)
+        self._event("reset", None, cleared=cleared, reopened=True)
         return self._reply(True)
 
-    def latch(self, reason: str, k: int | None) -> None:
+    def latch(self, reason: str, k: int | None, **detail: Any) -> None:
         """Latch a fault: safe state now, no more commands until reset."""
         error = self._to_safe()
         if error:
             reason += f"; safe() failed too: {error}"
-        first = self.state != FAULT
-        self.state = FAULT
-        if first:
+        if self.state != FAULT:
+            self._to(FAULT)
             self.fault = reason
             self.counters["faults"] += 1
-            self._event("fault", k, reason=reason)
+            self._event("fault", k, reason=reason, **detail)
 
     def ctl(self, payload: object) -> dict[str, Any]:
-        """Answer a ctl query payload `{"op": "arm"|"safe"|"reset"|"status"}`."""
+        """Answer a ctl query payload `{"op": "arm"|"safe"|"reset"|"status"}`; `safe` takes an
+        optional `why` (e.g. "end of run"), reported in the standby event."""
         try:
             body = decode_obj(payload)
         except CodecError as exc:
@@ -210,14 +252,23 @@ class StationCore:
         if op == "arm":
             return self.arm()
         if op == "safe":
-            return self.safe()
+            why = body.get("why")
+            if why is None:
+                return self.safe()
+            if type(why) is not str or not why.strip():
+                reply = self.safe()  # a safe request is honoured whatever else it carries
+                reply["error"] = f"why must be a non-empty string, got {type(why).__name__}"
+                return reply
+            return self.safe(why[:MAX_WHY])
         if op == "reset":
             return self.reset()
         if op == "status":
             reply = self._reply(True)
             reply["counters"] = dict(self.counters)
             return reply
-        return self._reply(False, f"unknown op {op!r:.40} (arm, safe, reset, status)")
+        if op is None:
+            return self._reply(False, f"no op given (ops: {', '.join(OPS)})")
+        return self._reply(False, f"unknown op {op!r:.40} (ops: {', '.join(OPS)})")
 
     def info(self, driver_url: str) -> dict[str, Any]:
         try:
@@ -238,61 +289,98 @@ class StationCore:
             "inputs": list(self.inputs),
             "outputs": list(self.outputs),
             "cmd_timeout": self.cmd_timeout,
+            "step": self.step,
+            "max_gap": self.stream.max_gap,
             "driver": driver_url,
             "driver_info": driver_info,
-            "state": self.state,
+            "state": self.state.value,
             "fault": self.fault,
             "counters": dict(self.counters),
         }
 
-    def shutdown(self) -> list[str]:
-        """Safe state, then close the driver; each guarded, once. Returns what failed."""
-        if self._shutdown_errors is not None:
-            return self._shutdown_errors
-        errors: list[str] = []
-        for step in (self.driver.safe, self.driver.close):
-            try:
-                step()
-            except Exception as exc:  # exit path: try every step, report them all
-                errors.append(f"{step.__name__}(): {type(exc).__name__}: {exc}")
-        self._shutdown_errors = errors
-        return errors
+    def intruder(self, event: Mapping[str, Any]) -> bool:
+        """Another station of this name tried to start (its `intruder` event); reported as an
+        `intruder_seen` event, rate-limited. True when reported now (the caller logs a line)."""
+        self.counters["intruders"] += 1
+        pid, host = event.get("pid"), event.get("host")
+        return self.events.limited(
+            "intruder_seen",
+            make_event(
+                "intruder_seen",
+                self.name,
+                state=self.state.value,
+                pid=pid if type(pid) is int else None,
+                host=host[:64] if type(host) is str else None,
+            ),
+        )
+
+    def final_safe(self) -> list[str]:
+        """Safe state at the end of the station's life (before the driver is closed)."""
+        error = self._to_safe()
+        return [f"safe(): {error}"] if error else []
 
     # -- internals ------------------------------------------------------------------------------
+    def _to(self, new: StationState) -> None:
+        if new not in TRANSITIONS[self.state]:
+            raise HilmeshError(f"station {self.name}: cannot go from {self.state} to {new}")
+        self.state = new
+
+    def _apply_measure(self, setpoints: Mapping[str, float], t: float) -> dict[str, float]:
+        self.driver.apply(setpoints, t)
+        return self.driver.measure()
+
+    def _check(self, now: float) -> None:
+        self._last_io = now
+        check = getattr(self.driver, "check", None)
+        if not callable(check):
+            return
+        self.counters["checks"] += 1
+        try:
+            check()
+        except DriverError as exc:
+            self.latch(f"LinkDown: {exc}", None, cause="LinkDown")
+        except Exception as exc:  # a driver bug is a fault too, never a dead station
+            self.latch(f"driver check: {type(exc).__name__}: {exc}", None, cause="check")
+
+    def _reopen(self) -> str | None:
+        self.counters["reopens"] += 1
+        with contextlib.suppress(Exception):  # a dead link may not close; opening is what counts
+            self.driver.close()
+        try:
+            self.driver.open()
+        except Exception as exc:  # reported to the operator; the fault stays latched
+            what = str(exc) if isinstance(exc, DriverError) else f"{type(exc).__name__}: {exc}"
+            return f"{getattr(self.driver, 'url', '') or 'driver'}: {what}"
+        self._last_io = self._clock()
+        return self._to_safe()
+
     def _to_safe(self) -> str | None:
         self._limiter.reset(dict.fromkeys(self.inputs, 0.0))
+        self.stream.restart()
         try:
             self.driver.safe()
         except Exception as exc:  # reported by the caller; the station keeps running
             return f"{type(exc).__name__}: {exc}"
         return None
 
+    def _refuse(self, msg: Message, verdict: Refused) -> None:
+        kind = f"{verdict.what}_refused"
+        self.counters[kind] += 1
+        self._limited(kind, msg.k, reason=verdict.reason, t=msg.t, last_k=self.stream.last_k)
+
     def _reply(self, ok: bool, error: str | None = None) -> dict[str, Any]:
-        reply: dict[str, Any] = {"ok": ok, "state": self.state, "fault": self.fault}
+        reply: dict[str, Any] = {"ok": ok, "state": self.state.value, "fault": self.fault}
         if error is not None:
             reply["error"] = error
         return reply
 
     def _event(self, kind: str, k: int | None, **detail: Any) -> None:
-        self._send(kind, make_event(kind, self.name, k, state=self.state, **detail))
+        self._send(make_event(kind, self.name, k, state=self.state.value, **detail))
 
     def _limited(self, kind: str, k: int | None, **detail: Any) -> None:
-        gate = self._gates.get(kind)
-        if gate is None:
-            gate = self._gates[kind] = _Gate()
-        now = self._clock()
-        gate.suppressed += 1
-        if now - gate.last >= EVENT_INTERVAL:
-            event = make_event(kind, self.name, k, state=self.state, **detail)
-            event["suppressed"] = gate.suppressed - 1
-            gate.suppressed = 0
-            gate.pending = None
-            gate.last = now
-            self._send(kind, event)
-        else:
-            gate.pending = make_event(kind, self.name, k, state=self.state, **detail)
+        self.events.limited(kind, make_event(kind, self.name, k, state=self.state.value, **detail))
 
-    def _send(self, kind: str, event: dict[str, Any]) -> None:
+    def _send(self, event: dict[str, Any]) -> None:
         try:
             self._put_event(event)
         except Exception:  # events are reports; losing one must not stop the step path

@@ -95,33 +95,29 @@ def clamp_value(value: float, lo: float, hi: float, fallback: float) -> float:
 class CommandLimiter:
     """Clamps commands against an Envelope, rate-limited relative to the last applied setpoint.
 
-    The reference after a safe state is the safe setpoint (zero) at the time of the last command
-    seen, so arming never lets a step jump from zero past the rate limit.
+    The time a command is granted is the caller's (the station's own clock: steps advanced times
+    its hardware step), never a time from the wire. After a safe state the reference is the safe
+    setpoint (zero), so arming never lets a step jump from zero past the rate limit.
     """
 
-    __slots__ = ("_last", "_t", "envelope")
+    __slots__ = ("_last", "envelope")
 
     def __init__(self, envelope: Envelope) -> None:
         self.envelope = envelope
         self._last: dict[str, float] = {}
-        self._t: float | None = None
 
-    def reset(self, values: Mapping[str, float] | None = None, t: float | None = None) -> None:
-        """Set the rate reference (after safe(): zeros; `t` the hardware time it holds from)."""
+    def reset(self, values: Mapping[str, float] | None = None) -> None:
+        """Set the rate reference (after safe(): zeros)."""
         self._last = dict(values or {})
-        self._t = t
-
-    def observe_time(self, t: float) -> None:
-        """Note the time of a command that was not applied (standby), as the rate reference time."""
-        self._t = t
 
     def __call__(
-        self, setpoints: Mapping[str, float], t: float
+        self, setpoints: Mapping[str, float], dt: float
     ) -> tuple[dict[str, float], tuple[Clamp, ...]]:
-        """The setpoints to apply at hardware time `t` and what was changed."""
+        """The setpoints to apply `dt` seconds of hardware time after the last, and what changed."""
+        if not 0.0 < dt < math.inf:  # NaN, negative, zero or unbounded: no movement granted
+            dt = 0.0
         limits = self.envelope.limits
         rates = self.envelope.rate_limits
-        dt = 0.0 if self._t is None or not t > self._t else t - self._t
         out: dict[str, float] = {}
         clamps: list[Clamp] | None = None
         for sig, value in setpoints.items():
@@ -154,7 +150,6 @@ class CommandLimiter:
                     clamps = []
                 clamps.append(Clamp(sig, value, applied, reason))
         self._last.update(out)
-        self._t = t
         return out, tuple(clamps) if clamps else ()
 
 

@@ -207,6 +207,7 @@ def test_station_daemon_drives_the_bench(
         f"""
 [rig]
 name = "demo"
+step = "50 ms"
 [mesh]
 connect = ["{router}"]
 [stations.fcbench]

@@ -34,8 +34,8 @@ def windows(draw: st.DrawFn) -> tuple[float, float]:
 @given(windows(), st.lists(any_float, min_size=1, max_size=20))
 def test_clamped_always_inside_window(window: tuple[float, float], values: list[float]) -> None:
     limiter = CommandLimiter(Envelope({"I": window}))
-    for i, value in enumerate(values):
-        out, clamps = limiter({"I": value}, float(i))
+    for value in values:
+        out, clamps = limiter({"I": value}, 1.0)
         lo, hi = window
         assert lo <= out["I"] <= hi
         changed = not (value == value and lo <= value <= hi)
@@ -48,24 +48,25 @@ def test_clamped_always_inside_window(window: tuple[float, float], values: list[
 @given(st.lists(any_float, min_size=1, max_size=20))
 def test_non_finite_never_passes_even_without_limits(values: list[float]) -> None:
     limiter = CommandLimiter(Envelope())
-    for i, value in enumerate(values):
-        out, clamps = limiter({"x": value}, float(i))
+    for value in values:
+        out, clamps = limiter({"x": value}, 1.0)
         assert math.isfinite(out["x"])
         assert bool(clamps) == (not math.isfinite(value))
 
 
 @given(
     st.floats(min_value=1e-3, max_value=1e6),
-    st.lists(st.tuples(st.floats(min_value=0.0, max_value=1.0), finite), min_size=1, max_size=30),
+    st.lists(st.tuples(any_float, finite), min_size=1, max_size=30),
 )
 def test_rate_limit_bounds_every_change(rate: float, steps: list[tuple[float, float]]) -> None:
     limiter = CommandLimiter(Envelope(rate_limits={"I": rate}))
-    limiter.reset({"I": 0.0}, 0.0)
-    prev, t = 0.0, 0.0
+    limiter.reset({"I": 0.0})
+    prev = 0.0
     for dt, value in steps:
-        t += dt
-        out, _ = limiter({"I": value}, t)
-        assert abs(out["I"] - prev) <= rate * dt * (1 + 1e-9) + 1e-9
+        out, _ = limiter({"I": value}, dt)
+        granted = dt if 0.0 < dt < math.inf else 0.0  # NaN, negative, infinite: nothing
+        ulp = 1e-12 * max(1.0, abs(prev))
+        assert abs(out["I"] - prev) <= rate * granted * (1 + 1e-9) + ulp
         prev = out["I"]
 
 
@@ -74,35 +75,37 @@ def test_window_wins_over_rate(
     window: tuple[float, float], rate: float, values: list[float]
 ) -> None:
     limiter = CommandLimiter(Envelope({"I": window}, {"I": rate}))
-    for i, value in enumerate(values):
-        out, _ = limiter({"I": value}, i * 0.01)
+    for value in values:
+        out, _ = limiter({"I": value}, 0.01)
         assert window[0] <= out["I"] <= window[1]
 
 
-def test_first_command_after_reset_ramps_from_safe_setpoint() -> None:
+def test_ramps_from_safe_setpoint_after_reset() -> None:
     limiter = CommandLimiter(Envelope({"I": (-150.0, 150.0)}, {"I": 1000.0}))
     limiter.reset({"I": 0.0})
-    out, clamps = limiter({"I": 100.0}, 5.0)  # no reference time: no change allowed yet
+    out, clamps = limiter({"I": 100.0}, 0.0)  # no time granted: no change
     assert out == {"I": 0.0}
     assert clamps[0].reason == "rate"
-    out, _ = limiter({"I": 100.0}, 5.01)
+    out, _ = limiter({"I": 100.0}, 0.01)
     assert out["I"] == pytest.approx(10.0)
-    limiter.reset({"I": 0.0}, 5.01)
-    limiter.observe_time(6.0)  # a command seen in standby sets the reference time
-    out, _ = limiter({"I": 100.0}, 6.02)
-    assert out["I"] == pytest.approx(20.0)
+    out, _ = limiter({"I": 100.0}, 0.02)
+    assert out["I"] == pytest.approx(30.0)
+    limiter.reset({"I": 0.0})
+    out, _ = limiter({"I": 100.0}, 0.01)
+    assert out["I"] == pytest.approx(10.0)
 
 
-def test_time_going_back_allows_no_change() -> None:
+def test_no_time_granted_allows_no_change() -> None:
     limiter = CommandLimiter(Envelope(rate_limits={"I": 10.0}))
-    limiter.reset({"I": 0.0}, 1.0)
-    assert limiter({"I": 5.0}, 2.0)[0]["I"] == 5.0
-    assert limiter({"I": 50.0}, 0.5)[0]["I"] == 5.0
+    limiter.reset({"I": 0.0})
+    assert limiter({"I": 5.0}, 1.0)[0]["I"] == 5.0
+    for dt in (-1.0, 0.0, math.nan, math.inf):
+        assert limiter({"I": 50.0}, dt)[0]["I"] == 5.0
 
 
 def test_untouched_signals_pass_and_reasons() -> None:
     limiter = CommandLimiter(Envelope({"I": (-1.0, 1.0)}))
-    out, clamps = limiter({"I": 0.5, "T": 3.0}, 0.0)
+    out, clamps = limiter({"I": 0.5, "T": 3.0}, 0.01)
     assert out == {"I": 0.5, "T": 3.0} and clamps == ()
     out, clamps = limiter({"I": math.nan}, 1.0)
     assert out == {"I": 0.5}  # NaN holds the last applied value

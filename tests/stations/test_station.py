@@ -361,7 +361,6 @@ def test_sigkill_liveliness_token_disappears(
         (["cycler", "--driver", "warp://x"], "unknown scheme 'warp'"),
         (["cycler", "--driver", "sim://battery?rating=no-such-cell"], "no-such-cell"),
         (["cycler", "--driver", "sim://battery?rating=odyssey-pc680&SOCC=1"], "SOCC"),
-        (["cycler", "--driver", f"{URL}&fail_open=1"], "cannot open sim://"),
     ],
 )
 def test_bad_rig_one_line_exit_2(
@@ -372,6 +371,18 @@ def test_bad_rig_one_line_exit_2(
     assert proc.wait(20.0) == 2
     err = proc.lines("stderr")
     assert len(err) == 1 and err[0].startswith("hilmesh station: error: ") and message in err[0]
+
+
+def test_instrument_that_cannot_open_is_one_line(
+    router: str, spawn: Spawner, tmp_path: Path
+) -> None:
+    """Opened after the session (the station first asks whether its name is taken)."""
+    rig = write_rig(tmp_path, router)
+    proc = spawn.hilmesh("station", NAME, "--rig", str(rig), "--driver", f"{URL}&fail_open=1")
+    assert proc.wait(20.0) == 2
+    err = proc.lines("stderr")
+    assert len(err) == 1 and err[0].startswith("hilmesh station: error: "), err
+    assert "station cycler: cannot open sim://" in err[0] and "injected failure" in err[0]
 
 
 def test_unreachable_router_is_one_line(spawn: Spawner, tmp_path: Path) -> None:

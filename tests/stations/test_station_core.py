@@ -42,6 +42,7 @@ class Rig:
             cmd_timeout=timeout,
             put_meas=lambda b: self.meas.append(decode(b)),
             put_event=self.events.append,
+            step=0.01,
             clock=lambda: self.now,
         )
 
@@ -210,10 +211,10 @@ def test_ctl_bad_payloads() -> None:
     assert status["ok"] and status["counters"]["commands"] == 0
 
 
-def test_info_and_shutdown_once() -> None:
+def test_info_and_final_safe() -> None:
     r = Rig()
     info = r.core.info(URL)
     assert info["rating"]["values"]["Q"] == 13.6 * 3600
     assert info["limits"] == {"I": [-150.0, 150.0], "V": [7.2, 14.7]}
     assert info["driver_info"]["rating"] == "odyssey-pc680"
-    assert r.core.shutdown() == [] and r.core.shutdown() == []
+    assert r.core.final_safe() == [] and r.core.final_safe() == []

@@ -71,7 +71,7 @@ def test_cmd_meas_turnaround_vs_raw_echo(router: str, spawn: Spawner, tmp_path: 
     echo = spawn.python("-c", ECHO, router)
     echo.wait_line("^echo: ready$", timeout=READY_TIMEOUT)
     start_station(spawn, write_rig(tmp_path, router), "--arm")
-    cmd = [encode(Message(i, i * 0.001, {"I": 10.0})) for i in range(WARMUP + N)]
+    cmd = [encode(Message(i, i * 0.01, {"I": 10.0})) for i in range(WARMUP + N)]  # rig step 10 ms
     with client_session(router) as session:
         raw = ping_pong(session, "hil/demo/echo/in", "hil/demo/echo/out", lambda i: cmd[i])
         station = ping_pong(session, KEYS.cmd(NAME), KEYS.meas(NAME), lambda i: cmd[i])
