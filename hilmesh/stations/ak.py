@@ -96,6 +96,7 @@ class AkDriver(Driver):
         if self.component not in CODES:
             raise ConfigError(url, f"must be one of {', '.join(CODES)}", "component")
         self.baud = int(number_setting(url, "baud", query.get("baud", 9600), 1, 10_000_000))
+        self.wire = "baud" in query
         self.timeout = seconds_setting(url, "timeout", query.get("timeout", 0.5), 1e-3, 60.0)
         self.timeouts = int(number_setting(url, "timeouts", query.get("timeouts", 3), 1, 1000))
         self.spacing = seconds_setting(url, "spacing", query.get("spacing", 0.01), 0.0, 10.0)
@@ -118,10 +119,11 @@ class AkDriver(Driver):
 
     def min_step(self) -> float:
         """Spacing times the frames of one step: a set and its read-back per setpoint of the
-        component, one read per measured signal (plus the wire time on a serial line)."""
+        component, one read per measured signal, plus the wire time on a serial line whose
+        `baud` was given (a pty or USB CDC port ignores the default one)."""
         frames = 2 * len(CODES[self.component]) + len(self.signals)
         wire = wire_time(2 * FRAME_BYTES * frames, self.baud, self.transport)
-        return frames * self.spacing + wire
+        return frames * self.spacing + (wire if self.wire else 0.0)
 
     def check(self) -> None:
         """The status query: DriverError when the controller is gone or reports a fault."""

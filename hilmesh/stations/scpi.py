@@ -118,8 +118,9 @@ class ScpiDriver(Driver):
             raise ConfigError(self.url, f"vmin {self.vmin:g} V is not below vmax {self.vmax:g} V")
 
     def min_step(self) -> float:
-        """Spacing times the lines of the slowest step, plus the wire time on a serial line;
-        0 with spacing 0 off a serial line (then only the instrument's round trip bounds it)."""
+        """Spacing times the lines of the slowest step, plus the wire time on a serial line
+        whose `baud` was given (a pty or a USB CDC port ignores the baud rate, so the default
+        one does not count); 0 with spacing 0 otherwise: only the round trip bounds it."""
         s, p = self.settings, self.profile
         lines = scpi_line.lines_per_step(s.compound, len(s.measure), s.clock == "command")
         example = p.format(12.345)
@@ -128,7 +129,7 @@ class ScpiDriver(Driver):
         units += [p.commands["error"], *(p.commands[SIGNALS[sig]] for sig in s.measure)]
         replies = 3 + len(s.measure)
         nbytes = scpi_line.bytes_per_step(units, replies) + 2 * len(units)
-        return lines * s.spacing + wire_time(nbytes, s.baud, self.transport)
+        return lines * s.spacing + (wire_time(nbytes, s.baud, self.transport) if s.wire else 0.0)
 
     def open(self) -> None:
         self._written.clear()

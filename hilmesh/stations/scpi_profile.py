@@ -180,6 +180,7 @@ class Settings:
     compound: bool = True  # one line per step (the profile's flag unless the URL says)
     trace: str | None = None  # pyserial spy output file of a serial port ("" = stderr)
     backend: str | None = None  # VISA library (`@py` for pyvisa-py); None: PyVISA's default
+    wire: bool = False  # `baud` was given: a real UART whose wire time counts in min_step
 
 
 def resolve(url: str, query: Mapping[str, str]) -> tuple[Profile, Settings]:
@@ -227,6 +228,7 @@ def resolve(url: str, query: Mapping[str, str]) -> tuple[Profile, Settings]:
         compound=compound,
         trace=None if trace is None else str(trace),
         backend=None if backend is None else str(backend),
+        wire="baud" in query or "baud" in profile.settings,
     )
     return profile, settings
 
