@@ -81,11 +81,13 @@ class Child:
                 self._cond.wait(min(left, 0.1))
 
     def tail(self) -> str:
+        """The child's last error line (else its last line) from its log."""
         try:
             text = self.log_path.read_text(errors="replace").strip().splitlines()
         except OSError:
             text = []
-        return (text[-1] if text else "(no output)")[:300]
+        errors = [line for line in text if "error" in line.lower()]
+        return ((errors or text or ["(no output)"])[-1])[:300]
 
     def wait(self, timeout: float | None = None) -> int:
         return self.proc.wait(timeout)

@@ -37,6 +37,13 @@ def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
+def label(node: Node) -> str:
+    """How a node names itself in its lines: `station cycler`, `coordinator`, `record`."""
+    if node.kind == "station":
+        return f"station {node.name}"
+    return "record" if node.kind == "recorder" else node.name
+
+
 def _what(exc: BaseException) -> str:
     return str(exc) if isinstance(exc, HilmeshError) else f"{type(exc).__name__}: {exc}"
 
@@ -73,7 +80,9 @@ class Process:
                 try:
                     node.activate(session, peers)
                 except Exception as exc:  # one line naming the node, the others stopped
-                    self.err(f"hilmesh {node.name}: error: {_what(exc)}")
+                    node.error = _what(exc)
+                    node.exit_status = 2
+                    self.err(f"hilmesh {label(node)}: error: {node.error}")
                     self._close(node)
                     for other in reversed(active):
                         self._deactivate(other)
@@ -110,7 +119,7 @@ class Process:
         except Exception as exc:  # a crash of one node: closed as if its process had died
             node.error = _what(exc)
             node.exit_status = 2 if isinstance(exc, HilmeshError) else 1
-            self.err(f"hilmesh {node.name}: error: {node.error}")
+            self.err(f"hilmesh {label(node)}: error: {node.error}")
             self._deactivate(node)
             self._close(node)
         finally:
@@ -122,7 +131,7 @@ class Process:
             node.deactivate()
         except Exception as exc:  # exit path: every node is deactivated regardless
             node.exit_status = max(node.exit_status, 1)
-            self.err(f"hilmesh {node.name}: deactivate: {_what(exc)}")
+            self.err(f"hilmesh {label(node)}: deactivate: {_what(exc)}")
 
     def _close(self, node: Node) -> None:
         try:
@@ -131,7 +140,7 @@ class Process:
             errors = [_what(exc)]
         for line in errors:
             node.exit_status = max(node.exit_status, 1)
-            self.err(f"hilmesh {node.name}: {line}")
+            self.err(f"hilmesh {label(node)}: {line}")
 
     def _urgent_exit(self) -> None:
         """Second signal: instruments safe, then out without waiting for anyone."""

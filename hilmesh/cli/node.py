@@ -41,6 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from hilmesh.cli.serve import serve
     from hilmesh.nodes import NodeOptions, make_node
+    from hilmesh.process import label
 
     rig = rig_from_args(args)
     drivers = {}
@@ -53,8 +54,8 @@ def run(args: argparse.Namespace) -> int:
     nodes = [make_node(rig, spec, options) for spec in args.nodes]
     process, code = serve(rig, nodes)
     for node in process.nodes:
-        how = "cleanly" if node.exit_status == 0 else f"with status {node.exit_status}"
-        print(f"hilmesh {node.name}: stopped {how}", file=sys.stderr, flush=True)
+        if node.exit_status == 0:
+            print(f"hilmesh {label(node)}: stopped cleanly", file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps({"nodes": process.summaries()}, default=str), flush=True)
     return code
