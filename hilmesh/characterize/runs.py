@@ -14,7 +14,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from hilmesh.characterize.simulate import Loop, Setup, repeated, sized_part
+from hilmesh.characterize.simulate import Loop, Setup, a, repeated, sized_part
 from hilmesh.characterize.window import Trip
 from hilmesh.components import registry
 from hilmesh.errors import ConfigError, HilmeshError
@@ -71,8 +71,9 @@ def pair(prototype: str, hardware: str) -> tuple[Rating, Rating]:
         same = ", ".join(registry.ratings(p.component))
         raise ConfigError(
             hardware,
-            f"is a {h.component!r} rating, expected a {p.component!r} one like the prototype "
-            f"{p.name}: give a {p.component} HARDWARE ({same})",
+            f"is {a(h.component).split()[0]} {h.component!r} rating, expected "
+            f"{a(p.component).split()[0]} {p.component!r} one like the prototype {p.name}: "
+            f"give {a(p.component)} HARDWARE ({same})",
         )
     return p, h
 
@@ -116,7 +117,7 @@ def _initial(
     if (r.soc is not None or r.ocv is not None) and kind != "battery":
         raise ConfigError(
             "--soc/--ocv",
-            f"set a battery's start; a {kind}'s state is set with --initial NAME=VALUE "
+            f"set a battery's start; {a(kind)}'s state is set with --initial NAME=VALUE "
             f"(states: {', '.join(_states(proto)) or 'none'})",
         )
     if (r.soc is not None or r.ocv is not None) and "SOC" in initial:
@@ -143,6 +144,13 @@ def _states(rating: Rating) -> tuple[str, ...]:
 
 def _check_initial(proto: Rating, initial: Mapping[str, float]) -> None:
     """The start must be a state of the kind, within its range (checked here, not mid-run)."""
+    states = _states(proto)
+    unknown = sorted(set(initial) - set(states))
+    if unknown:
+        raise ConfigError(
+            f"--initial {', '.join(unknown)}",
+            f"not a state of {a(proto.component)} (states: {', '.join(states) or 'none'})",
+        )
     try:
         registry.model(proto).initial(**dict(initial))
     except ConfigError as exc:
@@ -177,7 +185,7 @@ def parse_limits(kind: str, limits: Mapping[str, str]) -> dict[str, tuple[float,
     for sig, text in limits.items():
         at = f"--limit {sig}"
         if sig not in signals:
-            raise ConfigError(at, f"not a signal of a {kind} (signals: {', '.join(signals)})")
+            raise ConfigError(at, f"not a signal of {a(kind)} (signals: {', '.join(signals)})")
         parts = [p.strip() for p in text.split(",")]
         if len(parts) != 2:
             raise ConfigError(at, f"give LO,HI with units, e.g. {sig}=-1,1; got {text!r}")
@@ -201,6 +209,6 @@ def check_followed(trip: Trip | None, kind: str) -> None:
     raise HilmeshError(
         f"the hardware's {trip.signal} = {trip.value:.5g} {unit} leaves its window "
         f"[{trip.lo:.5g}, {trip.hi:.5g}] {unit} at t = {trip.t:.1f} s, where a mesh run falls "
-        f"back to the model: predict up to there with --duration {up_to:g}, or "
-        "without the window with --no-window"
+        f"back to the model: predict up to there with --duration {up_to:g}, give the window "
+        f"the station allows with --limit '{trip.signal}=LO,HI', or ignore it with --no-window"
     )

@@ -40,6 +40,11 @@ STORAGE = ("battery", "ultracap")
 PRIMARY = {"motor": "T"}
 
 
+def a(kind: str) -> str:
+    """The kind with its article: "a battery", "an ultracap"."""
+    return f"{'an' if kind[:1] in 'aeiou' else 'a'} {kind}"
+
+
 def primary(spec: Spec) -> str:
     return PRIMARY.get(spec.name, spec.outputs[0])
 
@@ -63,15 +68,15 @@ def sized_part(
     has = params.storage_kind == kind if kind in STORAGE else kind in params.components
     if not has:
         what = (
-            f"stores energy in a {params.storage_kind}"
+            f"stores energy in {a(params.storage_kind)}"
             if kind in STORAGE
             else f"has no {kind} (it has {', '.join(params.components)})"
         )
         choices = ", ".join(vehicles_with(kind)) or "none packaged"
         raise ConfigError(
             "--vehicle",
-            f"vehicle {params.name} {what}, the prototype {prototype.name} is a {kind}: "
-            f"choose --vehicle with a {kind} ({choices})",
+            f"vehicle {params.name} {what}, the prototype {prototype.name} is {a(kind)}: "
+            f"choose --vehicle with {a(kind)} ({choices})",
         )
     return sized_for(params, prototype, initial)
 
