@@ -50,6 +50,12 @@ def _grants_station(k: Keys, s: str) -> list[Grant]:
         Grant(OUT, ("query",), own_queryables),
         Grant(IN, ("reply",), own_queryables),
         Grant(IN, ("liveliness_token",), (k.alive(s),)),
+        # One owner per name: it asks whether its token is held before declaring it, and
+        # hears an intruder's report on its own event key.
+        Grant(IN, ("liveliness_query",), (k.alive(s),)),
+        Grant(OUT, ("liveliness_token",), (k.alive(s),)),
+        Grant(IN, ("declare_subscriber",), (k.event(s),)),
+        Grant(OUT, ("put",), (k.event(s),)),
     ]
 
 
