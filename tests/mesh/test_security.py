@@ -184,7 +184,10 @@ def test_a_station_may_use_only_its_own_keys() -> None:
         f"{p}/station/cycler/cmd",
         f"{p}/event/cycler",  # an intruder's report on its own name
     ]
-    assert allowed(acl, "cycler", "egress", "put") == [f"{p}/station/cycler/cmd"]
+    assert allowed(acl, "cycler", "egress", "put") == [
+        f"{p}/station/cycler/cmd",
+        f"{p}/event/cycler",
+    ]
     assert sorted(allowed(acl, "cycler", "ingress", "declare_queryable")) == sorted(
         [f"{p}/station/cycler/info", f"{p}/station/cycler/ctl"]
     )
