@@ -116,9 +116,10 @@ def test_data_generated_from_table_5_2_gives_back_table_5_2(name: str) -> None:
     )
 
 
-@pytest.mark.parametrize(("name", "soc"), [("odyssey-pc680", 0.535), ("deka-6tagm", 0.49)])
+@pytest.mark.parametrize(("name", "soc"), [("odyssey-pc680", 0.5), ("deka-6tagm", 0.5)])
 def test_built_in_ratings_are_recovered_within_a_few_percent(name: str, soc: float) -> None:
-    # At the SOC where the V_OC(SOC) table gives Table 5-2's V_OC; 2 mV noise, 10 cycles.
+    # At the SOC where each V_OC(SOC) table gives its Table 5-2 V_OC (half charge, the
+    # characterisation point); 2 mV noise, 10 cycles.
     r = registry.rating(name)
     m = run(r, 1 / 30, soc=soc, cycles=10, noise=0.002, seed=3).measurement
     truth = battery_truth(r)

@@ -102,12 +102,27 @@ def test_lead_acid_ratings_reproduce_table_5_4():
 @pytest.mark.parametrize(
     "name", ["odyssey-pc680", "deka-6tagm", "deka-6tagm-pack30", "nimh-6ah-120"]
 )
-def test_open_circuit_table_passes_through_v_nom_at_half_charge(name):
-    """Eq. 3.2: V_nom = V_OC(SOC = 0.5)."""
-    m = registry.model(registry.rating(name))
-    assert m.V_OC(0.5) == pytest.approx(m.V_nom, abs=1e-9)
+def test_open_circuit_table_passes_through_its_own_v_oc_at_half_charge(name):
+    """Each rating's V_OC(SOC) passes through its characterised V_OC (Table 5-2 for the lead-acid
+    batteries) at SOC 0.5, the characterisation point; V_nom is Table 5-4's 2.083 V for both
+    lead-acid batteries (Eq. 3.2's V_OC(0.5) only for units characterised at V_nom)."""
+    r = registry.rating(name)
+    m = registry.model(r)
+    assert m.V_OC(0.5) == pytest.approx(r.values["V_OC"], abs=1e-9)
+    if name != "nimh-6ah-120":
+        assert m.V_nom == 2.083
     ys = m.V_OC.y
     assert all(b > a for a, b in itertools.pairwise(ys))  # rises with charge
+
+
+def test_the_two_lead_acid_batteries_rest_apart_as_in_the_thesis():
+    """Same shape, own Table 5-2 points: the Odyssey rests 0.009 V per cell above the Deka at
+    every SOC, 1.62 V on the 180-cell pack (the thesis's runs had a 2.21 / 1.72 V pack bias)."""
+    ody = registry.model(registry.rating("odyssey-pc680"))
+    deka = registry.model(registry.rating("deka-6tagm"))
+    for soc in (0.0, 0.3, 0.5, 0.8, 1.0):
+        assert ody.V_OC(soc) - deka.V_OC(soc) == pytest.approx(2.090 - 2.081, abs=1e-9)
+    assert 180 * (ody.V_OC(0.4) - deka.V_OC(0.4)) == pytest.approx(1.62, abs=1e-6)
 
 
 def test_voltage_windows_from_the_thesis():
