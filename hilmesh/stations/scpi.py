@@ -135,9 +135,16 @@ class ScpiDriver(Driver):
         self._written.clear()
         self._output = False
         self._t_last = None
+        self.identity = ""
         self.link = self._connect()
         try:
             self._handshake()
+        except LinkDown as exc:
+            self._drop_link()
+            if self.identity:
+                raise
+            # VISA raw sockets connect lazily: a refused connection shows on the first write.
+            raise DriverError(f"{self.url}: cannot open instrument: {exc}") from None
         except DriverError:
             self._drop_link()
             raise
