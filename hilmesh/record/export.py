@@ -1,8 +1,5 @@
-"""Exports of a log: CSV for spreadsheets and scripts, JSON-encoded MCAP for Foxglove.
-
-Foxglove decodes json (with jsonschema), protobuf, flatbuffer, ros1 and cdr messages, not
-msgpack, so the Foxglove export re-encodes every payload as JSON and gives each channel a
-jsonschema naming its signals.
+"""Exports of a log for other tools: CSV per channel or one wide table per run, MATLAB files,
+and (in `hilmesh.record.foxglove`) JSON-encoded MCAP for Foxglove.
 """
 
 from __future__ import annotations
@@ -10,11 +7,11 @@ from __future__ import annotations
 import csv
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
 
 from hilmesh.record.columns import Column, read_columns
 from hilmesh.record.reader import Log, decode_payload
@@ -96,72 +93,149 @@ def _num(x: float) -> str:
 
 
 def _jsonable(value: Any) -> Any:
-    """JSON has no NaN/inf and no bytes: those become null and hex strings."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, bytes | bytearray):
-        return bytes(value).hex()
-    return value
+    from hilmesh.record.foxglove import _jsonable as jsonable
+
+    return jsonable(value)
 
 
-def json_schema(topic: str, metadata: dict[str, str]) -> dict[str, Any]:
-    """A jsonschema of one channel's messages (step message or event)."""
-    if _is_event(topic) or metadata.get("kind") == "event":
-        return {
-            "title": topic,
-            "type": "object",
-            "properties": {
-                "kind": {"type": "string"},
-                "source": {"type": "string"},
-                "k": {"type": ["integer", "null"]},
-                "wall": {"type": "number"},
-            },
-            "additionalProperties": True,
-        }
-    signals = [s for s in metadata.get("signals", "").split(",") if s]
+def export_foxglove(path: str | Path, output: str | Path, timeline: str = "sim") -> Any:
+    """See `hilmesh.record.foxglove.export_foxglove` (JSON + jsonschema, events as Log)."""
+    from hilmesh.record.foxglove import export_foxglove as export
+
+    return export(path, output, timeline)  # type: ignore[arg-type]
+
+
+# -- one table per run -----------------------------------------------------------------------------
+def _units(metadata: dict[str, str]) -> dict[str, str]:
+    names = [s for s in metadata.get("signals", "").split(",") if s]
     units = metadata.get("units", "").split(",")
-    props = {
-        name: {"type": "number", "description": units[i] if i < len(units) else ""}
-        for i, name in enumerate(signals)
-    }
-    return {
-        "title": topic,
-        "type": "object",
-        "properties": {
-            "k": {"type": "integer", "description": "step"},
-            "t": {"type": "number", "description": "prototype time, s"},
-            "s": {"type": "object", "properties": props, "additionalProperties": True},
-            "src": {"type": "string"},
-        },
-        "additionalProperties": True,
-    }
+    return {n: units[i] for i, n in enumerate(names) if i < len(units)}
 
 
-def export_foxglove(path: str | Path, output: str | Path) -> int:
-    """A copy of the log with JSON messages and jsonschema schemas; returns the message count."""
+def _short(topic: str) -> str:
+    """`hil/demo/sim/battery/out` -> `sim.battery.out` (the rig is in the file name)."""
+    parts = topic.split("/")
+    return ".".join(parts[2:] if len(parts) > 2 and parts[0] == "hil" else parts)
+
+
+@dataclass
+class Table:
+    """Every stepped channel of a log on one row per step k: `columns` name -> values."""
+
+    k: np.ndarray
+    columns: dict[str, np.ndarray]
+    units: dict[str, str]
+    sources: dict[str, np.ndarray]  # channel -> src per row ("" where none)
+    step: float | None
+
+    def header(self, name: str) -> str:
+        unit = self.units.get(name, "")
+        return f"{name} ({unit})" if unit and unit != "1" else name
+
+
+def step_table(path: str | Path) -> Table:
+    """The stepped channels of a log lined up by k (first message of a step per channel)."""
     log = Log(path)
-    channels = log.channels()
-    n = 0
-    with open(output, "wb") as stream:
-        writer = Writer(stream, compression=CompressionType.ZSTD)
-        writer.start(profile="", library="hilmesh export foxglove")
-        ids: dict[int, int] = {}
-        for c in channels.values():
-            schema = json.dumps(json_schema(c.topic, c.metadata)).encode()
-            sid = writer.register_schema(c.topic, "jsonschema", schema)
-            ids[c.id] = writer.register_channel(c.topic, "json", sid, c.metadata)
-        for name, data in log.metadata():
-            writer.add_metadata(name, data)
-        for att in log.attachments():
-            writer.add_attachment(att.create_time, att.log_time, att.name, att.media_type, att.data)
-        for m in log.iter_messages(order="file", decode=True):
-            data = m.data if m.data is not None else {"unreadable_payload": m.payload.hex()}
-            body = json.dumps(_jsonable(data), allow_nan=False).encode()
-            writer.add_message(ids[m.channel_id], m.log_time, body, m.publish_time, m.sequence)
-            n += 1
-        writer.finish()
-    return n
+    infos = {c.topic: c for c in log.channels().values() if not _is_event(c.topic)}
+    cols = read_columns(path, list(infos))
+    meta = log.metadata_dict().get("hilmesh.rig", {})
+    try:
+        step = float(meta["step_s"]) if meta.get("step_s") else None
+    except ValueError:
+        step = None
+    stepped = {t: c for t, c in cols.items() if len(c) and (c.k >= 0).any()}
+    if not stepped:
+        return Table(np.zeros(0, np.int64), {}, {}, {}, step)
+    ks = np.unique(np.concatenate([c.k[c.k >= 0] for c in stepped.values()]))
+    columns: dict[str, np.ndarray] = {}
+    units: dict[str, str] = {}
+    sources: dict[str, np.ndarray] = {}
+    for topic in sorted(stepped):
+        c = stepped[topic]
+        valid = np.flatnonzero(c.k >= 0)
+        uk, first = np.unique(c.k[valid], return_index=True)
+        rows = np.searchsorted(ks, uk)
+        at = valid[first]
+        short = _short(topic)
+        t = np.full(len(ks), np.nan)
+        t[rows] = c.t[at]
+        columns[f"{short}.t"] = t
+        units[f"{short}.t"] = "s"
+        unit_of = _units(infos[topic].metadata)
+        for name in sorted(c.signals):
+            y = np.full(len(ks), np.nan)
+            y[rows] = c.signals[name][at]
+            columns[f"{short}.{name}"] = y
+            units[f"{short}.{name}"] = unit_of.get(name, "")
+        names = np.array([*c.sources, ""], dtype=object)
+        src = np.full(len(ks), "", dtype=object)
+        src[rows] = names[c.src[at]]
+        sources[short] = src
+    return Table(ks, columns, units, sources, step)
+
+
+def export_wide_csv(path: str | Path, target: str | Path) -> int:
+    """One row per step k: `k, t_sim (s), <channel>.<signal> (unit), ..., <channel>.src`."""
+    table = step_table(path)
+    names = list(table.columns)
+    with open(target, "w", newline="") as f:
+        w = csv.writer(f)
+        head = ["k"] + (["t_sim (s)"] if table.step else [])
+        w.writerow(head + [table.header(n) for n in names] + [f"{s}.src" for s in table.sources])
+        values = [table.columns[n].tolist() for n in names]
+        srcs = [v.tolist() for v in table.sources.values()]
+        for i, k in enumerate(table.k.tolist()):
+            row: list[Any] = [k] + ([repr(k * table.step)] if table.step else [])
+            row += [_num(v[i]) for v in values]
+            row += [s[i] for s in srcs]
+            w.writerow(row)
+    return len(table.k)
+
+
+def _mat_name(text: str) -> str:
+    """A MATLAB identifier: letters, digits and _, starting with a letter, at most 63 chars."""
+    name = "".join(ch if ch.isalnum() else "_" for ch in text)
+    if not name or not name[0].isalpha():
+        name = "x_" + name
+    return name[:63]
+
+
+def export_mat(path: str | Path, target: str | Path) -> int:
+    """A MATLAB file (scipy.io.savemat): one struct per stepped channel (k, t and each signal
+    as column vectors, src as a cell array), `units` per channel, `rig` metadata, `events`."""
+    from scipy.io import savemat
+
+    log = Log(path)
+    infos = {c.topic: c for c in log.channels().values()}
+    topics = list(infos)
+    events = [t for t in topics if _is_event(t)]
+    cols = read_columns(path, topics, payloads=events)
+    out: dict[str, Any] = {}
+    units: dict[str, Any] = {}
+    for topic, c in sorted(cols.items()):
+        if topic in events:
+            continue
+        name = _mat_name(_short(topic))
+        src = np.array([*c.sources, ""], dtype=object)[c.src]
+        body: dict[str, Any] = {
+            "k": c.k.astype(np.float64).reshape(-1, 1),
+            "t": c.t.reshape(-1, 1),
+            "src": src.reshape(-1, 1),
+            "log_time_ns": c.log_time.astype(np.float64).reshape(-1, 1),
+        }
+        unit_of = _units(infos[topic].metadata)
+        for sig, y in c.signals.items():
+            body[_mat_name(sig)] = y.reshape(-1, 1)
+        out[name] = body
+        units[name] = {_mat_name(s): unit_of.get(s, "") for s in c.signals} | {"t": "s"}
+    lines = []
+    for topic in events:
+        for payload in cols[topic].payloads or []:
+            body = decode_payload(payload)
+            if isinstance(body, dict):
+                lines.append(json.dumps(_jsonable(body), sort_keys=True))
+    out["units"] = units
+    out["events"] = np.array(lines, dtype=object).reshape(-1, 1)
+    out["rig"] = {_mat_name(k): v for k, v in log.metadata_dict().get("hilmesh.rig", {}).items()}
+    savemat(str(target), out, long_field_names=True, do_compression=True, oned_as="column")
+    return len(out) - 3

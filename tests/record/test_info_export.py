@@ -113,7 +113,7 @@ def test_foxglove_export_is_json_with_jsonschema(tmp_path: Path) -> None:
         describe=lambda t: {"kind": "meas", "signals": "V", "units": "V"} if "meas" in t else {},
     )
     out = tmp_path / "fox.mcap"
-    assert export_foxglove(path, out) == len(msgs)
+    assert export_foxglove(path, out).messages == len(msgs)
     with open(out, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -133,6 +133,7 @@ def test_foxglove_export_is_json_with_jsonschema(tmp_path: Path) -> None:
         bodies = [
             (c.topic, json.loads(m.data), m.sequence)
             for _, c, m in reader.iter_messages(log_time_order=False)
+            if c.topic != "/hil/demo/events"  # the events again, as foxglove.Log
         ]
     original = list(iter_messages(path))
     assert [b for _, b, _ in bodies[:-1]] == [m.data for m in original[:-1]]
