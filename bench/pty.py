@@ -1,6 +1,8 @@
-"""Query round trip over a real pty: the SCPI driver beside raw os.read/os.write, same run.
+"""Query round trip over a real pty: the SCPI driver beside raw os.read/os.write, same run; then
+a whole step (setpoint, read-back, error queue, V and I) as one compound line or command by
+command, and both paced at a real-time rate.
 
-`python -m bench.pty [--n N] [--rounds R]`
+`python -m bench.pty [--n N] [--rounds R] [--rate HZ] [--seconds S]`
 
 Rows:
 - raw -> fixed: os.write/os.read on the pty to a child that answers from a fixed table
@@ -10,6 +12,14 @@ Rows:
 - raw -> sim and driver -> sim: the same two clients against `hilmesh instrument-sim` (SCPI
   parser and battery model behind the port, no wire-time emulation).
 Rounds alternate the clients so load from other processes on the machine hits all rows alike.
+
+Step rows (a current that changes every step, so every step writes and reads back):
+- raw step: the compound line written with os.write to its own instrument-sim, the reply read
+  with os.read (one round trip: the floor for a one-line step);
+- exchange, one line: `ScpiDriver.exchange()` with the generic profile (compound);
+- exchange, by command: the same with `compound=false` (today's path: 5 lines per step).
+Then each driver path paced at `--rate` for `--seconds` with absolute deadlines: a step that
+ends after the next step's start is a deadline miss.
 """
 
 from __future__ import annotations
@@ -73,6 +83,69 @@ def driver_client(path: str) -> tuple[Callable[[], object], Callable[[], object]
     return (lambda: driver.read_number("measure_voltage")), driver.close
 
 
+Client = Callable[[str], tuple[Callable[[], object], Callable[[], object]]]
+STEP_LINE = "SINK:CURR {:g};:SINK:CURR?;:SYST:ERR?;:MEAS:VOLT?;:MEAS:CURR?\n"
+SIM = [sys.executable, "-m", "hilmesh", "instrument-sim", "--model", "battery"]
+SIM += ["--rating", "odyssey-pc680", "--pty"]
+
+
+def current(k: int) -> float:
+    return 5.0 + (k % 7) * 0.25  # changes every step, never reverses
+
+
+def raw_step_client(path: str) -> tuple[Callable[[], object], Callable[[], object]]:
+    fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+    tty.setraw(fd)
+    os.write(fd, b"OUTP ON\n")
+    counter = iter(range(10**9))
+
+    def step() -> None:
+        os.write(fd, STEP_LINE.format(current(next(counter))).encode())
+        reply = os.read(fd, 512)
+        while not reply.endswith(b"\n"):
+            reply += os.read(fd, 512)
+
+    return step, lambda: os.close(fd)
+
+
+def exchange_client(compound: bool) -> Client:
+    def make(path: str) -> tuple[Callable[[], object], Callable[[], object]]:
+        flag = "true" if compound else "false"
+        driver = driver_for_url(f"scpi+serial://{path}?spacing=0&timeout=1&compound={flag}")
+        driver.open()
+        driver.exchange({"I": current(0)}, 0.0)
+        counter = iter(range(1, 10**9))
+
+        def step() -> None:
+            k = next(counter)
+            driver.exchange({"I": current(k)}, k * 0.002)
+
+        return step, driver.close
+
+    return make
+
+
+def paced(step: Callable[[], object], rate: float, seconds: float) -> tuple[list[float], int]:
+    """Steps at absolute deadlines t0 + k / rate; the step times and the deadline misses."""
+    dt = 1.0 / rate
+    n = int(seconds * rate)
+    clock = time.perf_counter
+    times: list[float] = []
+    misses = 0
+    t0 = clock() + 0.05
+    for k in range(n):
+        start = t0 + k * dt
+        while (now := clock()) < start:
+            if start - now > 5e-4:
+                time.sleep(start - now - 4e-4)
+        step()
+        end = clock()
+        times.append(end - now)
+        if end > start + dt:
+            misses += 1
+    return times, misses
+
+
 def start(argv: list[str]) -> tuple[subprocess.Popen[bytes], str]:
     """A child that prints the pty path it serves as the last word of its first line."""
     child = subprocess.Popen(argv, stdout=subprocess.PIPE)
@@ -114,6 +187,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=500, help="queries per client per round")
     parser.add_argument("--rounds", type=int, default=6)
+    parser.add_argument("--rate", type=float, default=500.0, help="paced step rate (Hz)")
+    parser.add_argument("--seconds", type=float, default=10.0, help="paced run per path (s)")
     args = parser.parse_args()
     children: list[subprocess.Popen[bytes]] = []
     closers: list[Callable[[], object]] = []
@@ -144,6 +219,23 @@ def main() -> int:
             clients[name] = query
             closers.append(close)
         times = measure(clients, args.n, args.rounds)
+        steps: dict[str, Callable[[], object]] = {}
+        makers: dict[str, Client] = {
+            "raw step": raw_step_client,
+            "exchange, one line": exchange_client(True),
+            "exchange, by command": exchange_client(False),
+        }
+        for name, make_step in makers.items():
+            child, path = start(SIM)
+            children.append(child)
+            step, close = make_step(path)
+            steps[name] = step
+            closers.append(close)
+        step_times = measure(steps, args.n, args.rounds)
+        realtime = {
+            name: paced(steps[name], args.rate, args.seconds)
+            for name in ("exchange, one line", "exchange, by command")
+        }
     finally:
         for close in closers:
             close()
@@ -168,6 +260,27 @@ def main() -> int:
         f"driver / raw (simulator):  {sim_drv / sim_raw:.2f}x, added {sim_drv - sim_raw:.1f} us "
         f"at p50; simulator itself adds {sim_raw - base:.1f} us over the fixed peer"
     )
+    print()
+    print("one step (setpoint + read-back + error queue + V, I), each on its own instrument-sim")
+    print(f"{'client':22s} {'p50 us':>8s} {'p99 us':>8s} {'mean us':>8s}")
+    for name, values in step_times.items():
+        mean = statistics.fmean(values) * 1e6
+        print(f"{name:22s} {pct(values, 0.5):8.1f} {pct(values, 0.99):8.1f} {mean:8.1f}")
+    raw = pct(step_times["raw step"], 0.5)
+    one = pct(step_times["exchange, one line"], 0.5)
+    several = pct(step_times["exchange, by command"], 0.5)
+    print(
+        f"one line / raw step: {one / raw:.2f}x (+{one - raw:.1f} us); "
+        f"by command / one line: {several / one:.2f}x"
+    )
+    print(
+        f"paced at {args.rate:g} Hz for {args.seconds:g} s ({int(args.rate * args.seconds)} steps)"
+    )
+    for name, (values, misses) in realtime.items():
+        print(
+            f"  {name:22s} p50 {pct(values, 0.5):7.1f} us  p99 {pct(values, 0.99):7.1f} us  "
+            f"max {max(values) * 1e6:8.1f} us  deadline misses {misses}"
+        )
     return 0
 
 
