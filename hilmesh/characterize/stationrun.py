@@ -62,6 +62,8 @@ class StationInfo:
     state: str
     fault: str | None
     clock: float | None = None  # the driver's own time (s), if it keeps one (sim:// does)
+    step: float | None = None  # the station's hardware step: commands are k x step apart
+    max_gap: int | None = None  # steps k may skip between two commands
 
     @property
     def window(self) -> tuple[float, float] | None:
@@ -92,9 +94,15 @@ def station_info(session: zenoh.Session, keys: Keys, station: str, timeout: floa
             state=str(info.get("state", "")),
             fault=info.get("fault"),
             clock=_clock(info.get("driver_info")),
+            step=_positive(info.get("step")),
+            max_gap=int(info["max_gap"]) if isinstance(info.get("max_gap"), int) else None,
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise HilmeshError(f"station {station!r}: info reply lacks {exc}") from None
+
+
+def _positive(x: object) -> float | None:
+    return float(x) if isinstance(x, int | float) and math.isfinite(x) and x > 0 else None
 
 
 def _clock(driver_info: object) -> float | None:
@@ -112,9 +120,11 @@ class StationUnit:
         station: str,
         speed: float = 1.0,
         timeout: float = 2.0,
+        step: float | None = None,
     ) -> None:
         self.session, self.keys, self.station = session, keys, station
         self.speed, self.timeout = speed, timeout
+        self.step = step  # the station's grid: its k counts its own steps from the first command
         self._q: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         self._pub = session.declare_publisher(keys.cmd(station))
         self._sub = session.declare_subscriber(
@@ -132,6 +142,10 @@ class StationUnit:
             pause = self._wall0 + (t - self._t0) / self.speed - time.monotonic()
             if pause > 0:
                 time.sleep(pause)
+        if self.step is not None:
+            # The station checks t = t_first + k x step: send its k and the time on its grid.
+            k = round((t - self._t0) / self.step)
+            t = self._t0 + k * self.step
         self._pub.put(encode(Message(k, t, {"I": current}, SOURCE)))
         deadline = time.monotonic() + self.timeout
         while True:
@@ -196,7 +210,19 @@ def characterize_station(
         )
     if info.window is None:
         raise HilmeshError(f"station {station!r} reports no voltage window (limits.V)")
-    unit = StationUnit(session, keys, station, speed, timeout)
+    if info.step is not None:
+        ratio = dt / info.step
+        if abs(ratio - round(ratio)) > 1e-6 * ratio or round(ratio) < 1:
+            raise HilmeshError(
+                f"--dt {dt:g} s is not a whole number of the station's steps ({info.step:g} s, "
+                "the rig's step): choose --dt as a multiple of it"
+            )
+        if info.max_gap is not None and round(ratio) > info.max_gap:
+            raise HilmeshError(
+                f"--dt {dt:g} s spans more than the {info.max_gap} steps the station lets a "
+                f"command skip: choose --dt up to {info.max_gap * info.step:g} s"
+            )
+    unit = StationUnit(session, keys, station, speed, timeout, info.step)
     try:
         reply = query(session, keys.station_ctl(station), {"op": "arm"}, timeout=5.0)
         if not reply.get("ok"):
