@@ -8,7 +8,7 @@ EPILOG = """\
 example:
   hilmesh view deploy/rigs/demo.toml --port 8765 --rate 30
   then in Foxglove: Open connection -> Foxglove WebSocket -> ws://localhost:8765
-  (layout for the demo rig: deploy/foxglove/demo-layout.json)
+  (layout for the demo rig: deploy/foxglove/demo-layout.json; any rig: --layout FILE)
 
 channels: /hil/<rig>/sim/<binding>/{in,out,model}, /hil/<rig>/station/<name>/{cmd,meas},
 /hil/<rig>/view/<binding>/state (the prototype model's SOC, ...), /hil/<rig>/events
@@ -42,6 +42,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--status-period", type=float, default=1.0, metavar="S", help="status every S s (1)"
     )
+    p.add_argument(
+        "--layout",
+        metavar="FILE",
+        help="write a Foxglove layout for this rig to FILE and exit (no network)",
+    )
     p.set_defaults(func=run)
 
 
@@ -55,6 +60,18 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--port", f"must be 0..65535, got {args.port}")
     rig = load_rig(args.rig, connect=tuple(args.connect) if args.connect else None)
     check(rig)
+    if args.layout:
+        from pathlib import Path
+
+        from hilmesh.errors import HilmeshError
+        from hilmesh.view.layout import layout_json
+
+        try:
+            Path(args.layout).write_text(layout_json(rig), encoding="utf-8")
+        except OSError as exc:
+            raise HilmeshError(f"cannot write {args.layout}: {exc.strerror or exc}") from None
+        print(f"hilmesh view: layout for rig {rig.name} written to {args.layout}")
+        return 0
     view = ViewNode(
         rig, port=args.port, host=args.host, rate=args.rate, status_period=args.status_period
     )
