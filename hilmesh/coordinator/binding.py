@@ -207,7 +207,7 @@ class Binding:
                 return f"step {k} is not after step {last}"
             if k - last > self._max_jump:
                 return f"step {k} jumps {k - last} steps ahead of step {last}"
-        if not isinstance(t, float | int) or not abs(t - k * self.dt) <= 0.5 * self.dt:
+        if not isinstance(t, float | int) or not abs(t - k * self.dt) < 0.5 * self.dt:
             return f"time {t!r} is not step {k} x {self.dt:g} s"
         for name in self._inputs:
             v = inputs.get(name)
