@@ -151,6 +151,8 @@ class Trace:
     k: np.ndarray
     t: np.ndarray
     y: np.ndarray
+    file: Path | None = None  # the log it came from (plots read its metadata)
+    source: str | None = None  # only messages with this src
 
 
 def matching_topics(topics: Sequence[str], key: str) -> list[str]:
@@ -209,7 +211,7 @@ def _trace(file: Path, column: Column, spec: TraceSpec) -> Trace:
                 f"{file}: no message on {topic} has src={spec.source!r} (has {have})"
             )
         y = np.where(keep, y, np.nan)  # other sources drop out of the alignment; k, t shared
-    return Trace(spec.label(), topic, column.k, column.t, y)
+    return Trace(spec.label(), topic, column.k, column.t, y, file, spec.source)
 
 
 # -- bindings --------------------------------------------------------------------------------------
