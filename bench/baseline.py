@@ -52,7 +52,10 @@ def percentile(sorted_values: Sequence[float], q: float) -> float:
 
 def summarize(round_trips_us: Sequence[float]) -> dict[str, float]:
     values = sorted(round_trips_us)
+    over = sum(1 for v in values if v > 1000.0)
     return {
+        "over_1ms": over / len(values),
+        "per_s": 1e6 / (sum(values) / len(values)),
         "p50_us": percentile(values, 50),
         "p90_us": percentile(values, 90),
         "p99_us": percentile(values, 99),

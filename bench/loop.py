@@ -1,21 +1,30 @@
-"""The HIL step loop with one battery station, against raw Zenoh ping-pong measured in the same run.
+"""The HIL step path, end to end through `hilmesh up`, against raw Zenoh ping-pong of the same run.
 
-Prints:
-- the baseline: raw Zenoh round trips between two client processes through a `hilmesh router`,
-  back to back and paced at the loop's rate;
-- lockstep: steps per second and the step round trip (sim host -> coordinator -> station ->
-  coordinator -> sim host: two raw round trips' worth of hops), with the ratio to the baseline;
-- real time at 100 Hz: the step round trip p50/p99 and deadline misses over the run;
-- the cost of the shadow model and the bumpless mixer on the step path (measured in process on
-  the real Binding), as a share of the lockstep round trip.
+Prints, each with its baseline and the ratio:
+- raw Zenoh round trips between two processes, peer to peer and through a `hilmesh router`
+  (client mode), back to back and paced;
+- lockstep, one battery station, the coordinator composed into the sim host (peer mode):
+  steps per second against the raw peer round-trip rate;
+- the same with the rig distributed (every node its own process, client mode);
+- real time at `--rate` (default 1 kHz) for `--seconds`, composed: deadline misses against the
+  raw paced peer ping-pong's share of round trips over 1 ms;
+- real time at `--scpi-rate` (default 500 Hz) through SCPI on a pty (pyserial, simulated
+  instrument), composed;
+- three bindings at once (engine dyno, motor dyno, cycler; series vehicle), lockstep: step time
+  against the one-binding step time of the same run;
+- the distributed layout (client mode) in real time at 100 Hz;
+- where the microseconds of one step go (encode, put, binding, station core and driver,
+  decode, thread hand-off; the rest is the network and the wake-ups).
+Every run must be answered by the hardware: a run whose sim host fell back is reported failed.
 
-    python -m bench.loop [--steps 5000] [--seconds 60] [--rate 100]
+    python -m bench.loop [--steps 5000] [--seconds 60] [--rate 1000] [--scpi-rate 500] [--quick]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -24,26 +33,30 @@ from pathlib import Path
 from typing import Any
 
 from bench.baseline import format_result, zenoh_pingpong
-from hilmesh.launch import Launcher
 
-RIG = """\
+HEAD = """\
 [rig]
-name = "bench"
+name = "{name}"
 step = "{step} s"
 sync = "{sync}"
-cycle = "us06"
-vehicle = "ev1"
+cycle = "{cycle}"
+vehicle = "{vehicle}"
 {duration}
 [mesh]
-connect = ["{endpoint}"]
+connect = ["tcp/127.0.0.1:7447"]
 mode = "{mode}"
 
+[record]
+enabled = {record}
+"""
+
+BATTERY = """
 [stations.cycler]
 component = "battery"
 driver = "{driver}"
 rating = "deka-6tagm"
-miss_limit = 10
-
+miss_limit = 20
+{simulator}
 [bindings.battery]
 component = "battery"
 prototype = "deka-6tagm-pack30"
@@ -51,194 +64,242 @@ station = "cycler"
 initial = {{ SOC = 0.6 }}
 """
 
+DYNOS = """
+[stations.dyno]
+component = "engine"
+driver = "sim://engine?rating=ford-4p0l-120kw"
+miss_limit = 20
 
-def run_loop(
+[bindings.engine]
+component = "engine"
+prototype = "toyota-1p8l-90kw"
+station = "dyno"
+
+[stations.motordyno]
+component = "motor"
+driver = "sim://motor?rating=induction-35kw"
+miss_limit = 20
+
+[bindings.motor]
+component = "motor"
+prototype = "prius-pm-30kw"
+station = "motordyno"
+"""
+
+SIM = "sim://battery?rating=deka-6tagm&SOC=0.6"
+SCPI = "scpi+serial://{pty}?profile=generic&spacing=0&vmin=6&vmax=15"
+SCPI_SIM = 'simulator = ["--model", "battery", "--rating", "deka-6tagm", "--pty", "--soc", "0.6"]\n'
+
+
+def rig_text(
+    name: str,
     sync: str,
     step: float,
-    steps: int | None,
-    seconds: float | None,
-    work: Path,
+    seconds: float | None = None,
+    mode: str = "peer",
+    composed: bool = True,
     scpi: bool = False,
-    mode: str = "client",
-) -> dict[str, Any]:
-    """One rig run in separate processes; the sim host's summary. With `scpi`, the station
-    drives a simulated SCPI instrument on a pty through pyserial (wall clock)."""
-    tag = f"{sync}-{'scpi' if scpi else 'sim'}-{mode}"
-    with Launcher(work / f"logs-{tag}") as launcher:
-        router = launcher.hilmesh("router", "router", "--listen", "tcp/127.0.0.1:0")
-        endpoint = router.wait_line(r"listening on (\S+)", 60).group(1)
-        driver = "sim://battery?rating=deka-6tagm&SOC=0.6"
-        if scpi:
-            inst = launcher.hilmesh(
-                "instrument",
-                "instrument-sim",
-                "--model",
-                "battery",
-                "--rating",
-                "deka-6tagm",
-                "--pty",
-                "--soc",
-                "0.6",
-            )
-            pty = inst.wait_line(r"pty (\S+)", 60).group(1)
-            driver = f"scpi+serial://{pty}?profile=generic&spacing=0&vmin=6&vmax=15"
-        duration = f'duration = "{seconds} s"' if seconds else ""
-        rig = work / f"{tag}.toml"
-        rig.write_text(
-            RIG.format(
-                step=step,
-                sync=sync,
-                duration=duration,
-                endpoint=endpoint,
-                driver=driver,
-                mode=mode,
-            )
-        )
-        station = launcher.hilmesh("station", "station", "cycler", "--rig", str(rig))
-        coord = launcher.hilmesh("coordinator", "coordinator", "--rig", str(rig))
-        station.wait_line("ready", 60)
-        coord.wait_line("ready", 60)
-        args = ["simhost", "--rig", str(rig)]
-        if steps:
-            args += ["--steps", str(steps)]
-        host = launcher.hilmesh("simhost", *args)
-        host.wait()
-        line = host.wait_line(r"^\{", 10).string
-        return dict(json.loads(line))
+    three: bool = False,
+    record: bool = False,
+) -> str:
+    text = HEAD.format(
+        name=name,
+        step=step,
+        sync=sync,
+        cycle="udds" if three else "us06",
+        vehicle="series" if three else "ev1",
+        duration=f'duration = "{seconds} s"\n' if seconds else "",
+        mode=mode,
+        record="true" if record else "false",
+    )
+    text += BATTERY.format(driver=SCPI if scpi else SIM, simulator=SCPI_SIM if scpi else "")
+    if three:
+        text += DYNOS
+    if composed:
+        host = '["simhost", "coordinator"' + (', "recorder"]' if record else "]")
+        text += f"\n[processes]\nhost = {host}\n"
+    return text
 
 
-def step_path_cost(n: int = 20000) -> dict[str, float]:
-    """Microseconds per step of the Binding's data path, with and without shadow and mixer.
+def up(work: Path, name: str, text: str, steps: int | None = None) -> dict[str, Any]:
+    """`hilmesh up` of one rig on its own router; the run's JSON summary."""
+    rig = work / f"{name}.toml"
+    rig.write_text(text)
+    args = [sys.executable, "-m", "hilmesh", "up", str(rig), "--router", "tcp/127.0.0.1:0"]
+    args += ["--out", str(work / name), "--json"]
+    if steps:
+        args += ["--steps", str(steps)]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=900)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        tail = "\n".join(proc.stderr.splitlines()[-8:])
+        raise SystemExit(f"bench.loop: {name}: hilmesh up exited {proc.returncode}\n{tail}")
+    result: dict[str, Any] = json.loads(lines[-1])
+    result["hardware_only"] = not result.get("fell_back") and all(
+        c.get("local", 0) == 0 and c.get("model", 0) <= 1
+        for c in result.get("bindings", {}).values()
+    )
+    return result
 
-    With: the real battery model as shadow and an offset-decay transfer in progress. Without: a
-    model whose step does nothing and no transfer. Both go through the same scale/clamp/rescale.
-    """
+
+def verdict(result: dict[str, Any]) -> str:
+    return "" if result["hardware_only"] else "  FAILED: the model answered part of the run"
+
+
+def step_breakdown(n: int = 20000) -> dict[str, float]:
+    """Microseconds of the in-process pieces of one step, measured on the real code."""
+    import queue
+    import threading
+
     from hilmesh.components import registry
     from hilmesh.coordinator.binding import Binding, Hardware
+    from hilmesh.mesh.codec import Message, decode, encode
     from hilmesh.rig import BindingConfig
     from hilmesh.similitude.law import ScalingLaw
+    from hilmesh.stations.driver import driver_for_url
 
     spec = registry.spec("battery")
-    proto = registry.rating("deka-6tagm-pack30")
-    hw = registry.rating("odyssey-pc680")
-    law = ScalingLaw(spec, proto, hw)
+    proto, hw = registry.rating("deka-6tagm-pack30"), registry.rating("deka-6tagm")
+    cfg = BindingConfig("battery", "battery", proto.name, "cycler", {"SOC": 0.6})
+    b = Binding(cfg, spec, proto, registry.model(proto), 0.01)
+    b.attach(Hardware("cycler", hw, {"I": (-500.0, 500.0)}), ScalingLaw(spec, proto, hw))
+    b.switch("hardware", 0.0)
+    msg = Message(123456, 1234.56, {"I": 12.5}, "simhost")
+    payload = encode(msg)
+    driver = driver_for_url(SIM)
+    driver.open()
 
-    class NullModel:
-        def __init__(self) -> None:
-            self.spec, self.rating = spec, proto
-
-        def initial(self, **_: float) -> int:
-            return 0
-
-        def step(self, state: Any, inputs: Any, dt: float) -> tuple[Any, dict[str, float]]:
-            return state, {"V": 370.0}
-
-        def observe(self, state: Any) -> dict[str, float]:
-            return {}
-
-    def timed(model: Any, transfer: bool) -> float:
-        cfg = BindingConfig(
-            "battery",
-            "battery",
-            proto.name,
-            "cycler",
-            {"SOC": 0.6},
-            "offset",
-            1e9 if transfer else 0.0,
-        )
-        b = Binding(cfg, spec, proto, model, 0.01)
-        b.attach(Hardware("cycler", hw, {"I": (-500.0, 500.0)}), law)
-        b.switch("hardware", 0.0)
-        meas = {"V": 12.4, "I": 3.0}
+    def per(fn: Any) -> float:
         t0 = time.perf_counter()
-        for k in range(n):
-            b.on_input(k, k * 0.01, {"I": 10.0}, 0.0)
-            b.on_measurement(k, meas)
+        for i in range(n):
+            fn(i)
         return (time.perf_counter() - t0) / n * 1e6
 
-    full = min(timed(registry.model(proto), True) for _ in range(3))
-    bare = min(timed(NullModel(), False) for _ in range(3))
-    return {"with_us": full, "without_us": bare, "added_us": full - bare}
+    out: dict[str, float] = {}
+    out["encode"] = per(lambda i: encode(msg))
+    out["decode"] = per(lambda i: decode(payload))
+
+    def binding_step(i: int) -> None:
+        r = b.on_input(i, i * 0.01, {"I": 10.0}, 0.0)
+        b.on_measurement(i, {"V": 12.4, "I": r.command["I"] if r.command else 0.0})
+
+    out["binding (input + measurement)"] = per(binding_step)
+    out["driver (sim://, apply + measure)"] = per(
+        lambda i: (driver.apply({"I": 1.0}, i * 0.01), driver.measure())
+    )
+    q: queue.SimpleQueue[Any] = queue.SimpleQueue()
+    back: queue.SimpleQueue[Any] = queue.SimpleQueue()
+
+    def echo() -> None:
+        while (item := q.get()) is not None:
+            back.put(item)
+
+    t = threading.Thread(target=echo, daemon=True)
+    t.start()
+    out["thread hand-off (there and back)"] = per(lambda i: (q.put(i), back.get()))
+    q.put(None)
+    driver.close()
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.loop", description=__doc__)
     p.add_argument("--steps", type=int, default=5000, help="lockstep steps (default 5000)")
-    p.add_argument("--seconds", type=float, default=60.0, help="real-time run (default 60 s)")
-    p.add_argument("--rate", type=float, default=100.0, help="real-time rate (default 100 Hz)")
-    p.add_argument(
-        "--mode",
-        choices=("client", "peer"),
-        default="peer",
-        help="session mode of the real-time runs (default peer)",
-    )
-    p.add_argument(
-        "--scpi",
-        action="store_true",
-        help="also run the real-time loop through the SCPI path (pyserial, pty)",
-    )
+    p.add_argument("--seconds", type=float, default=60.0, help="real-time runs (default 60 s)")
+    p.add_argument("--rate", type=float, default=1000.0, help="real-time rate (default 1 kHz)")
+    p.add_argument("--scpi-rate", type=float, default=500.0, help="SCPI real-time rate")
+    p.add_argument("--quick", action="store_true", help="10 s real-time runs, 2000 steps")
     args = p.parse_args(argv)
+    if args.quick:
+        args.seconds, args.steps = 10.0, 2000
     work = Path(tempfile.mkdtemp(prefix="hilmesh-bench-loop-"))
+    report: dict[str, Any] = {}
 
-    base = zenoh_pingpong(2000, via_router=True)
-    paced = zenoh_pingpong(2000, via_router=True, rate_hz=args.rate)
-    print(format_result(base))
-    print(format_result(paced))
-
-    lock = run_loop("lockstep", 0.01, args.steps, None, work)
-    ratio = lock["rt_p50_us"] / base["p50_us"]
-    print(
-        f"lockstep, one battery station: {lock['steps_per_s']:.0f} steps/s; step round trip "
-        f"p50 {lock['rt_p50_us']:.0f} us, p99 {lock['rt_p99_us']:.0f} us "
-        f"(x{ratio:.2f} the raw round trip; a step is two round trips' worth of hops)"
+    peer = zenoh_pingpong(3000, via_router=False)
+    peer_paced = zenoh_pingpong(
+        round(args.rate * min(args.seconds, 20)), via_router=False, rate_hz=args.rate
     )
-    peer = run_loop("lockstep", 0.01, args.steps, None, work, mode="peer")
+    client = zenoh_pingpong(3000, via_router=True)
+    for r in (peer, peer_paced, client):
+        print(format_result(r) + f"  ({r['per_s']:.0f}/s, {100 * r['over_1ms']:.2f} % over 1 ms)")
+    report.update(peer=peer, peer_paced=peer_paced, client=client)
+
+    one = up(work, "lock1", rig_text("lock1", "lockstep", 0.01), args.steps)
+    ratio = one["steps_per_s"] / peer["per_s"]
     print(
-        f'lockstep, one battery station, [mesh] mode = "peer": {peer["steps_per_s"]:.0f} '
-        f"steps/s; step round trip p50 {peer['rt_p50_us']:.0f} us, p99 "
-        f"{peer['rt_p99_us']:.0f} us (x{peer['rt_p50_us'] / base['p50_us']:.2f} the raw round "
-        "trip through the router)"
+        f"lockstep, composed, 1 binding: {one['steps_per_s']:.0f} steps/s, step p50 "
+        f"{one['rt_p50_us']:.0f} us p99 {one['rt_p99_us']:.0f} us; x{ratio:.2f} the raw peer "
+        f"round-trip rate ({peer['per_s']:.0f}/s){verdict(one)}"
     )
-
-    rt = run_loop("realtime", 1.0 / args.rate, None, args.seconds, work, mode=args.mode)
+    rec = up(work, "lock1r", rig_text("lock1r", "lockstep", 0.01, record=True), args.steps)
     print(
-        f"real time {args.rate:g} Hz for {args.seconds:g} s: {rt['steps']} steps, "
-        f"{rt['deadline_misses']} deadline misses; step round trip p50 {rt['rt_p50_us']:.0f} "
-        f"us, p99 {rt['rt_p99_us']:.0f} us (x{rt['rt_p50_us'] / paced['p50_us']:.2f} the raw "
-        f"paced round trip)"
+        f"lockstep, composed with the recorder: {rec['steps_per_s']:.0f} steps/s "
+        f"(x{rec['steps_per_s'] / one['steps_per_s']:.2f} without){verdict(rec)}"
     )
-
-    scpi = None
-    if args.scpi:
-        scpi = run_loop(
-            "realtime", 1.0 / args.rate, None, args.seconds, work, scpi=True, mode=args.mode
-        )
-        print(
-            f"real time {args.rate:g} Hz for {args.seconds:g} s through SCPI over a pty: "
-            f"{scpi['steps']} steps, {scpi['deadline_misses']} deadline misses; step round "
-            f"trip p50 {scpi['rt_p50_us']:.0f} us, p99 {scpi['rt_p99_us']:.0f} us"
-        )
-
-    cost = step_path_cost()
-    share = 100.0 * cost["added_us"] / lock["rt_p50_us"]
-    print(
-        f"shadow model + mixer on the step path: {cost['added_us']:.1f} us per step "
-        f"({cost['with_us']:.1f} us with, {cost['without_us']:.1f} us without) = "
-        f"{share:.1f} % of the lockstep round trip"
+    dist = up(
+        work,
+        "lockd",
+        rig_text("lockd", "lockstep", 0.01, mode="client", composed=False),
+        args.steps,
     )
     print(
-        json.dumps(
-            {
-                "baseline": base,
-                "baseline_paced": paced,
-                "lockstep": lock,
-                "lockstep_peer": peer,
-                "realtime": rt,
-                "step_path": cost,
-                "shadow_share_pct": share,
-            }
-        )
+        f"lockstep, distributed (client mode, every node a process): {dist['steps_per_s']:.0f} "
+        f"steps/s, step p50 {dist['rt_p50_us']:.0f} us (raw client round trip p50 "
+        f"{client['p50_us']:.0f} us){verdict(dist)}"
     )
+    three = up(work, "lock3", rig_text("lock3", "lockstep", 0.01, three=True), args.steps)
+    one_s = 1e6 / one["steps_per_s"]
+    three_s = 1e6 / three["steps_per_s"]
+    print(
+        f"lockstep, 3 bindings (cycler, engine and motor dynos; series vehicle): "
+        f"{three['steps_per_s']:.0f} steps/s, {three_s:.0f} us a step = x{three_s / one_s:.2f} "
+        f"the one-binding step ({one_s:.0f} us){verdict(three)}"
+    )
+    report.update(lockstep=one, lockstep_recorded=rec, lockstep_distributed=dist, three=three)
+
+    rt = up(work, "rt", rig_text("rt", "realtime", 1.0 / args.rate, args.seconds))
+    share = rt["deadline_misses"] / max(1, rt["steps"])
+    allowed = max(0.001, peer_paced["over_1ms"])
+    print(
+        f"real time {args.rate:g} Hz for {args.seconds:g} s, composed, sim://: {rt['steps']} "
+        f"steps, {rt['deadline_misses']} deadline misses ({100 * share:.3f} %; allowed "
+        f"{100 * allowed:.3f} %: the raw paced peer ping-pong had {100 * peer_paced['over_1ms']:.3f}"
+        f" % over 1 ms), step p50 {rt['rt_p50_us']:.0f} us p99 {rt['rt_p99_us']:.0f} us"
+        f"{verdict(rt)}"
+    )
+    scpi = up(
+        work,
+        "rtscpi",
+        rig_text("rtscpi", "realtime", 1.0 / args.scpi_rate, args.seconds, scpi=True),
+    )
+    print(
+        f"real time {args.scpi_rate:g} Hz for {args.seconds:g} s through SCPI on a pty: "
+        f"{scpi['steps']} steps, {scpi['deadline_misses']} deadline misses, step p50 "
+        f"{scpi['rt_p50_us']:.0f} us p99 {scpi['rt_p99_us']:.0f} us{verdict(scpi)}"
+    )
+    dist_rt = up(
+        work,
+        "rtd",
+        rig_text("rtd", "realtime", 0.01, args.seconds, mode="client", composed=False),
+    )
+    print(
+        f"real time 100 Hz for {args.seconds:g} s, distributed, client mode: {dist_rt['steps']} "
+        f"steps, {dist_rt['deadline_misses']} deadline misses, step p50 "
+        f"{dist_rt['rt_p50_us']:.0f} us{verdict(dist_rt)}"
+    )
+    report.update(realtime=rt, realtime_scpi=scpi, realtime_distributed=dist_rt)
+
+    parts = step_breakdown()
+    local = sum(parts.values()) - parts["thread hand-off (there and back)"] / 2
+    print(f"one composed lockstep step, p50 {one['rt_p50_us']:.0f} us:")
+    for what, us in parts.items():
+        print(f"  {what:<36} {us:7.1f} us")
+    print(
+        f"  {'network and wake-ups (the rest)':<36} {one['rt_p50_us'] - local:7.1f} us  "
+        f"(raw peer round trip p50 {peer['p50_us']:.0f} us)"
+    )
+    report["breakdown_us"] = parts
+    print(json.dumps(report, default=str))
     return 0
 
 

@@ -10,6 +10,7 @@ past its timeout is in a stable state.
 
 from __future__ import annotations
 
+import copy
 import math
 
 from hypothesis import settings
@@ -122,7 +123,13 @@ class BindingMachine(RuleBasedStateMachine):
         r = self.b.on_measurement(k + 10**6 if how == "wrong k" else k, meas, self.now)
         self._took(r)
 
-    @rule(dt=st.floats(0.001, 0.2))
+    @precondition(lambda self: bool(self.b.pending))
+    @rule()
+    def answer_well(self) -> None:
+        """Most answers are good ones: a station that works, so the run gets on the hardware."""
+        self.answer("good")
+
+    @rule(dt=st.one_of(st.floats(0.001, 0.03), st.just(0.2)))
     def time_passes(self, dt: float) -> None:
         self.now += dt
         self._watchdog()
@@ -182,11 +189,11 @@ class BindingMachine(RuleBasedStateMachine):
         """Past the staleness timeout with no answer, every state is a stable one."""
         if self.b.state in STABLE:
             return
-        saved = self.now
-        self.now += 10 * STALE_S
-        self._watchdog()
-        assert self.b.state in STABLE, self.b.state
-        self.now = saved
+        alone = copy.deepcopy(self.b)  # look ahead on a copy: the run itself goes on
+        later = self.now + 10 * STALE_S
+        if alone.pending and alone.expired(later, STALE_S):
+            alone.trip("stale", alone.last_t)
+        assert alone.state in STABLE, alone.state
 
 
 BindingMachine.TestCase.settings = settings(max_examples=150, stateful_step_count=60)

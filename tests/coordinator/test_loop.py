@@ -68,7 +68,12 @@ def test_unmatched_hardware_differs_and_status_reports_it(spawn, router, tmp_pat
     assert b["counters"]["measurements"] == 2999  # step 0 is the on-line pre-conditioning
     assert b["counters"]["hardware_steps"] == 2999
     summary = json.loads(host.lines()[-1])
-    assert summary["bindings"]["battery"] == {"hardware": 2999, "model": 1, "local": 0, "refused": 0}
+    assert summary["bindings"]["battery"] == {
+        "hardware": 2999,
+        "model": 1,
+        "local": 0,
+        "refused": 0,
+    }
     assert math.isclose(b["inputs"]["I"], 0.00145 / 0.00404, rel_tol=1e-12)
     assert b["outputs"]["V"] == 30.0
     assert st["links"]["cycler"]["count"] >= 3000
