@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hilmesh.characterize.predict import predict
+from hilmesh.characterize.predict import Prediction, predict
 from hilmesh.characterize.runs import Request, prepare
 from hilmesh.components import registry
 from hilmesh.mesh.codec import decode
@@ -106,17 +106,16 @@ def mesh_errors(
     return out
 
 
-def predicted_errors(req: Request) -> tuple[dict[str, float], dict[str, float], int]:
-    """Bias-removed RMS of each output over the mesh's steps (k >= 1), each output's scale, and
-    the commands the window held."""
+def predicted_errors(req: Request) -> tuple[dict[str, float], Prediction]:
+    """Bias-removed RMS of each output over the mesh's steps (k >= 1), and the prediction."""
     prep = prepare(req)
-    pred = predict(prep.setup, prep.prototype, prep.hardware, sensitivity=False)
+    pred = predict(prep.setup, prep.prototype, prep.hardware, pairs=False)
     tr = pred.trace
     out = {}
     for sig in tr.prototype:
         d = tr.errors(sig)[1:]
         out[sig] = float(np.sqrt(np.mean((d - d.mean()) ** 2)))
-    return out, {s: e.scale for s, e in pred.signals.items()}, pred.clamped
+    return out, pred
 
 
 def _cases(tmp: Path) -> dict[str, dict]:
@@ -155,14 +154,20 @@ def test_predicted_error_of_each_kind_matches_the_mesh_run(
         duration=SECONDS, initial=c["initial"], loop="hardware",
         limits={s: f"{lo},{hi}" for s, (lo, hi) in c["limits"].items()},
     )  # fmt: skip
-    predicted, scales, held = predicted_errors(req)
+    predicted, pred = predicted_errors(req)
     rig, name = kind_rig(tmp_path, router, kind, **c)
     measured = mesh_errors(spawn, router, rig, name, kind, steps)
     if kind == "motor":
-        assert held > 100  # the window chosen to clip does clip
+        # The window chosen to clip does clip, and the prediction lays the whole torque error
+        # measured through the mesh at its door (a motor has no group to blame).
+        assert pred.clamped > 100 and pred.window is not None and pred.groups == ()
+        assert pred.window.share == pytest.approx(1.0)
+        assert pred.window.signals["T"].rms / measured["T"] == pytest.approx(1.0, abs=0.05)
+    else:
+        assert pred.window is None and pred.dominant() is not None
     for sig, m in measured.items():
         p = predicted[sig]
-        floor = 1e-6 * scales[sig]  # below this both are rounding (the motor's current)
+        floor = 1e-6 * pred.signals[sig].scale  # below this both are rounding (motor's I)
         print(f"{kind}.{sig}: predicted {p:.5g}, mesh {m:.5g}")
         if m < floor and p < floor:
             continue
