@@ -7,6 +7,9 @@
 - `ratingfile`: a fitted unit written as a rating TOML that `hilmesh scale` reads;
 - `measure`: the profile run on a unit, kept inside its voltage window; `stationrun` does it on a
   station over the mesh;
-- `simulate`, `similar` and `predict`: how far an HIL run strays from the prototype when the
-  characteristic groups differ, and which group causes it (the question thesis Sec. 6.3 leaves).
+- `simulate`, `similar` and `predict`: how far an HIL run of any component kind strays from the
+  prototype when the characteristic groups differ or the hardware's window clips (`window`), and
+  which cause is to blame (the question thesis Sec. 6.3 leaves); `signals` holds the statistics
+  of one output, `report` the JSON and text forms, `runs` the set-up from names;
+- `thesis`: the thesis's chapter 2-4 simulation cases, rerun beside its numbers.
 """
