@@ -25,7 +25,7 @@ NOISY = "&noise_V=0.002&quant_V=0.001&seed=7"
 
 def start_station(spawn: Spawner, router: str, tmp_path: Path, name: str) -> Path:
     rig = battery_rig(
-        tmp_path, router, name=name, hardware="odyssey-pc680", soc=0.535, driver_extra=NOISY
+        tmp_path, router, name=name, hardware="odyssey-pc680", soc=0.5, driver_extra=NOISY
     )
     spawn.hilmesh("station", "cycler", "--rig", str(rig)).wait_line("ready", timeout=30)
     return rig
