@@ -202,6 +202,7 @@ class SimHostNode(Node):
                 local[kind] = (model, state)
             sent = time.monotonic()
             up = alive.is_set()
+            refused = []
             for kind, pub in pubs.items():
                 pub.put(encode(Message(k, t, demands[kind], NAME)))
                 if (
@@ -209,7 +210,12 @@ class SimHostNode(Node):
                     and up
                     and coordinator.host_input(names[kind], k, t, demands[kind]) is not None
                 ):
+                    # Refused (outside the prototype's envelope): never answered by the mesh,
+                    # so the local model answers at once rather than after the patience.
+                    refused.append(kind)
                     answers[names[kind]]["refused"] += 1
+                    answers[names[kind]]["local"] += 1
+                    feedback[kind] = local_out[kind]
             if not up:
                 deadline = sent  # no coordinator: do not wait for it
             elif lockstep:
@@ -218,7 +224,7 @@ class SimHostNode(Node):
                 deadline = sent + (dt if degraded_at is not None else wait)
             else:
                 deadline = t_start + (k - first + 1) * dt
-            waiting = set(pubs)
+            waiting = set(pubs).difference(refused)
             while waiting:
                 left = deadline - time.monotonic()
                 try:
