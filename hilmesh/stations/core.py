@@ -33,7 +33,13 @@ from hilmesh.mesh.codec import CodecError, Message, decode, decode_obj, encode, 
 from hilmesh.similitude.spec import Rating
 from hilmesh.stations.driver import Driver, DriverError
 from hilmesh.stations.events import EVENT_INTERVAL, EventGate
-from hilmesh.stations.limits import Clamp, CommandLimiter, Envelope, first_non_finite, outside
+from hilmesh.stations.limits import (
+    CommandLimiter,
+    Envelope,
+    clamp_detail,
+    first_non_finite,
+    outside,
+)
 from hilmesh.stations.stream import MAX_GAP, CommandStream, Refused
 
 
@@ -153,7 +159,7 @@ class StationCore:
         setpoints, clamps = self._limiter(msg.signals, verdict.elapsed)
         if clamps:
             counters["clamped"] += 1
-            self._limited("clamp", msg.k, signals=_clamp_detail(clamps, self.envelope))
+            self._limited("clamp", msg.k, signals=clamp_detail(clamps, self.envelope))
         try:
             measured = self._exchange(setpoints, verdict.t)
         except Exception as exc:  # any driver failure latches a fault, whatever its type
@@ -200,9 +206,9 @@ class StationCore:
     def arm(self) -> dict[str, Any]:
         if self.state == FAULT:
             return self._reply(False, "fault latched; reset first")
+        self.stream.restart()  # a new run may start k from 0; the instrument holds its setpoint
         if self.state == STANDBY:
             self._last_cmd = None  # the timeout watches a command stream, once it has started
-            self.stream.restart()
             self._to(ARMED)
             self._event("armed", None)
         return self._reply(True)
@@ -386,25 +392,3 @@ class StationCore:
         except Exception:  # events are reports; losing one must not stop the step path
             self.counters.setdefault("event_errors", 0)
             self.counters["event_errors"] += 1
-
-
-def _clamp_detail(clamps: Sequence[Clamp], envelope: Envelope) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for c in clamps:
-        window = envelope.limits.get(c.signal)
-        out[c.signal] = {
-            "requested": c.requested if math.isfinite(c.requested) else repr(c.requested),
-            "applied": c.applied,
-            "reason": c.reason,
-            "limit": list(window) if window else None,
-            "rate": envelope.rate_limits.get(c.signal),
-        }
-    return out
-
-
-def limit_signals(
-    limits: Mapping[str, object], inputs: Sequence[str], outputs: Sequence[str]
-) -> list[str]:
-    """Names in a limits table that are neither inputs nor outputs of the component."""
-    known = set(inputs) | set(outputs)
-    return sorted(sig for sig in limits if sig not in known)

@@ -9,8 +9,9 @@ the station cannot clamp what the instrument does.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from hilmesh.errors import ConfigError
 
@@ -175,3 +176,26 @@ def first_non_finite(values: Mapping[str, float]) -> tuple[str, float] | None:
         if not math.isfinite(value):
             return sig, value
     return None
+
+
+def clamp_detail(clamps: Sequence[Clamp], envelope: Envelope) -> dict[str, Any]:
+    """What a clamp event reports per signal: asked, applied, why, and the limits in force."""
+    out: dict[str, Any] = {}
+    for c in clamps:
+        window = envelope.limits.get(c.signal)
+        out[c.signal] = {
+            "requested": c.requested if math.isfinite(c.requested) else repr(c.requested),
+            "applied": c.applied,
+            "reason": c.reason,
+            "limit": list(window) if window else None,
+            "rate": envelope.rate_limits.get(c.signal),
+        }
+    return out
+
+
+def limit_signals(
+    limits: Mapping[str, object], inputs: Sequence[str], outputs: Sequence[str]
+) -> list[str]:
+    """Names in a limits table that are neither inputs nor outputs of the component."""
+    known = set(inputs) | set(outputs)
+    return sorted(sig for sig in limits if sig not in known)

@@ -16,9 +16,8 @@ from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.rig import Rig, StationConfig
 from hilmesh.similitude.law import ScalingLaw
 from hilmesh.similitude.spec import Rating, Spec
-from hilmesh.stations.core import limit_signals
 from hilmesh.stations.driver import Driver, driver_for_url
-from hilmesh.stations.limits import Envelope, merge, rating_windows
+from hilmesh.stations.limits import Envelope, limit_signals, merge, rating_windows
 
 
 @dataclass(frozen=True)
