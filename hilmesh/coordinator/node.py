@@ -262,10 +262,11 @@ class CoordinatorNode(Node):
         if result.refused is not None:
             self._limited("refused", binding=b.name, k=k, reason=result.refused)
         _, model_pub, cmd_pub = self._pubs[b.name]
-        if result.model_out is not None:
-            model_pub.put(encode(Message(k, t, result.model_out, "model")))
+        # The command first: the station's round trip is the critical path, the rest overlaps it.
         if result.command is not None and cmd_pub is not None:
             cmd_pub.put(encode(Message(k, result.t_hw, result.command, NAME)))
+        if result.model_out is not None:
+            model_pub.put(encode(Message(k, t, result.model_out, "model")))
         self._publish(b, result)
         return result.refused
 
@@ -304,9 +305,9 @@ class CoordinatorNode(Node):
         out_pub = self._pubs[b.name][0]
         sink = self._sink
         for out in result.outputs:
-            out_pub.put(encode(Message(out.k, out.t, out.signals, out.source)))
             if sink is not None:
-                sink(b.name, out)
+                sink(b.name, out)  # the local sim host goes on while the output is published
+            out_pub.put(encode(Message(out.k, out.t, out.signals, out.source)))
         if result.fault is not None:
             self._after_trip(b)
 

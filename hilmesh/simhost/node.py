@@ -203,19 +203,19 @@ class SimHostNode(Node):
             sent = time.monotonic()
             up = alive.is_set()
             refused = []
+            if coordinator is not None and up:
+                # Composed: every binding's command goes out first (all stations at once), then
+                # the inputs are published for the recorder while the stations work.
+                for kind in pubs:
+                    if coordinator.host_input(names[kind], k, t, demands[kind]) is not None:
+                        # Refused (outside the prototype's envelope): never answered by the
+                        # mesh, so the local model answers at once rather than after a wait.
+                        refused.append(kind)
+                        answers[names[kind]]["refused"] += 1
+                        answers[names[kind]]["local"] += 1
+                        feedback[kind] = local_out[kind]
             for kind, pub in pubs.items():
                 pub.put(encode(Message(k, t, demands[kind], NAME)))
-                if (
-                    coordinator is not None
-                    and up
-                    and coordinator.host_input(names[kind], k, t, demands[kind]) is not None
-                ):
-                    # Refused (outside the prototype's envelope): never answered by the mesh,
-                    # so the local model answers at once rather than after the patience.
-                    refused.append(kind)
-                    answers[names[kind]]["refused"] += 1
-                    answers[names[kind]]["local"] += 1
-                    feedback[kind] = local_out[kind]
             if not up:
                 deadline = sent  # no coordinator: do not wait for it
             elif lockstep:
