@@ -138,19 +138,21 @@ def test_a_time_group_no_single_parameter_can_hold_points_to_time_scaling(tmp_pa
     assert groups(ScalingLaw(spec, law.prototype, law.hardware, time_scaling=True)) == ()
 
 
-def test_groups_are_compared_along_their_curves() -> None:
-    """pi6 = V_OC/V_nom: Deka and Odyssey share the V_OC(SOC) table, so it matches although the
-    ratings' characterisation-point scalars differ; NiMH and Li-ion agree at that point (both
-    V_OC = V_nom) yet differ along SOC, and that difference has an error of its own."""
+def test_groups_are_compared_along_their_curves(tmp_path: Path) -> None:
+    """pi6 = V_OC/V_nom: a unit whose scalar V_OC (its characterisation point) differs but whose
+    V_OC(SOC) table is the same matches along the table, which is what the model reads; NiMH and
+    Li-ion agree at that point (both V_OC = V_nom) yet differ along SOC, and that difference has
+    an error of its own."""
 
-    def pi6(proto: str, hw: str) -> GroupRef:
+    def pi6(proto: str, hw: str | Path) -> GroupRef:
         p, h = registry.rating(proto), registry.rating(hw)
         law = ScalingLaw(registry.spec("battery"), p, h, time_scaling=False)
         return next(g for g in groups(law) if g.name == "pi6")
 
-    lead = pi6("deka-6tagm-pack30", "odyssey-pc680")
-    assert lead.ratio != pytest.approx(1.0, abs=1e-3)
-    assert lead.mismatch < 1e-9
+    other_point = rating_file(tmp_path, "odyssey-pc680", "ody-point", V_OC='"2.2 V"')
+    lead = pi6("odyssey-pc680", other_point)
+    assert lead.ratio == pytest.approx(2.2 / registry.rating("odyssey-pc680").values["V_OC"])
+    assert lead.mismatch < 1e-12
     li = pi6("nimh-6ah-120", "saft-li-14ah-96")
     assert li.ratio == pytest.approx(1.0, abs=1e-9)
     lo, hi = li.spread
