@@ -5,7 +5,9 @@ R_int and tau (thesis Table 5-2). Everything else comes from a rating of a like 
 the capacity Q and V_nom (Table 5-4 takes Q from the datasheet and V_nom by convention), the cell
 count, the safe limits and the operating-point tables. Tables of the fitted parameters are dropped
 (the fit is one point, the scalar replaces them) except V_OC(SOC): one measured point cannot give a
-curve, so the like unit's curve is kept and the fitted V_OC stands as the value at the test's SOC.
+curve, so the like unit's curve shape is kept, moved by the fitted V_OC minus the like unit's, so
+that it passes through the fitted V_OC where the like unit's passes through its own (the
+characterisation SOC; the unit is assumed tested there too).
 The text is checked by loading it back before it is returned.
 """
 
@@ -69,8 +71,9 @@ def rating_toml(
             continue
         unit_y = spec.variable(key).unit
         unit_x = spec.variable(table.of).unit
+        shift = values[key] - like.values[key] if key in values and key in like.values else 0.0
         xs = ", ".join(_num(from_si(x, unit_x)) for x in table.x)
-        ys = ", ".join(_num(from_si(y, unit_y)) for y in table.y)
+        ys = ", ".join(_num(from_si(y + shift, unit_y)) for y in table.y)
         lines += ["", f"[tables.{key}]", f"of = {_q(table.of)}", f"x = [{xs}]", f"y = [{ys}]"]
     limit_lines = []
     for key, v in like.limits.items():

@@ -70,7 +70,12 @@ def test_out_writes_a_rating_that_hilmesh_scale_reads(
     for p in ("Q", "V_nom", "n_cells"):
         assert rating.values[p] == like.values[p]
     assert rating.limits == like.limits
-    assert rating.tables["V_OC"] == like.tables["V_OC"]
+    # The like unit's V_OC(SOC) shape, through the fitted V_OC where the like unit's passes
+    # through its own (SOC 0.5 for the built-in lead-acid ratings).
+    shift = rating.values["V_OC"] - like.values["V_OC"]
+    assert rating.tables["V_OC"].x == like.tables["V_OC"].x
+    assert rating.tables["V_OC"].y == pytest.approx([y + shift for y in like.tables["V_OC"].y])
+    assert registry.model(rating).V_OC(0.5) == pytest.approx(rating.values["V_OC"], abs=1e-12)
     scale = _json(
         capsys,
         ["scale", "battery", "--prototype", "deka-6tagm-pack30", "--hardware", str(toml), "--json"],
