@@ -201,11 +201,13 @@ def _groups(d: dict[str, Any]) -> list[str]:
     lines = [
         "",
         f"each cause alone (a group from the hardware, the others from the prototype, no window; "
-        f"the window: the run with it minus without it); growth: error ~ |ln H/P|^growth; "
-        f"allowed H/P keeps a group's error within {d['target_pct']:g} % of the reference",
+        f"the window: the run with it minus without it); RMS bias removed, share of the squared "
+        f"RMS; growth: error ~ |ln H/P|^growth; allowed H/P keeps a group's error within "
+        f"{d['target_pct']:g} % of the reference",
         f"{'group':<7} {'formula':<34} {'prototype':>10} {'hardware':>10} {'H/P':>7}  "
         + (f"{'H/P along':>15}  " if curves else "")
-        + f"{'RMS (' + shown + ')':>10} {'share':>7} {'drift':>10} {'growth':>7}  allowed H/P",
+        + f"{'RMS (' + shown + ')':>10} {'share':>7} {'bias':>10} {'drift':>10} {'growth':>7}  "
+        "allowed H/P",
     ]
     for g in d["groups"]:
         row = (
@@ -224,6 +226,7 @@ def _groups(d: dict[str, Any]) -> list[str]:
             window = "any" if allowed is None else f"[{allowed[0]:.4f}, {allowed[1]:.4f}]"
             row += (
                 f"{_num(g['rms'], u, floor=fl):>10} {share:>7} "
+                f"{_num(g['bias'], u, sign=True, floor=fl):>10} "
                 f"{_num(g['drift'], u, sign=True, floor=fl):>10} {lin:>7}  {window}"
             )
         lines.append(row)
@@ -233,7 +236,8 @@ def _groups(d: dict[str, Any]) -> list[str]:
         lines.append(
             f"{'window':<7} {'commands held at a limit':<34} {'':>10} {'':>10} {'':>7}  "
             + (f"{'':>15}  " if curves else "")
-            + f"{_num(w['rms'], u):>10} {share:>7} {_num(w['drift'], u, sign=True):>10}"
+            + f"{_num(w['rms'], u):>10} {share:>7} {_num(w['bias'], u, sign=True):>10} "
+            f"{_num(w['drift'], u, sign=True):>10}"
         )
     if d["pairs"]:
         pairs = ", ".join(
