@@ -39,6 +39,8 @@ from hilmesh.vehicle.presets import load_vehicle
 
 NAME = "simhost"
 PROGRESS_S = 0.5
+GONE = ("", None)
+"""Put on the outputs queue when the coordinator's token disappears."""
 
 Trace = list[tuple[int, dict[str, dict[str, float]]]]
 
@@ -144,6 +146,7 @@ class SimHostNode(Node):
                 self._coord_alive.set()
             else:
                 self._coord_alive.clear()
+                self._q.put(GONE)  # wakes a step waiting for outputs that will not come
         elif name == "recorder" and put and self.outages:
             for gap in list(self.outages):  # a recorder back on the mesh: the gaps it missed
                 self._event("outage", **gap)
@@ -230,6 +233,9 @@ class SimHostNode(Node):
                 try:
                     item = q.get(timeout=left) if left > 0 else q.get_nowait()
                 except queue.Empty:
+                    break
+                if item is GONE:
+                    up = False
                     break
                 if type(item) is tuple:
                     name, out = item
