@@ -54,12 +54,12 @@ BATTERY = """
 [stations.cycler]
 component = "battery"
 driver = "{driver}"
-rating = "deka-6tagm"
-miss_limit = 20
+rating = "{hardware}"
+miss_limit = {miss_limit}
 {simulator}
 [bindings.battery]
 component = "battery"
-prototype = "deka-6tagm-pack30"
+prototype = "{prototype}"
 station = "cycler"
 initial = {{ SOC = 0.6 }}
 """
@@ -68,7 +68,7 @@ DYNOS = """
 [stations.dyno]
 component = "engine"
 driver = "sim://engine?rating=ford-4p0l-120kw"
-miss_limit = 20
+miss_limit = {miss_limit}
 
 [bindings.engine]
 component = "engine"
@@ -78,7 +78,7 @@ station = "dyno"
 [stations.motordyno]
 component = "motor"
 driver = "sim://motor?rating=induction-35kw"
-miss_limit = 20
+miss_limit = {miss_limit}
 
 [bindings.motor]
 component = "motor"
@@ -86,9 +86,14 @@ prototype = "prius-pm-30kw"
 station = "motordyno"
 """
 
-SIM = "sim://battery?rating=deka-6tagm&SOC=0.6"
-SCPI = "scpi+serial://{pty}?profile=generic&spacing=0&vmin=6&vmax=15"
-SCPI_SIM = 'simulator = ["--model", "battery", "--rating", "deka-6tagm", "--pty", "--soc", "0.6"]\n'
+SIM = "sim://battery?rating={hardware}&SOC=0.6"
+SCPI = "scpi+serial://{{pty}}?profile=generic&spacing=0&vmin=6&vmax=15"
+SCPI_SIM = (
+    'simulator = ["--model", "battery", "--rating", "{hardware}", "--pty", "--soc", "0.6"]\n'
+)
+MISS_S = 0.1
+"""Staleness bound of every station (miss_limit x step): a busy 2-core machine stalls a process
+for tens of ms now and then, which is a deadline miss, not a lost station."""
 
 
 def rig_text(
@@ -112,9 +117,19 @@ def rig_text(
         mode=mode,
         record="true" if record else "false",
     )
-    text += BATTERY.format(driver=SCPI if scpi else SIM, simulator=SCPI_SIM if scpi else "")
+    # The series vehicle's motor bus is 350 V: its battery is the NiMH pack, not the lead-acid one.
+    hardware = "nimh-6ah-120" if three else "deka-6tagm"
+    prototype = "nimh-12p5ah-120" if three else "deka-6tagm-pack30"
+    miss_limit = max(5, round(MISS_S / step))
+    text += BATTERY.format(
+        driver=(SCPI if scpi else SIM).format(hardware=hardware),
+        simulator=SCPI_SIM.format(hardware=hardware) if scpi else "",
+        hardware=hardware,
+        prototype=prototype,
+        miss_limit=miss_limit,
+    )
     if three:
-        text += DYNOS
+        text += DYNOS.format(miss_limit=miss_limit)
     if composed:
         host = '["simhost", "coordinator"' + (', "recorder"]' if record else "]")
         text += f"\n[processes]\nhost = {host}\n"
@@ -263,8 +278,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"real time {args.rate:g} Hz for {args.seconds:g} s, composed, sim://: {rt['steps']} "
         f"steps, {rt['deadline_misses']} deadline misses ({100 * share:.3f} %; allowed "
-        f"{100 * allowed:.3f} %: the raw paced peer ping-pong had {100 * peer_paced['over_1ms']:.3f}"
-        f" % over 1 ms), step p50 {rt['rt_p50_us']:.0f} us p99 {rt['rt_p99_us']:.0f} us"
+        f"{100 * allowed:.3f} %: the raw paced peer ping-pong had "
+        f"{100 * peer_paced['over_1ms']:.3f} % over 1 ms), step p50 {rt['rt_p50_us']:.0f} us p99 {rt['rt_p99_us']:.0f} us"
         f"{verdict(rt)}"
     )
     scpi = up(
