@@ -42,6 +42,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal")
     where.add_argument("--tcp", type=int, metavar="PORT", help="serve on 127.0.0.1:PORT (0: any)")
+    where.add_argument(
+        "--can",
+        metavar="INTERFACE",
+        help="a CAN device (motor: inverter on a dyno, battery: behind a BMS) on a python-can "
+        "interface: udp_multicast (across processes, inside a network namespace), virtual "
+        "(this process only), socketcan ...",
+    )
+    can = parser.add_argument_group("CAN device (--can)")
+    can.add_argument("--channel", help="bus channel (udp_multicast: 239.74.163.2)")
+    can.add_argument("--can-map", metavar="NAME", help="CAN map: built-in name or TOML path")
+    can.add_argument("--dbc", metavar="FILE", help="DBC file instead of the map's")
+    can.add_argument(
+        "--bus-option",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="python-can Bus argument, repeatable (e.g. port=43114)",
+    )
+    can.add_argument(
+        "--cmd-timeout",
+        type=float,
+        default=0.1,
+        metavar="S",
+        help="fault COMMAND_TIMEOUT after S seconds without a command while enabled",
+    )
     parser.add_argument(
         "--baud",
         type=float,
@@ -165,6 +190,41 @@ def _ak_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> S
     return Server(dyno, baud=args.baud, start="\x02", terminator="\x03", trace=trace)
 
 
+def _can_device(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> int:
+    import threading
+
+    from hilmesh.stations.can.serve import serve
+
+    if args.plant != "1rc" or args.plant_model is not None or args.clock != "wall":
+        raise ConfigError("instrument-sim", "a CAN device takes no --plant or --clock")
+    if not args.cmd_timeout > 0:
+        raise ConfigError("instrument-sim", "--cmd-timeout must be > 0")
+    options: dict[str, Any] = {}
+    for item in args.bus_option:
+        name, sep, text = item.partition("=")
+        if not sep or not name.strip():
+            raise ConfigError("--bus-option", f"expected NAME=VALUE, got {item!r}")
+        options[name.strip()] = int(text) if text.strip().lstrip("-").isdigit() else text
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    device = serve(
+        args.can,
+        args.channel,
+        rating,
+        map_name=args.can_map,
+        dbc=args.dbc,
+        conditions=_conditions(args),
+        bus_options=options,
+        cmd_timeout=args.cmd_timeout,
+        stop=stop,
+        ready=lambda where: print(f"hilmesh instrument-sim: {where}", flush=True),
+        trace=trace,
+    )
+    print(f"hilmesh instrument-sim: stopped ({len(device.events)} events)", file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from hilmesh.components import registry
 
@@ -174,6 +234,8 @@ def run(args: argparse.Namespace) -> int:
     if rating.component != args.model:
         raise ConfigError(args.rating, f"is a {rating.component} rating, not a {args.model}")
     trace = sys.stderr if args.trace else None
+    if args.can:
+        return _can_device(args, rating, trace)
     server = (
         _ak_server(args, rating, trace) if args.model in DYNO else _scpi_server(args, rating, trace)
     )
