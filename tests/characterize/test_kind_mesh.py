@@ -42,9 +42,12 @@ def kind_rig(
     cycle: str,
     initial: dict[str, float],
     limits: dict[str, tuple[str, str]],
+    driver: str | None = None,
 ) -> tuple[Path, str]:
+    """A lockstep rig binding `kind` to one station; its driver sim:// unless given."""
     name = f"fidelity-{kind}"
     cond = "".join(f"&{k}={v!r}" for k, v in initial.items())
+    driver = driver or f"sim://{kind}?rating={hardware}{cond}"
     lim = ", ".join(f'{s} = ["{lo}", "{hi}"]' for s, (lo, hi) in limits.items())
     init = ", ".join(f"{k} = {v!r}" for k, v in initial.items())
     text = f"""\
@@ -60,7 +63,8 @@ connect = ["{router}"]
 
 [stations.hw]
 component = "{kind}"
-driver = "sim://{kind}?rating={hardware}{cond}"
+driver = "{driver}"
+rating = "{hardware}"
 limits = {{ {lim} }}
 miss_limit = 50
 
