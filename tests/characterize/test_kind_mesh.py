@@ -176,4 +176,4 @@ def test_predicted_error_of_each_kind_matches_the_mesh_run(
         if m < floor and p < floor:
             continue
         assert math.isfinite(p) and p > floor, (sig, p)
-        assert p / m == pytest.approx(1.0, abs=0.05), (sig, p, m)  # the issue asks 25 %
+        assert p / m == pytest.approx(1.0, abs=0.05), (sig, p, m)
