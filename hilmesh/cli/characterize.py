@@ -12,24 +12,29 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from hilmesh.characterize.fit import (
-    HOLDS,
-    BatteryFit,
-    Terms,
-    UltracapFit,
-    fit_battery,
-    fit_ultracap,
-)
-from hilmesh.characterize.measurement import Measurement, read_csv, write_csv
-from hilmesh.characterize.profile import PROFILES, default_scale, parse_scale, profile
-from hilmesh.characterize.ratingfile import rating_toml
-from hilmesh.components import registry
 from hilmesh.errors import ConfigError, HilmeshError
-from hilmesh.similitude.spec import Rating
+
+if TYPE_CHECKING:
+    from hilmesh.characterize.fit import BatteryFit, UltracapFit
+    from hilmesh.characterize.measurement import Measurement
+    from hilmesh.similitude.spec import Rating
 
 COMPONENTS = ("battery", "ultracap")
+HOLDS = ("linear", "zoh")  # hilmesh.characterize.fit.HOLDS, without importing scipy for --help
+PROFILES = ("freedomcar-50wh",)  # hilmesh.characterize.profile.PROFILES
+EPILOG = """\
+examples:
+  hilmesh characterize --from-csv log.csv                          # header t,I,V (s, A, V)
+  hilmesh characterize --from-csv cycler.csv --columns "t=Time,I=Current (mA),V=Voltage"
+  hilmesh characterize --from-csv log.csv --out my.toml --name my-pack --like odyssey-pc680
+  hilmesh characterize cycler --rig deploy/rigs/battery.toml -o cycler.csv
+
+--from-csv reads headers with units, `t (s)`, `I (mA)`, `V [V]`, converting to SI; components:
+battery, ultracap; profiles: freedomcar-50wh; --like takes a rating of the component (see
+`hilmesh components`).
+"""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -38,9 +43,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="fit a battery's 1-RC parameters (or an ultracapacitor's C, R) to its measurements",
         description="Dynamic-current regression of thesis Eqs. 5.3-5.5 (erratum 13) on a log "
         "(--from-csv) or on a profile run on a station of a rig (STATION --rig RIG).",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("station", nargs="?", metavar="STATION", help="station of --rig to run on")
-    p.add_argument("--from-csv", metavar="FILE", help="fit a log with columns t,I,V (s, A, V)")
+    p.add_argument(
+        "--from-csv", metavar="FILE", help="fit a log with columns t, I, V (units in the headers)"
+    )
+    p.add_argument(
+        "--columns",
+        metavar="MAP",
+        help="which CSV columns are t, I, V: t=Time,I=Current (mA),V=Voltage",
+    )
     p.add_argument("--rig", metavar="FILE", help="rig TOML file naming STATION")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="router endpoint")
     p.add_argument("--component", choices=COMPONENTS, help="what the log measured (battery)")
@@ -63,7 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     fit.add_argument("--tau-min", type=float, metavar="S", help="tau search lower bound")
     fit.add_argument("--tau-max", type=float, metavar="S", help="tau search upper bound")
     run = p.add_argument_group("profile run (STATION --rig)")
-    run.add_argument("--profile", default="freedomcar-50wh", choices=sorted(PROFILES))
+    run.add_argument("--profile", default="freedomcar-50wh", choices=PROFILES)
     run.add_argument(
         "--scale", metavar="X", help="fraction of the pack profile (1/30; default 1/N of 360 V)"
     )
@@ -95,12 +109,16 @@ def run_command(args: argparse.Namespace) -> int:
         raise ConfigError("characterize", "must be a whole number >= 1", "--cells")
     if args.out and not (args.name and (args.like or args.station)):
         raise ConfigError("characterize", "--out needs --name and --like RATING", "--out")
+    if args.columns and args.from_csv is None:
+        raise ConfigError("characterize", "--columns is for --from-csv", "--columns")
     header: dict[str, Any] = {}
     like_name = args.like
     if args.from_csv is not None:
         if args.rig:
             raise ConfigError("characterize", "--rig is for a station run, not --from-csv")
-        m = read_csv(args.from_csv)
+        from hilmesh.cli.csv_units import parse_columns, read_measurement
+
+        m = read_measurement(args.from_csv, parse_columns(args.columns))
         component = args.component or (_like(like_name).component if like_name else "battery")
         header["source"] = str(args.from_csv)
     else:
@@ -124,10 +142,19 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def _like(name: str, kind: str | None = None) -> Rating:
-    return registry.rating(name, kind=kind)
+    from hilmesh.components import registry
+    from hilmesh.view.services import did_you_mean
+
+    try:
+        return registry.rating(name, kind=kind)
+    except ConfigError as exc:
+        known = list(registry.ratings(kind)) if kind in registry.kinds() else []
+        raise ConfigError("--like", f"{exc}{did_you_mean(name, known)}") from None
 
 
 def _fit(m: Measurement, component: str, args: argparse.Namespace) -> BatteryFit | UltracapFit:
+    from hilmesh.characterize.fit import Terms, fit_battery, fit_ultracap
+
     if component == "ultracap":
         return fit_ultracap(m, hold=args.hold)
     bounds = None
@@ -142,8 +169,11 @@ def _fit(m: Measurement, component: str, args: argparse.Namespace) -> BatteryFit
 def _station_run(
     args: argparse.Namespace, header: dict[str, Any]
 ) -> tuple[Measurement, str, str | None]:
+    from hilmesh.characterize.measurement import write_csv
+    from hilmesh.characterize.profile import default_scale, parse_scale, profile
     from hilmesh.characterize.stationrun import characterize_station
     from hilmesh.cli.common import client_session, rig_from_args
+    from hilmesh.components import registry
 
     if not args.rig:
         raise ConfigError("characterize", "a station run needs --rig RIG", "--rig")
@@ -220,6 +250,10 @@ def _write_rating(
     n_cells: int,
     source: str,
 ) -> Path:
+    from hilmesh.characterize.fit import BatteryFit
+    from hilmesh.characterize.ratingfile import rating_toml
+    from hilmesh.components import registry
+
     spec = registry.spec(like.component)
     if isinstance(result, BatteryFit):
         values = result.per_cell(n_cells)
@@ -263,6 +297,8 @@ def _fmt_ci(ci: tuple[float | None, float | None]) -> str:
 
 
 def _table(result: BatteryFit | UltracapFit, n_cells: int | None, header: dict[str, Any]) -> str:
+    from hilmesh.characterize.fit import BatteryFit
+
     rows: list[tuple[str, str, float, str]]
     if isinstance(result, BatteryFit):
         rows = [
