@@ -220,7 +220,9 @@ class SimHostNode(Node):
             for kind, pub in pubs.items():
                 pub.put(encode(Message(k, t, demands[kind], NAME)))
             if not up:
-                deadline = sent  # no coordinator: do not wait for it
+                # No coordinator: do not wait for it; in lockstep keep the wall-clock pace of
+                # the step, so that it can come back (a router restart) before the run is over.
+                deadline = sent + dt if lockstep else sent
             elif lockstep:
                 # The first step also pays every daemon's warm-up (and the on-line sequence).
                 wait = patience if k > first else 5 * patience
@@ -301,6 +303,19 @@ class SimHostNode(Node):
                 if self.progress is not None:
                     self.progress(k - first + 1, n)
         stats.wall = time.monotonic() - t_start
+        if degraded_at is not None:  # the run ended inside an outage
+            last = first + stats.steps - 1
+            self.outages.append(
+                {
+                    "from_k": degraded_at,
+                    "to_k": last,
+                    "gap_steps": last - degraded_at + 1,
+                    "gap_s": round(time.monotonic() - degraded_t, 3),
+                    "open": True,
+                }
+            )
+        for gap in self.outages:  # again at the end: a recorder cut off by the outage hears it
+            self._event("outage", **gap)
         summary = self.run_summary()
         self._event("done", k=stats.steps, n=n, **summary)
         if self.progress is not None:
@@ -310,6 +325,7 @@ class SimHostNode(Node):
     def run_summary(self) -> dict[str, Any]:
         summary = self.stats.summary()
         summary["bindings"] = {name: dict(c) for name, c in self.answers.items()}
+        summary["gaps"] = list(self.outages)
         # The sim host's own model answered: the mesh or the coordinator was gone for a while.
         summary["fell_back"] = any(c["local"] for c in self.answers.values())
         return summary

@@ -14,6 +14,7 @@ import pytest
 
 from hilmesh.mesh.codec import decode, decode_obj
 from hilmesh.mesh.keys import Keys
+from hilmesh.record.reader import iter_messages
 from tests.conftest import Inbox, client_session, start_router, wait_until
 from tests.coordinator.rigs import battery_rig
 
@@ -137,8 +138,10 @@ def test_router_restart_mid_run(spawn, tmp_path) -> None:  # type: ignore[no-unt
     rig = battery_rig(tmp_path, endpoint, sync="lockstep", lease="1 s")
     station = spawn.hilmesh("station", "cycler", "--rig", str(rig))
     coord = spawn.hilmesh("coordinator", "--rig", str(rig))
+    recorder = spawn.hilmesh("record", "--rig", str(rig), "-o", str(tmp_path / "rec"))
     station.wait_line("ready", timeout=30)
     coord.wait_line("ready", timeout=30)
+    recorder.wait_line("writing", timeout=30)
     host = spawn.hilmesh("simhost", "--rig", str(rig), "--steps", "20000")
     host.wait_line("ready", timeout=30)
     with client_session(endpoint) as s:
@@ -160,3 +163,11 @@ def test_router_restart_mid_run(spawn, tmp_path) -> None:  # type: ignore[no-unt
     b = json.loads("\n".join(status.lines()))["bindings"]["battery"]
     assert b["source"] == "model" and b["fault"] is not None, b
     assert station.popen.poll() is None and coord.popen.poll() is None, "no daemon raised"
+    # The log shows the outage with its gap and, once the recorder was back, the latched fault.
+    recorder.terminate()
+    assert recorder.wait(30) == 0, recorder.stderr_text()
+    (log,) = (tmp_path / "rec").glob("*.mcap")
+    evs = [m.data for m in iter_messages(log) if "/event/" in m.topic]
+    gaps = [e for e in evs if e.get("kind") in ("mesh_back", "outage")]
+    assert gaps and gaps[0]["gap_steps"] > 0
+    assert any(e.get("kind") in ("fault", "fault_latched") for e in evs), [e["kind"] for e in evs]
