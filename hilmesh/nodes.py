@@ -59,9 +59,9 @@ def make_node(rig: Rig, spec: str, options: NodeOptions | None = None) -> Node:
         return SimHostNode(rig, steps=o.steps, wait=max(o.wait, 30.0), trace=o.trace)
     if spec == "view":
         try:
-            from hilmesh.view.node import ViewNode  # type: ignore[import-not-found]
+            from hilmesh.view.node import ViewNode
         except ImportError as exc:
             raise HilmeshError(f"the live view is not available here ({exc})") from None
-        return ViewNode(rig, **o.view)  # type: ignore[no-any-return]
+        return ViewNode(rig, **o.view)
     nodes = ", ".join(rig.nodes())
     raise HilmeshError(f"unknown node {spec!r} (nodes of rig {rig.name}: {nodes})")

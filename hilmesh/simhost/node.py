@@ -148,8 +148,8 @@ class SimHostNode(Node):
                 self._coord_alive.clear()
                 self._q.put(GONE)  # wakes a step waiting for outputs that will not come
         elif name == "recorder" and put and self.outages:
-            for gap in list(self.outages):  # a recorder back on the mesh: the gaps it missed
-                self._event("outage", **gap)
+            for past in list(self.outages):  # a recorder back on the mesh: the gaps it missed
+                self._event("outage", None, **past)
 
     def _event(self, kind: str, k: int | None = None, **detail: Any) -> None:
         with contextlib.suppress(CodecError, zenoh.ZError):
@@ -264,7 +264,7 @@ class SimHostNode(Node):
             if not waiting:
                 stats.round_trips.append(time.monotonic() - sent)
                 if degraded_at is not None:
-                    gap = {
+                    gap: dict[str, Any] = {
                         "from_k": degraded_at,
                         "to_k": k - 1,
                         "gap_steps": k - degraded_at,
@@ -314,8 +314,8 @@ class SimHostNode(Node):
                     "open": True,
                 }
             )
-        for gap in self.outages:  # again at the end: a recorder cut off by the outage hears it
-            self._event("outage", **gap)
+        for past in self.outages:  # again at the end: a recorder cut off by the outage hears it
+            self._event("outage", None, **past)
         summary = self.run_summary()
         self._event("done", k=stats.steps, n=n, **summary)
         if self.progress is not None:
