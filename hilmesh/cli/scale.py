@@ -11,12 +11,24 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from hilmesh.components import registry
 from hilmesh.errors import ConfigError
-from hilmesh.similitude.law import Gain, ScalingLaw
-from hilmesh.similitude.load import load_rating
-from hilmesh.similitude.spec import Rating, Spec
+
+if TYPE_CHECKING:
+    from hilmesh.similitude.law import Gain, ScalingLaw
+    from hilmesh.similitude.spec import Rating, Spec
+
+
+def ratings_epilog(example: str) -> str:
+    """An example and the valid values: component kinds and their built-in ratings."""
+    from hilmesh.components import registry
+
+    lines = ["example:", f"  {example}", "", "components and their built-in ratings:"]
+    for kind in registry.kinds():
+        lines.append(f"  {kind}: {', '.join(registry.ratings(kind)) or '-'}")
+    lines.append("a rating may also be a TOML file path (`hilmesh components --json` for details)")
+    return "\n".join(lines)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,6 +37,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="scale/rescale gains and similarity between a prototype and a hardware rating",
         description="Derive the input (P->H) and output (H->P) gains, the time factor and the "
         "similarity of the characteristic pi-groups for one component.",
+        epilog=ratings_epilog(
+            "hilmesh scale battery --prototype deka-6tagm-pack30 --hardware odyssey-pc680"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("component", metavar="COMPONENT", help="built-in kind or spec TOML path")
     parser.add_argument("--prototype", required=True, metavar="RATING", help="name or TOML path")
@@ -68,15 +84,38 @@ def _is_path(text: str) -> bool:
 
 
 def spec_arg(text: str) -> Spec:
-    """A built-in kind or a spec TOML path."""
-    return registry.spec(text)
+    """A built-in kind or a spec TOML path (an unknown kind suggests the nearest)."""
+    from hilmesh.components import registry
+    from hilmesh.view.services import did_you_mean
+
+    try:
+        return registry.spec(text)
+    except ConfigError as exc:
+        if _is_path(text):
+            raise
+        raise ConfigError(
+            "component", f"{exc.problem}{did_you_mean(text, registry.kinds())}", text
+        ) from None
 
 
 def rating_arg(text: str, spec: Spec) -> Rating:
     """A built-in rating name or a rating TOML path, checked against `spec`."""
+    from hilmesh.components import registry
+    from hilmesh.similitude.load import load_rating
+    from hilmesh.view.services import did_you_mean
+
     if _is_path(text):
         return load_rating(Path(text), spec)
-    found = registry.rating(text)
+    try:
+        found = registry.rating(text)
+    except ConfigError as exc:
+        known = registry.ratings(spec.name) if spec.name in registry.kinds() else ()
+        hint = did_you_mean(text, [*known, *registry.ratings()])
+        raise ConfigError(
+            "rating",
+            f"{text}: no built-in rating of that name (ratings of a {spec.name}: "
+            f"{', '.join(known) or 'none'}){hint}",
+        ) from exc
     if found.component != spec.name:
         raise ConfigError(
             found.origin, f"rating is for component {found.component!r}, not {spec.name!r}", text
@@ -85,6 +124,8 @@ def rating_arg(text: str, spec: Spec) -> Rating:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hilmesh.similitude.law import ScalingLaw
+
     spec = spec_arg(args.component)
     law = ScalingLaw(
         spec,
@@ -95,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
         time_scaling=not args.real_time,
     )
     if args.json:
-        print(json.dumps(law.to_dict(), indent=2))
+        print(json.dumps(law_json(law), indent=2))
     else:
         print(render(law))
     for entry in law.similarity.unmatched:
@@ -107,6 +148,25 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 0
+
+
+def law_json(law: ScalingLaw) -> dict[str, Any]:
+    """`law.to_dict()` plus what the table shows besides: the state gains (P->H, as the
+    inputs) and every gain's formula."""
+    spec = law.spec
+    out = law.to_dict()
+    out["states"] = {n: float(law.gains[n].value) for n in spec.names("state")}
+    order = [*spec.names("time"), *spec.inputs, *spec.outputs, *spec.names("state")]
+    out["gains"] = {
+        n: {
+            "value": float(law.gains[n].value),
+            "formula": law.gains[n].formula(),
+            "direction": law.gains[n].direction,
+            "role": law.gains[n].role,
+        }
+        for n in order
+    }
+    return out
 
 
 def _number(x: float) -> str:
