@@ -25,7 +25,7 @@ from typing import Any
 import zenoh
 
 from hilmesh.components import registry
-from hilmesh.coordinator.binding import Output
+from hilmesh.coordinator.binding import Output, physical_windows
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh import presence
 from hilmesh.mesh.codec import CodecError, Message, decode, encode, encode_obj, make_event
@@ -33,12 +33,14 @@ from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
 from hilmesh.node import Node, NodeError
 from hilmesh.rig import Rig
 from hilmesh.simhost.host import RunStats, sized_by_bindings
+from hilmesh.stations.limits import rating_windows
 from hilmesh.vehicle.cycles import load_cycle
 from hilmesh.vehicle.powertrain import VehicleSim
 from hilmesh.vehicle.presets import load_vehicle
 
 NAME = "simhost"
 PROGRESS_S = 0.5
+SOURCES = frozenset({"hardware", "model", "predicted"})
 GONE = ("", None)
 """Put on the outputs queue when the coordinator's token disappears."""
 
@@ -96,6 +98,15 @@ class SimHostNode(Node):
             zero = {s: 0.0 for s in model.spec.inputs}
             self.feedback[kind] = dict(model.step(state, zero, 0.0)[1])
             self.local[kind] = (model, state)
+        # The prototype's physical envelope of each output: what comes back from the mesh
+        # outside it (a hostile or broken publisher) never reaches the vehicle.
+        self.windows: dict[str, dict[str, tuple[float, float]]] = {}
+        for kind, name in self.bound.items():
+            proto = registry.rating(rig.bindings[name].prototype, kind)
+            outs = registry.spec(kind).outputs
+            self.windows[kind] = physical_windows(
+                {n: w for n, w in rating_windows(proto.limits).items() if n in outs}
+            )
         self.stats = RunStats()
         self.answers: dict[str, dict[str, int]] = {
             name: {"hardware": 0, "model": 0, "local": 0, "refused": 0}
@@ -254,6 +265,9 @@ class SimHostNode(Node):
                     mk, signals, src = msg.k, msg.signals, msg.source
                 if got is None or mk <= received[got] or mk > k:
                     continue
+                if src not in SOURCES or _outside(signals, self.windows[got]):
+                    stats.malformed += 1
+                    continue
                 received[got] = mk
                 feedback[got] = signals
                 if mk == k:
@@ -336,3 +350,11 @@ class SimHostNode(Node):
     @property
     def completed(self) -> bool:
         return self.stats.steps == self.n_steps
+
+
+def _outside(signals: dict[str, float], windows: dict[str, tuple[float, float]]) -> bool:
+    for name, (lo, hi) in windows.items():
+        v = signals.get(name)
+        if v is not None and not lo <= v <= hi:
+            return True
+    return False
