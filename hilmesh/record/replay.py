@@ -20,7 +20,7 @@ from typing import Any
 import zenoh
 
 from hilmesh.errors import HilmeshError
-from hilmesh.mesh.keys import check_name
+from hilmesh.mesh.keys import InvalidKey, check_name, parse_key
 from hilmesh.record.reader import Log, LogMessage
 
 
@@ -43,8 +43,10 @@ def replay_order(messages: Iterable[LogMessage]) -> Iterator[LogMessage]:
 
 
 def is_command(topic: str) -> bool:
-    parts = topic.split("/")
-    return len(parts) == 5 and parts[2] == "station" and parts[4] == "cmd"
+    try:
+        return parse_key(topic).kind == "cmd"
+    except InvalidKey:
+        return False
 
 
 def select_topics(topics: Sequence[str], key_exprs: Sequence[str] | None) -> list[str]:
