@@ -99,5 +99,18 @@ def run(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop, open_session(conf) as session:
         print(f"hilmesh router: listening on {endpoints}", flush=True)
         print(f"hilmesh router: zid {session.zid()}", file=sys.stderr, flush=True)
+        session.liveliness().declare_subscriber("hil/*/alive/*", _log_node, history=True)
         stop.wait()
     return 0
+
+
+def _log_node(sample: object) -> None:
+    """One line per node that joins or leaves, with its rig: which rigs this router serves."""
+    from hilmesh.mesh.keys import InvalidKey, parse_key
+
+    try:
+        info = parse_key(getattr(sample, "key_expr", ""))
+    except InvalidKey:
+        return
+    what = "joined" if str(getattr(sample, "kind", "")).endswith("PUT") else "left"
+    print(f"hilmesh router: rig {info.rig}: {info.name} {what}", file=sys.stderr, flush=True)
