@@ -35,7 +35,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_rig_options(p)
     p.add_argument("--timeout", type=float, default=3.0, metavar="S")
     sub = p.add_subparsers(dest="op", required=True, metavar="OP")
-    st = sub.add_parser("status", help="every binding's source, gains, counters and faults")
+    st = sub.add_parser(
+        "status",
+        help="every binding's source, gains, counters and faults",
+        epilog="example: hilmesh ctl --rig RIG status --json",
+    )
     st.add_argument("--json", action="store_true")
     sw = sub.add_parser(
         "switch",

@@ -13,6 +13,9 @@ example:
 channels: /hil/<rig>/sim/<binding>/{in,out,model}, /hil/<rig>/station/<name>/{cmd,meas},
 /hil/<rig>/view/<binding>/state (the prototype model's SOC, ...), /hil/<rig>/events
 (foxglove.Log), /hil/<rig>/view/status; services /hil/<rig>/ctl/{switch,online,offline,arm,reset}
+
+as a node of a rig: [processes] host = ["simhost", "coordinator", "view"] and `hilmesh up RIG`
+(port from $HILMESH_VIEW_PORT, else 8765)
 """
 
 
@@ -30,7 +33,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--connect", action="append", metavar="ENDPOINT", help="router endpoint (repeatable)"
     )
-    p.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765; 0: any)")
+    p.add_argument(
+        "--port",
+        type=int,
+        help="WebSocket port (default $HILMESH_VIEW_PORT, else 8765; 0: any free port)",
+    )
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument(
         "--rate",
@@ -56,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from hilmesh.rig import check, load_rig
     from hilmesh.view.node import ViewNode
 
-    if not 0 <= args.port <= 65535:
+    if args.port is not None and not 0 <= args.port <= 65535:
         raise ConfigError("--port", f"must be 0..65535, got {args.port}")
     rig = load_rig(args.rig, connect=tuple(args.connect) if args.connect else None)
     check(rig)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -31,6 +32,9 @@ from hilmesh.view.services import make_services
 from hilmesh.view.status import build_status
 from hilmesh.view.throttle import Throttle
 
+DEFAULT_PORT = 8765
+PORT_ENV = "HILMESH_VIEW_PORT"
+"""Where the view listens when it is not told (`hilmesh up` runs it as one node of a rig)."""
 EVENT_BACKLOG = 2048
 """Events waiting for the display beyond this are dropped (and counted)."""
 
@@ -71,7 +75,7 @@ class ViewNode(Node):
     def __init__(
         self,
         rig: Rig,
-        port: int = 8765,
+        port: int | None = None,
         host: str = "127.0.0.1",
         rate: float = 30.0,
         status_period: float = 1.0,
@@ -85,7 +89,7 @@ class ViewNode(Node):
         if not status_period > 0:
             raise ViewError(f"status period must be > 0, got {status_period:g}")
         self.rig = rig
-        self.port = port
+        self.port = _port(port)
         self.host = host
         self.rate = rate
         self.status_period = status_period
@@ -356,3 +360,14 @@ class ViewNode(Node):
             return ask(session, self.keys.ctl(), req, timeout=3.0)
         except NoAnswer as exc:
             raise ViewError(f"coordinator: {exc}") from None
+
+
+def _port(port: int | None) -> int:
+    if port is not None:
+        return port
+    text = os.environ.get(PORT_ENV, "")
+    if not text:
+        return DEFAULT_PORT
+    if not text.isdigit() or not 0 <= int(text) <= 65535:
+        raise ViewError(f"${PORT_ENV} must be a port 0..65535, got {text!r}")
+    return int(text)
