@@ -49,6 +49,7 @@ TABLE_POINTS = 400
 LOWEST_SOC = 0.1  # the table of states reaches down to here (C/20 from full)
 EXHAUSTED = 0.02  # of the initial electrolyte concentration: below it the cell is empty
 MAX_C_RATE = 1000.0  # |I| beyond 1000 C is held there (the solver refuses long before)
+END_OF_DISCHARGE = 1.75  # V per cell: where lead-acid capacity ratings end (Sulzer's cut-off)
 TINY = 1e-6  # s: the step that gives the Full model's consistent voltage under a new current
 
 pybamm.set_logging_level("ERROR")
@@ -179,21 +180,19 @@ class LeadAcid(ModelBase):
         return self.terminal(self._state_at(soc), 0.0)
 
     def capacity(self, current: float, soc: float = 1.0, dt: float = 60.0) -> float:
-        """A*s delivered at constant `current` from SOC (rested) to the lower cut-off."""
+        """A*s delivered at constant `current` from SOC (rested) until the terminal voltage
+        under it falls to END_OF_DISCHARGE per cell (or the plant trips first)."""
+        end = END_OF_DISCHARGE * self.n_cells
         state, drawn = self._state_at(soc), 0.0
-        while True:
-            try:
-                state = self._from(self._solve(state, current, dt))
-            except PlantTrip:
-                break
-            drawn += current * dt
-        for piece in (dt / 10, dt / 100, dt / 1000):  # close in on the cut-off
+        for piece in (dt, dt / 10, dt / 100, dt / 1000):  # close in on the end
             while True:
                 try:
-                    state = self._from(self._solve(state, current, piece))
+                    after = self._from(self._solve(state, current, piece))
                 except PlantTrip:
                     break
-                drawn += current * piece
+                if self.terminal(after, current) < end:
+                    break
+                state, drawn = after, drawn + current * piece
         return drawn
 
     # -- internals -------------------------------------------------------------------------------
@@ -208,7 +207,7 @@ class LeadAcid(ModelBase):
                 f"{self.rating.name}: the cell cannot take {current:.6g} A: {first}"
             ) from None
         if solution.termination != "final time":
-            why = str(solution.termination).removeprefix("event: ")
+            why = self._event(str(solution.termination).removeprefix("event: "))
             into = float(solution.t[-1]) - state.t
             message = f"{self.rating.name}: {why} at {current:.6g} A, {into:.3g} s into the step"
             try:
@@ -217,6 +216,17 @@ class LeadAcid(ModelBase):
                 reached = None
             raise PlantTrip(message, reached)
         return solution
+
+    def _event(self, name: str) -> str:
+        """PyBaMM's event name as a cycler's protection would report it."""
+        lo, hi = self.window
+        if name.startswith("Minimum voltage"):
+            return f"terminal voltage below the window ({lo:.4g} V)"
+        if name.startswith("Maximum voltage"):
+            return f"terminal voltage above the window ({hi:.4g} V)"
+        if "porosity" in name:
+            return f"plates exhausted ({name})"
+        return name
 
     def _from(self, solution: Any) -> LeadAcidState:
         t = float(solution.t[-1])
