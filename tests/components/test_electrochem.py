@@ -17,7 +17,7 @@ from hilmesh.components import registry  # noqa: E402
 from hilmesh.components.common import ModelInputError  # noqa: E402
 from hilmesh.errors import ConfigError  # noqa: E402
 from hilmesh.plants import PlantTrip, plant_model  # noqa: E402
-from hilmesh.plants.leadacid import LeadAcid  # noqa: E402
+from hilmesh.plants.leadacid import LeadAcid, LeadAcidState  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -60,6 +60,7 @@ def test_rest_voltage_rises_with_soc_and_does_not_depend_on_capacity(
     for s, v in zip(socs, rests, strict=True):  # more plates, same electrolyte: same OCV
         assert deka.rest_voltage(s) == pytest.approx(v, abs=1e-6)
     pack = plant_model(registry.rating("deka-6tagm-pack30"), "pybamm")
+    assert isinstance(pack, LeadAcid)
     assert pack.rest_voltage(0.5) == pytest.approx(30 * deka.rest_voltage(0.5), rel=1e-9)
 
 
@@ -122,7 +123,7 @@ def test_an_exhausted_electrolyte_trips_at_the_limit(odyssey: LeadAcid) -> None:
     with pytest.raises(PlantTrip, match="electrolyte exhausted") as info:
         odyssey.step(state, {"I": 2.0 * odyssey.Q / 3600.0}, 3600.0)
     reached = info.value.state
-    assert reached is not None and reached.SOC < 0.05  # it got to its limit, not past it
+    assert isinstance(reached, LeadAcidState) and reached.SOC < 0.05  # at its limit, not past
     assert odyssey.observe(reached)["c_e"] > 0.0
     assert math.isfinite(odyssey.terminal(reached, 0.0))  # at rest it still answers
 
@@ -131,7 +132,7 @@ def test_a_current_beyond_what_it_can_carry_trips_and_the_state_is_kept(odyssey:
     state = odyssey.initial(SOC=0.5)
     with pytest.raises(PlantTrip, match="below the window") as held:  # 150 C, in seconds
         odyssey.step(state, {"I": 2000.0}, 60.0)
-    assert held.value.state is not None and held.value.state.t < 60.0
+    assert isinstance(held.value.state, LeadAcidState) and held.value.state.t < 60.0
     with pytest.raises(PlantTrip) as refused:  # charging at 1000 C: above the window at once
         odyssey.step(state, {"I": -1000.0 * odyssey.Q / 3600.0}, 0.05)
     assert refused.value.state is None  # the step was not taken
