@@ -61,7 +61,8 @@ class Outbox:
         self.lock = lock
         self.before_send = before_send  # a device fills in its outputs at send time
         self.generation = 0
-        self.sent: dict[str, tuple[int, float]] = {}  # message -> (generation, time) last out
+        self.sent: dict[str, tuple[int, float, int]] = {}  # message -> (generation, first sent,
+        # the alive counter of that first frame)
         self.frames = 0
         self.errors: list[str] = []
         self.tasks: dict[str, Any] = {}
@@ -111,8 +112,11 @@ class Outbox:
         def refresh(msg: can.Message) -> None:
             try:
                 with self.lock:
+                    counter = codec.counter
                     data = codec.encode(self._values(name))
-                    self.sent[name] = (self.generation, time.monotonic())
+                    last = self.sent.get(name)
+                    if last is None or last[0] != self.generation:  # first with these values
+                        self.sent[name] = (self.generation, time.monotonic(), counter)
                     self.frames += 1
                     self.lock.notify_all()
                 msg.data[:] = data

@@ -137,9 +137,15 @@ class CanDevice:
         if mapped is not None:
             dbc = db_message(self.map, message)
             page = self._page(message, dbc) if mapped.multiplexed else None
-            if page is not None:
+            if page is not None:  # the page's own signals only, each in its range
                 values.clear()
-                values.update({s.name: 0.0 for s in dbc.signals if not s.multiplexer_ids})
+                values.update(
+                    {
+                        s.name: clip(0.0, s.minimum, s.maximum)
+                        for s in dbc.signals
+                        if not s.multiplexer_ids or page in s.multiplexer_ids
+                    }
+                )
                 values[mux_signal(dbc)] = page
             for sig in mapped.signals:
                 signal = dbc.get_signal_by_name(sig.dbc)
@@ -153,6 +159,10 @@ class CanDevice:
                 values[sig.dbc] = clip(value, signal.minimum, signal.maximum)
             if hs is not None and message == hs.status[0]:
                 values[hs.status[1]] = hs.fault[0] if self.fault and hs.fault else self.mode
+            if mapped.echo is not None:  # the alive counter of the last command frame taken
+                taken = self.inbox.decoded.get(mapped.echo[1], {})
+                counter = self.map.commands[mapped.echo[1]].protection.counter
+                values[mapped.echo[0]] = int(taken.get(counter, 0)) if counter else 0
         if faults is not None and message == faults.message:
             values[faults.active] = 1 if self.fault else 0
             if faults.code:

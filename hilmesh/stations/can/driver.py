@@ -118,6 +118,7 @@ class CanDriver(Driver):
         self.running = False
         self.status: int | None = None
         self.safe_errors: list[str] = []
+        self._opened = 0.0
 
     # -- start ---------------------------------------------------------------------------------
     def configure(self, limits: Mapping[str, Window], rating: Rating) -> None:
@@ -150,22 +151,33 @@ class CanDriver(Driver):
         return command + max((m.cycle for m in self.map.measurements.values()), default=0.0)
 
     def open(self) -> None:
+        """Bus up, command frames flowing with the standby request, the device's standby read
+        back; a device that reports a fault is refused (an operator resets it)."""
+        self._connect()
+        try:
+            hs = self.map.handshake
+            if hs is not None:
+                self._await_state(hs.sequence[0], "standby")
+            else:
+                self._await(lambda: bool(self.inbox and self.inbox.arrived), "any measurement")
+        except Exception:
+            self._shutdown()
+            raise
+
+    def _connect(self) -> None:
         self.running = False
         self.status = None
-        codecs = {
-            n: FrameCodec(self.map.db, m, self.max_step) for n, m in self.map.commands.items()
-        }
+        db = self.map.db
+        codecs = {n: FrameCodec(db, m, self.max_step) for n, m in self.map.commands.items()}
         values = {n: c.defaults() for n, c in codecs.items()}
         hs = self.map.handshake
         if hs is not None:
             values[hs.request[0]][hs.request[1]] = hs.sequence[0]
-        received = [
-            FrameCodec(self.map.db, m, self.max_step) for m in self.map.measurements.values()
-        ]
+        received = [FrameCodec(db, m, self.max_step) for m in self.map.measurements.values()]
         faults = self.map.faults
         if faults is not None and faults.message not in self.map.measurements:
-            fault_msg = self.map.db.get_message_by_name(faults.message)
-            received.append(FrameCodec(self.map.db, bare_message(fault_msg), self.max_step))
+            fault_msg = db.get_message_by_name(faults.message)
+            received.append(FrameCodec(db, bare_message(fault_msg), self.max_step))
         try:
             self.bus = can.Bus(interface=self.interface, channel=self.channel, **self.kwargs)
         except Exception as exc:  # python-can raises many kinds for a missing or busy interface
@@ -175,16 +187,13 @@ class CanDriver(Driver):
             ) from None
         self.inbox = Inbox(received, self.bad_limit, self.lock, self._on_frame)
         self.outbox = Outbox(self.bus, codecs, values, self.lock)
+        self._opened = time.monotonic()
         try:
             self.notifier = can.Notifier(self.bus, [self.inbox], timeout=0.05)
             self.outbox.start()
-            if hs is not None:
-                self._await_state(hs.sequence[0], "standby")
-            else:
-                self._await(lambda: bool(self.inbox and self.inbox.arrived), "any measurement")
-        except Exception:
+        except Exception as exc:
             self._shutdown()
-            raise
+            raise DriverError(f"{self.url}: cannot start CAN traffic: {_first_line(exc)}") from None
 
     def check(self) -> None:
         """Health while idle: no latched fault, the bus up, the device's frames still coming."""
@@ -194,7 +203,7 @@ class CanDriver(Driver):
         with self.lock:
             for name, mapped in self.map.measurements.items():
                 timeout = self.timeout or mapped.timeout
-                age = now - self.inbox.arrived.get(name, -math.inf)
+                age = now - self.inbox.arrived.get(name, self._opened)
                 if age > timeout:
                     raise DriverError(
                         f"{self.url}: no {name} for {_ms(age)} (timeout {_ms(timeout)}): "
@@ -242,27 +251,26 @@ class CanDriver(Driver):
 
     def _collect(self, generation: int) -> dict[str, float]:
         """The measurement of every mapped signal, fresh as `wait` asks; DriverError on timeout."""
-        assert self.inbox is not None and self.outbox is not None
-        inbox, outbox = self.inbox, self.outbox
+        assert self.inbox is not None
+        inbox = self.inbox
         signals = {s.name: m for m in self.map.measurements.values() for s in m.signals}
         longest = max((self.timeout or m.timeout) for m in self.map.measurements.values())
+        if self.wait == "next":  # the command's own frames go out first, at their cycle
+            longest += max(m.cycle for m in self.map.commands.values())
         deadline = time.monotonic() + longest
+        since = math.inf if self.wait == "next" and generation else -math.inf
         with self.lock:
             while True:
                 if inbox.fault is not None:
                     raise DriverError(f"{self.url}: {inbox.fault}")
                 now = time.monotonic()
-                since = -math.inf
-                if self.wait == "next" and generation:
-                    sent = [outbox.sent.get(n, (0, 0.0)) for n in self.map.commands]
-                    since = (
-                        max(t for _, t in sent) if all(g >= generation for g, _ in sent) else now
-                    )
+                if since == math.inf:  # fixed once known: later frames move nothing
+                    since = self._since(generation)
                 stale = [
                     (name, m)
                     for name, m in signals.items()
                     if name not in inbox.values
-                    or inbox.values[name][1] <= since
+                    or inbox.values[name][1] < since
                     or now - inbox.values[name][1] > (self.timeout or m.timeout)
                 ]
                 if not stale:
@@ -274,6 +282,31 @@ class CanDriver(Driver):
                         f"{_ms(self.timeout or m.timeout)} (measurement timeout)"
                     )
                 self.lock.wait(deadline - now)
+
+    def _since(self, generation: int) -> float:
+        """(Under the lock) the time after which a frame reflects this step's setpoints: per
+        command message, the arrival of the first frame echoing its counter when the device
+        echoes it, else the moment its first frame with these setpoints went out."""
+        assert self.inbox is not None and self.outbox is not None
+        if not generation:
+            return -math.inf
+        since = -math.inf
+        for name, mapped in self.map.commands.items():
+            gen, sent_at, counter = self.outbox.sent.get(name, (0, 0.0, 0))
+            if gen < generation:
+                return math.inf  # not on the bus yet
+            echoes = [m for m in self.map.measurements.values() if m.echo and m.echo[1] == name]
+            if not echoes:
+                since = max(since, sent_at)
+                continue
+            for echo in echoes:
+                assert echo.echo is not None
+                got = self.inbox.decoded.get(echo.name, {}).get(echo.echo[0])
+                bits = mapped.protection.counter_bits
+                if got is None or (int(got) - counter) % (1 << bits) >= 1 << (bits - 1):
+                    return math.inf  # the device has not taken it yet
+                since = max(since, self.inbox.arrived[echo.name])
+        return since
 
     # -- states ---------------------------------------------------------------------------------
     def _enable(self) -> None:
@@ -323,7 +356,9 @@ class CanDriver(Driver):
         if hs is not None and message == hs.status[0]:
             self.status = int(decoded[hs.status[1]])
             if self.status in hs.fault and self.inbox.fault is None:
-                self.inbox.fault = f"device reports state {hs.name(self.status)}"
+                self.inbox.fault = (
+                    f"device reports state {hs.name(self.status)}; an operator must reset it"
+                )
         active = faults is not None and message == faults.message and decoded.get(faults.active)
         if faults is not None and active and self.inbox.fault is None:
             code = int(decoded.get(faults.code, 0)) if faults.code else 0
@@ -368,17 +403,32 @@ class CanDriver(Driver):
             self._request(hs.sequence[0])
 
     def reset_fault(self) -> None:
-        """Pulse the map's fault reset for three command cycles, then clear the latched fault."""
-        faults = self.map.faults
-        if faults is None or faults.reset is None or self.outbox is None or self.inbox is None:
+        """An operator's reset: the map's reset signal held for three command cycles with the
+        standby request (on a bus of its own when the driver is closed), then standby read back
+        and the latched fault cleared."""
+        faults, hs = self.map.faults, self.map.handshake
+        if faults is None or faults.reset is None:
             raise DriverError(f"{self.url}: this map has no fault reset")
-        message, signal = faults.reset
-        self.outbox.update({message: {signal: 1}})
-        time.sleep(3 * self.map.commands[message].cycle)
-        self.outbox.update({message: {signal: 0}})
-        self.inbox.clear()
-        with self.lock:
-            self.status = None
+        was_open = self.bus is not None
+        if not was_open:
+            self._connect()
+        assert self.outbox is not None and self.inbox is not None
+        try:
+            message, signal = faults.reset
+            if hs is not None:
+                self._request(hs.sequence[0])
+            self.outbox.update({message: {signal: 1}})
+            time.sleep(3 * self.map.commands[message].cycle)
+            self.outbox.update({message: {signal: 0}})
+            time.sleep(self.map.commands[message].cycle)
+            self.inbox.clear()
+            with self.lock:
+                self.status = None
+            if hs is not None:
+                self._await_state(hs.sequence[0], "fault reset")
+        finally:
+            if not was_open:
+                self._shutdown()
 
     def close(self) -> None:
         if self.bus is None:

@@ -9,8 +9,9 @@ controller, fuel-cell system controller or BMS from the DBC it already has. A ma
   `{ signal = ..., unit = ... }` when the DBC's unit string is not what pint reads), `cycle`
   (default: the DBC's GenMsgCycleTime), `counter` (alive counter signal), `checksum =
   { signal, method = crc8_j1850 | xor, data_id }`; sent periodically;
-- `[measurements.<message>]`: the same, plus `timeout` (default three cycles); multiplexed
-  messages work, each signal is fresh when its own page arrived;
+- `[measurements.<message>]`: the same, plus `timeout` (default three cycles) and `echo =
+  { signal, of = <command message> }` where the device reports the alive counter of the last
+  command frame it took; multiplexed messages work, each signal fresh when its page arrived;
 - `[handshake]`: `request` and `status` (`Message.Signal`), the state `sequence` from standby to
   run (DBC value names or numbers), `fault` states, `timeout` per state;
 - `[[safe]]`: the safe state as frames in order: `set` (component signals in SI, or DBC signals
@@ -72,6 +73,7 @@ class MessageMap:
     signals: tuple[SignalMap, ...]
     protection: Protection
     multiplexed: bool
+    echo: tuple[str, str] | None = None  # (DBC signal, command message whose counter it echoes)
 
 
 @dataclass(frozen=True)
@@ -207,6 +209,17 @@ def map_from_dict(data: Mapping[str, Any], where: str, dbc: str | None = None) -
     for message in commands.values():
         if message.multiplexed:
             raise ConfigError(where, "a command message cannot be multiplexed", message.name)
+    for message in measurements.values():
+        if message.echo is not None:
+            of = commands.get(message.echo[1])
+            var = f"measurements.{message.name}.echo"
+            if of is None or of.protection.counter is None:
+                raise ConfigError(where, f"{message.echo[1]} is no command with a counter", var)
+            bits = ctx.dbc_message(message.name, var).get_signal_by_name(message.echo[0]).length
+            if bits != of.protection.counter_bits:
+                raise ConfigError(
+                    where, f"{bits} bits echo a {of.protection.counter_bits}-bit counter", var
+                )
     handshake = ctx.handshake(data.get("handshake"), commands, measurements)
     faults = ctx.faults(data.get("faults"), commands)
     safe = tuple(ctx.safe_step(i, s, commands, handshake) for i, s in enumerate(_list(data, where)))
@@ -271,7 +284,7 @@ class _Context:
         var = f"{kind}.{name}"
         if not isinstance(table, dict):
             raise ConfigError(self.where, "must be a table", var)
-        allowed = ("signals", "cycle", "counter", "checksum", "timeout")
+        allowed = ("signals", "cycle", "counter", "checksum", "timeout", "echo")
         _only(table, allowed if kind == "measurements" else allowed[:4], self.where, var)
         msg = self.dbc_message(name, var)
         cycle = _seconds(table.get("cycle"), self.where, f"{var}.cycle")
@@ -294,7 +307,15 @@ class _Context:
             signals=signals,
             protection=self.protection(msg, table, var),
             multiplexed=bool(msg.is_multiplexed()),
+            echo=self.echo(msg, table.get("echo"), f"{var}.echo"),
         )
+
+    def echo(self, msg: Any, table: Any, var: str) -> tuple[str, str] | None:
+        if table is None:
+            return None
+        if not isinstance(table, dict) or set(table) != {"signal", "of"}:
+            raise ConfigError(self.where, "must be { signal = ..., of = <command message> }", var)
+        return self.dbc_signal(msg, str(table["signal"]), var).name, str(table["of"])
 
     def signal(self, msg: Any, name: str, entry: Any, var: str) -> SignalMap:
         from hilmesh.similitude.units import UnitError, dimension_of, to_si
