@@ -15,16 +15,17 @@ import pytest
 
 pytest.importorskip("pybamm")
 
-from hilmesh.characterize.fit import BatteryFit, Terms, fit_battery  # noqa: E402
-from hilmesh.characterize.measure import ModelUnit, run_profile  # noqa: E402
-from hilmesh.characterize.profile import FREEDOMCAR_50WH  # noqa: E402
-from hilmesh.characterize.simulate import Predictor, Setup, sized_storage  # noqa: E402
-from hilmesh.components import registry  # noqa: E402
-from hilmesh.demo import INITIAL_OCV, PROTOTYPE, soc_for_ocv  # noqa: E402
-from hilmesh.plants import plant_model  # noqa: E402
-from hilmesh.similitude.load import envelope  # noqa: E402
-from hilmesh.vehicle.cycles import load_cycle  # noqa: E402
-from hilmesh.vehicle.presets import load_vehicle  # noqa: E402
+from hilmesh.characterize.fit import BatteryFit, Terms, fit_battery
+from hilmesh.characterize.measure import ModelUnit, run_profile
+from hilmesh.characterize.measurement import Measurement
+from hilmesh.characterize.profile import FREEDOMCAR_50WH
+from hilmesh.characterize.simulate import Predictor, Setup, sized_storage
+from hilmesh.components import registry
+from hilmesh.demo import INITIAL_OCV, PROTOTYPE, soc_for_ocv
+from hilmesh.plants import plant_model
+from hilmesh.similitude.load import envelope
+from hilmesh.vehicle.cycles import load_cycle
+from hilmesh.vehicle.presets import load_vehicle
 
 SCALE = {"odyssey-pc680": 1 / 60, "deka-6tagm": 1 / 30}  # the thesis's divisors (Sec. 5.1.1)
 
@@ -80,9 +81,7 @@ def test_the_packaged_rating_is_what_characterising_the_plant_gives(name: str) -
     assert 0.8 < r2 < fit.r2, (r2, fit.r2)
 
 
-def fit_input(current: np.ndarray, volts: np.ndarray):  # type: ignore[no-untyped-def]
-    from hilmesh.characterize.measurement import Measurement
-
+def fit_input(current: np.ndarray, volts: np.ndarray) -> Measurement:
     return Measurement(np.arange(len(current)) * 0.1, current, volts, "plant")
 
 
