@@ -13,6 +13,7 @@ import argparse
 import copy
 import dataclasses
 import json
+import re
 import sys
 import tomllib
 from collections.abc import Callable, MutableMapping
@@ -253,11 +254,15 @@ def _check_plans(rig: Any, known: list[str]) -> list[str]:
     from hilmesh.stations.station import plan
 
     out: list[str] = []
-    for name in rig.stations:
+    for name, st in rig.stations.items():
         if any(f"stations.{name}" in line for line in known):
             continue
         problems: list[str] = []
-        p = _catch(partial(plan, rig, name), problems)
+        url = _filled(rig.path, st, problems)
+        if problems:
+            out += problems
+            continue
+        p = _catch(partial(plan, rig, name, url), problems)
         at = f"{rig.path}: stations.{name}: "
         out += [line if line.startswith(rig.path) else at + line for line in problems]
         if p is not None:
@@ -265,6 +270,32 @@ def _check_plans(rig: Any, known: list[str]) -> list[str]:
             if callable(close):
                 _catch(close, [])
     return out
+
+
+_PLACEHOLDER = re.compile(r"\{(?:(?P<sim>[A-Za-z0-9_-]+)\.)?(?P<what>[a-z]+)\}")
+_STAND_IN = {"port": "1", "host": "127.0.0.1", "pty": "/dev/null"}
+
+
+def _filled(where: str, st: Any, problems: list[str]) -> str | None:
+    """The driver URL with the `{port}`, `{pty}`, `{NAME.port}` a simulator fills in under
+    `hilmesh up` replaced by stand-ins, after checking that such a simulator is named."""
+    if "{" not in st.driver:
+        return None
+    sims = getattr(st, "simulators", None)
+    names = (
+        {n for n, *_ in sims}
+        if sims is not None
+        else ({""} if getattr(st, "simulator", ()) else set())
+    )
+    at = f"{where}: stations.{st.name}.driver"
+    for m in _PLACEHOLDER.finditer(st.driver):
+        sim, what = m.group("sim") or "", m.group("what")
+        if what not in _STAND_IN:
+            problems.append(f"{at}: unknown placeholder {m.group(0)} (port, host, pty)")
+        elif sim not in names:
+            wanted = f"a simulator named {sim!r}" if sim else "a simulator"
+            problems.append(f"{at}: {m.group(0)} needs {wanted} (stations.{st.name}.simulator)")
+    return _PLACEHOLDER.sub(lambda m: _STAND_IN.get(m.group("what"), "x"), st.driver)
 
 
 def _check_laws(rig: Any, known: list[str]) -> list[str]:

@@ -91,3 +91,20 @@ def test_cli_exit_codes(tmp_path: Path) -> None:
     assert len(lines) == len(check_file(bad)) and "Traceback" not in res.stderr
     missing = subprocess.run([*run, str(tmp_path / "none.toml")], capture_output=True, text=True)
     assert missing.returncode == 2 and "cannot read rig file" in missing.stderr
+
+
+def test_a_placeholder_needs_its_simulator(tmp_path: Path) -> None:
+    path = tmp_path / "sim.toml"
+    path.write_text(
+        '[rig]\nname = "p"\n[stations.dyno]\ncomponent = "engine"\n'
+        'driver = "ak+tcp://127.0.0.1:{port}?component=engine&spacing=0"\n'
+        'rating = "ford-4p0l-120kw"\n'
+    )
+    (problem,) = check_file(path)
+    assert "stations.dyno.driver" in problem and "{port} needs a simulator" in problem
+    text = path.read_text().replace(
+        'rating = "ford-4p0l-120kw"\n',
+        'rating = "ford-4p0l-120kw"\nsimulator = ["--model", "engine", "--tcp", "0"]\n',
+    )
+    path.write_text(text)
+    assert check_file(path) == []
