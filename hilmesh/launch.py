@@ -123,6 +123,13 @@ class Launcher:
         self.children.append(child)
         return child
 
+    def python(self, name: str, *args: str) -> Child:
+        """A `python ARGS...` child (e.g. `-m hilmesh.stations.modbus_sim`)."""
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        child = Child(name, [sys.executable, *args], self.log_dir, env)
+        self.children.append(child)
+        return child
+
     def stop(self, child: Child, grace: float = 5.0) -> int | None:
         if child in self.children:
             self.children.remove(child)

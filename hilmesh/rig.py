@@ -37,12 +37,14 @@ class StationConfig:
     miss_limit: int = 5
     cmd_timeout: float = 2.0
     units: Mapping[str, str] = field(default_factory=dict)  # "limits.I" -> the unit text given
-    simulator: tuple[str, ...] = ()  # `hilmesh instrument-sim` arguments `hilmesh up` starts
+    # The instrument simulators `hilmesh up` starts beside the station, by name, in order:
+    # (name, program, arguments); program is "instrument-sim" or "modbus-sim".
+    simulators: tuple[tuple[str, str, tuple[str, ...]], ...] = ()
 
     @property
     def needs_simulator(self) -> bool:
-        """The driver URL has a `{pty}`, `{host}` or `{port}` that a simulator fills in."""
-        return any(f"{{{p}}}" in self.driver for p in ("pty", "host", "port"))
+        """The driver URL has a `{pty}`, `{port}`, ... that a simulator fills in."""
+        return "{" in self.driver
 
 
 @dataclass(frozen=True)
@@ -61,6 +63,7 @@ class BindingConfig:
     compensate: bool = False  # real time across sites: answer each step from a prediction
     limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)  # prototype inputs
     units: Mapping[str, str] = field(default_factory=dict)
+    from_model: tuple[str, ...] = ()  # outputs the hardware does not measure (the shadow's)
 
 
 @dataclass(frozen=True)
@@ -294,11 +297,7 @@ def _station(name: str, data: Any, where: str) -> StationConfig:
     if not isinstance(miss_limit, int) or isinstance(miss_limit, bool) or miss_limit < 1:
         raise ConfigError(where, "must be a whole number >= 1", f"{at}.miss_limit")
     cmd_timeout = _quantity(data.get("cmd_timeout", 2.0), "s", where, f"{at}.cmd_timeout")
-    simulator = data.get("simulator", [])
-    if not isinstance(simulator, list) or not all(isinstance(a, str) for a in simulator):
-        raise ConfigError(
-            where, "must be a list of `hilmesh instrument-sim` arguments", f"{at}.simulator"
-        )
+    simulators = _simulators(data.get("simulator"), where, f"{at}.simulator")
     return StationConfig(
         name=name,
         component=component,
@@ -309,8 +308,38 @@ def _station(name: str, data: Any, where: str) -> StationConfig:
         miss_limit=miss_limit,
         cmd_timeout=cmd_timeout,
         units=units,
-        simulator=tuple(simulator),
+        simulators=simulators,
     )
+
+
+SIMULATORS = ("instrument-sim", "modbus-sim")
+
+
+def _simulators(raw: Any, where: str, at: str) -> tuple[tuple[str, str, tuple[str, ...]], ...]:
+    """`simulator = [args of instrument-sim]`, or `simulator = { NAME = ["instrument-sim" |
+    "modbus-sim", args...], ... }` for several (a fuel-cell bench: its load and its Modbus
+    side). The driver URL names what they open: `{pty}`, `{host}`, `{port}`, or
+    `{NAME.port}` for a named one; a later simulator's arguments may name an earlier one's."""
+    if raw is None:
+        return ()
+    if isinstance(raw, list):
+        raw = {"": ["instrument-sim", *raw]}
+    if not isinstance(raw, Mapping):
+        raise ConfigError(where, "must be a list of instrument-sim arguments or a table", at)
+    out = []
+    for name, args in raw.items():
+        if name:
+            _name(name, where, f"{at}.{name}")
+        if not isinstance(args, list) or not args or not all(isinstance(a, str) for a in args):
+            raise ConfigError(where, "must be a non-empty list of strings", f"{at}.{name}")
+        if args[0] not in SIMULATORS:
+            raise ConfigError(
+                where,
+                f"starts with {args[0]!r}; a simulator is one of {', '.join(SIMULATORS)}",
+                f"{at}.{name}",
+            )
+        out.append((name, args[0], tuple(args[1:])))
+    return tuple(out)
 
 
 def _windows(
@@ -385,6 +414,7 @@ def _binding(name: str, data: Any, where: str) -> BindingConfig:
             "online",
             "compensate",
             "limits",
+            "from_model",
         },
         where,
         at,
@@ -414,12 +444,16 @@ def _binding(name: str, data: Any, where: str) -> BindingConfig:
         raise ConfigError(where, "must not be negative", f"{at}.transfer.T_b")
     units: dict[str, str] = {}
     limits = _windows(data.get("limits", {}), where, f"{at}.limits", units)
+    from_model = data.get("from_model", [])
+    if not isinstance(from_model, list) or not all(isinstance(n, str) for n in from_model):
+        raise ConfigError(where, "must be a list of output names", f"{at}.from_model")
     return BindingConfig(
         name=name,
         component=component,
         prototype=prototype,
         limits=limits,
         units=units,
+        from_model=tuple(from_model),
         station=station,
         initial=initial,
         transfer_method=method,
@@ -561,6 +595,13 @@ def check(rig: Rig) -> None:
                     f"bindings.{b.name}.limits.{sig}",
                 )
         _check_units(spec, b.units, where, f"bindings.{b.name}")
+        for sig in b.from_model:
+            if sig not in spec.outputs:
+                raise ConfigError(
+                    where,
+                    f"not an output of a {b.component} (outputs: {', '.join(spec.outputs)})",
+                    f"bindings.{b.name}.from_model",
+                )
         states = set(spec.names("state"))
         for name in b.initial:
             if name not in states:

@@ -100,25 +100,38 @@ class Up:
     def start_simulators(self) -> None:
         """Start the instrument simulators the rig names; fill their pty/port into the URLs."""
         for name, st in self.rig.stations.items():
-            if not st.simulator:
+            if not st.simulators:
                 if st.needs_simulator:
                     raise HilmeshError(
                         f"{self.rig.path}: stations.{name}.driver has a placeholder "
-                        f"({st.driver}) but no simulator = [...] to fill it in"
+                        f"({st.driver}) but no simulator to fill it in"
                     )
                 continue
-            child = self.launcher.hilmesh(
-                f"{self.rig.name}-{name}-instrument", "instrument-sim", *st.simulator
-            )
-            self.simulators[name] = child
-            m = child.wait_line(r"instrument-sim: (?:pty (\S+)|tcp (\S+):(\d+))", READY_S)
-            pty, host, port = m.group(1), m.group(2), m.group(3)
-            url = st.driver
-            for key, value in (("pty", pty), ("host", host), ("port", port)):
-                if value is not None:
-                    url = url.replace(f"{{{key}}}", value)
+            found: dict[str, str] = {}
+            for sim, program, raw_args in st.simulators:
+                args = [_fill(a, found) for a in raw_args]
+                tag = f"{self.rig.name}-{name}-{sim or 'instrument'}"
+                if program == "modbus-sim":
+                    child = self.launcher.python(tag, "-m", "hilmesh.stations.modbus_sim", *args)
+                else:
+                    child = self.launcher.hilmesh(tag, "instrument-sim", *args)
+                self.simulators[f"{name}.{sim}"] = child
+                m = child.wait_line(
+                    r"(?:instrument|modbus)-sim: (?:pty (\S+)|tcp (\S+):(\d+))", READY_S
+                )
+                prefix = f"{sim}." if sim else ""
+                for key, value in (("pty", m.group(1)), ("host", m.group(2)), ("port", m.group(3))):
+                    if value is not None:
+                        found[prefix + key] = value
+                where = m.group(1) or f"{m.group(2)}:{m.group(3)}"
+                self.log(f"hilmesh up: {name}: {sim or program} on {where}")
+            url = _fill(st.driver, found)
+            if "{" in url:
+                raise HilmeshError(
+                    f"{self.rig.path}: stations.{name}.driver {url!r} names what no simulator "
+                    f"opened (opened: {', '.join(sorted(found)) or 'nothing'})"
+                )
             self.drivers[name] = url
-            self.log(f"hilmesh up: {name}: instrument simulator on {pty or f'{host}:{port}'}")
 
     def _args(self, group: Group) -> list[str]:
         args = ["node", "--rig", self.rig.path, "--connect", self.endpoint, "--json"]
@@ -208,6 +221,12 @@ class Up:
         return all(g.status == 0 for g in self.groups)
 
 
+def _fill(text: str, found: dict[str, str]) -> str:
+    for key, value in found.items():
+        text = text.replace(f"{{{key}}}", value)
+    return text
+
+
 def label(node: str) -> str:
     """How a node names itself in its lines (`station cycler`, `record`, `coordinator`)."""
     if node.startswith("station:"):
@@ -223,4 +242,3 @@ def _report(child: Child) -> dict[str, Any]:
                 if isinstance(report, dict) and "nodes" in report:
                     return report
     return {}
-

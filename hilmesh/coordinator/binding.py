@@ -149,6 +149,7 @@ class Binding:
         self._output_windows = dict(output_windows or {})
         self._in_gains: tuple[tuple[str, float], ...] = ()
         self._out_gains: tuple[tuple[str, float], ...] = ()
+        self._from_model: tuple[str, ...] = ()
         self._time_factor = 1.0
         self._cmd_limits: tuple[tuple[str, float, float], ...] = ()
         self._meas_limits: tuple[tuple[str, float, float], ...] = ()
@@ -159,7 +160,11 @@ class Binding:
         self.hardware = hardware
         self.law = law
         self._in_gains = tuple((n, float(law.input_gains[n])) for n in self.spec.inputs)
-        self._out_gains = tuple((n, float(law.output_gains[n])) for n in self.spec.outputs)
+        # Outputs the rig says the hardware does not measure come from the shadow model.
+        self._from_model = tuple(n for n in self.config.from_model if n in self.spec.outputs)
+        self._out_gains = tuple(
+            (n, float(law.output_gains[n])) for n in self.spec.outputs if n not in self._from_model
+        )
         self._time_factor = float(law.time_factor) if self.time_scaling else 1.0
         inputs, outputs = set(self.spec.inputs), set(self.spec.outputs)
         self._cmd_limits = tuple(
@@ -303,6 +308,8 @@ class Binding:
             self.pending[k] = p
             return self.trip(bad, p.t)
         hw = {name: meas[name] * gain for name, gain in self._out_gains}
+        for name in self._from_model:
+            hw[name] = p.model_out[name]
         self.last_hw = hw
         measured = {n: meas[n] / g for n, g in self._in_gains if n in meas and g != 0.0}
         if measured:
@@ -460,6 +467,7 @@ class Binding:
             "hardware": hw.rating.name if hw else None,
             "inputs": dict(self._in_gains),
             "outputs": dict(self._out_gains),
+            "from_model": list(self._from_model),
             "time_factor": self._time_factor,
             "pending": len(self.pending),
             "k": self.last_k,

@@ -160,3 +160,22 @@ def test_ctrl_c_stops_in_order_with_the_instrument_safe(spawn, tmp_path, signals
         result = json.loads(proc.lines()[-1])
         assert result["recordings"], result
         assert all(n["status"] == 0 for n in result["nodes"].values()), result["nodes"]
+
+
+DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "rigs"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("name", ["battery", "ultracap", "fuelcell", "engine", "motor"])
+def test_every_example_rig_runs_with_its_instrument_simulator(spawn, tmp_path, name) -> None:  # type: ignore[no-untyped-def]
+    """`hilmesh up deploy/rigs/NAME.toml`: the real driver (SCPI on a pty, SCPI + Modbus over
+    TCP, AK over TCP) against the simulator the rig names, answered by the hardware."""
+    proc = up(spawn, DEPLOY / f"{name}.toml", tmp_path / "out", "--steps", "300")
+    assert proc.wait(timeout=100) == 0, proc.stderr_text()
+    result = json.loads(proc.lines()[-1])
+    assert result["steps"] == 300, result
+    (counts,) = result["bindings"].values()
+    assert counts["local"] == 0 and counts["hardware"] >= 250, counts
+    assert all(n["status"] == 0 for n in result["nodes"].values()), result["nodes"]
+    assert result["recordings"], result
