@@ -27,6 +27,7 @@ with its current applied; the state advances to its end.
 from __future__ import annotations
 
 import math
+import re
 from bisect import bisect_left
 from dataclasses import dataclass, field
 from typing import Any
@@ -202,7 +203,12 @@ class LeadAcid(ModelBase):
                 state.solution, self._model, dt, inputs={CURRENT: current}, save=False
             )
         except Exception as exc:  # SolverError, casadi or IDA failures: the step is not taken
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            text = str(exc).strip()
+            first = text.splitlines()[0] if text else type(exc).__name__
+            events = re.search(r"Events \[(.*?)\] are non-positive at initial", text)
+            if events:  # already past a limit under this current, before the step begins
+                names = [n.strip(" '\"") for n in events.group(1).split(",")]
+                first = "; ".join(self._event(n) for n in names)
             raise PlantTrip(
                 f"{self.rating.name}: the cell cannot take {current:.6g} A: {first}"
             ) from None
