@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -56,7 +57,7 @@ host = ["simhost", "coordinator", "recorder"]
 """
 
 
-def run_rig(spawn: Spawner, tmp_path: Path, name: str, unit: str) -> dict:  # type: ignore[type-arg]
+def run_rig(spawn: Spawner, tmp_path: Path, name: str, unit: str) -> dict[str, Any]:
     rig = tmp_path / f"{name}.toml"
     rig.write_text(RIG.format(name=name, unit=unit))
     proc = spawn.hilmesh(
