@@ -36,9 +36,11 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from hilmesh.errors import ConfigError
+from hilmesh.stations.can import fresh
 from hilmesh.stations.can.bus import Inbox, Outbox
 from hilmesh.stations.can.frames import FrameCodec
 from hilmesh.stations.can.mapping import bare_message, load_map
+from hilmesh.stations.can.states import DeviceStates
 from hilmesh.stations.driver import Driver, DriverError, Window, scheme_of
 from hilmesh.stations.scpi_profile import number_setting, seconds_setting
 
@@ -77,7 +79,7 @@ def bus_kwargs(url: str, query: Mapping[str, str]) -> dict[str, Any]:
     return out
 
 
-class CanDriver(Driver):
+class CanDriver(DeviceStates, Driver):
     """One CAN device (inverter, engine or fuel-cell controller, BMS) through a map and a DBC."""
 
     def __init__(self, url: str, query: Mapping[str, str]) -> None:
@@ -265,14 +267,9 @@ class CanDriver(Driver):
                     raise DriverError(f"{self.url}: {inbox.fault}")
                 now = time.monotonic()
                 if since == math.inf:  # fixed once known: later frames move nothing
-                    since = self._since(generation)
-                stale = [
-                    (name, m)
-                    for name, m in signals.items()
-                    if name not in inbox.values
-                    or inbox.values[name][1] < since
-                    or now - inbox.values[name][1] > (self.timeout or m.timeout)
-                ]
+                    assert self.outbox is not None
+                    since = fresh.since(self.map, inbox, self.outbox, generation)
+                stale = fresh.stale(signals, inbox.values, since, now, self.timeout)
                 if not stale:
                     return {name: inbox.values[name][0] for name in signals}
                 if now >= deadline:
@@ -282,88 +279,6 @@ class CanDriver(Driver):
                         f"{_ms(self.timeout or m.timeout)} (measurement timeout)"
                     )
                 self.lock.wait(deadline - now)
-
-    def _since(self, generation: int) -> float:
-        """(Under the lock) the time after which a frame reflects this step's setpoints: per
-        command message, the arrival of the first frame echoing its counter when the device
-        echoes it, else the moment its first frame with these setpoints went out."""
-        assert self.inbox is not None and self.outbox is not None
-        if not generation:
-            return -math.inf
-        since = -math.inf
-        for name, mapped in self.map.commands.items():
-            gen, sent_at, counter = self.outbox.sent.get(name, (0, 0.0, 0))
-            if gen < generation:
-                return math.inf  # not on the bus yet
-            echoes = [m for m in self.map.measurements.values() if m.echo and m.echo[1] == name]
-            if not echoes:
-                since = max(since, sent_at)
-                continue
-            for echo in echoes:
-                assert echo.echo is not None
-                got = self.inbox.decoded.get(echo.name, {}).get(echo.echo[0])
-                bits = mapped.protection.counter_bits
-                if got is None or (int(got) - counter) % (1 << bits) >= 1 << (bits - 1):
-                    return math.inf  # the device has not taken it yet
-                since = max(since, self.inbox.arrived[echo.name])
-        return since
-
-    # -- states ---------------------------------------------------------------------------------
-    def _enable(self) -> None:
-        hs = self.map.handshake
-        if hs is not None:
-            for state in hs.sequence[1:]:
-                self._request(state)
-                self._await_state(state, "enable")
-        self.running = True
-
-    def _request(self, state: int) -> None:
-        hs = self.map.handshake
-        assert hs is not None and self.outbox is not None
-        self.outbox.update({hs.request[0]: {hs.request[1]: state}})
-
-    def _await_state(self, state: int, why: str) -> None:
-        hs = self.map.handshake
-        assert hs is not None
-        self._await(lambda: self.status == state, f"{hs.status[0]} {hs.name(state)} ({why})")
-
-    def _await(self, condition: Any, what: str) -> None:
-        deadline = time.monotonic() + self.handshake_timeout
-        with self.lock:
-            while not condition():
-                assert self.inbox is not None
-                if self.inbox.fault is not None:
-                    raise DriverError(f"{self.url}: {self.inbox.fault}")
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    seen = self._state_text()
-                    raise DriverError(
-                        f"{self.url}: no {what} within {self.handshake_timeout:g} s ({seen})"
-                    )
-                self.lock.wait(left)
-
-    def _state_text(self) -> str:
-        hs = self.map.handshake
-        if self.status is None or hs is None:
-            frames = self.inbox.counters["frames"] if self.inbox else 0
-            return f"{frames} frames received on {self.interface} {self.channel}"
-        return f"device state {hs.name(self.status)}"
-
-    def _on_frame(self, message: str, decoded: dict[str, Any], now: float) -> None:
-        """Inbox callback (under the lock): state and fault of the device."""
-        hs, faults = self.map.handshake, self.map.faults
-        assert self.inbox is not None
-        if hs is not None and message == hs.status[0]:
-            self.status = int(decoded[hs.status[1]])
-            if self.status in hs.fault and self.inbox.fault is None:
-                self.inbox.fault = (
-                    f"device reports state {hs.name(self.status)}; an operator must reset it"
-                )
-        active = faults is not None and message == faults.message and decoded.get(faults.active)
-        if faults is not None and active and self.inbox.fault is None:
-            code = int(decoded.get(faults.code, 0)) if faults.code else 0
-            name = faults.names.get(code, str(code))
-            self.inbox.fault = f"device fault {name} ({faults.message}); an operator must reset it"
 
     def _healthy(self) -> None:
         if self.bus is None or self.inbox is None or self.outbox is None:
@@ -379,56 +294,6 @@ class CanDriver(Driver):
             why = "; ".join(self.outbox.errors[-1:]) or "periodic send stopped"
             self.inbox.latch(f"command frames no longer sent: {why}")
             raise DriverError(f"{self.url}: {self.inbox.fault}")
-
-    def safe(self) -> None:
-        """The map's safe frames in order, each held, states read back; never raises."""
-        self.running = False
-        if self.outbox is None:
-            return
-        steps = self.map.safe
-        for i, step in enumerate(steps):
-            changes: dict[str, dict[str, float]] = {}
-            for (message, signal), value in step.values.items():
-                changes.setdefault(message, {})[signal] = value
-            self.outbox.update(changes)
-            if step.hold:
-                time.sleep(step.hold)
-            if step.until is not None:
-                try:
-                    self._await_state(step.until, "safe state")
-                except Exception as exc:
-                    self._safe_failed(f"safe step {i}: {exc}")
-        hs = self.map.handshake
-        if hs is not None and not steps:
-            self._request(hs.sequence[0])
-
-    def reset_fault(self) -> None:
-        """An operator's reset: the map's reset signal held for three command cycles with the
-        standby request (on a bus of its own when the driver is closed), then standby read back
-        and the latched fault cleared."""
-        faults, hs = self.map.faults, self.map.handshake
-        if faults is None or faults.reset is None:
-            raise DriverError(f"{self.url}: this map has no fault reset")
-        was_open = self.bus is not None
-        if not was_open:
-            self._connect()
-        assert self.outbox is not None and self.inbox is not None
-        try:
-            message, signal = faults.reset
-            if hs is not None:
-                self._request(hs.sequence[0])
-            self.outbox.update({message: {signal: 1}})
-            time.sleep(3 * self.map.commands[message].cycle)
-            self.outbox.update({message: {signal: 0}})
-            time.sleep(self.map.commands[message].cycle)
-            self.inbox.clear()
-            with self.lock:
-                self.status = None
-            if hs is not None:
-                self._await_state(hs.sequence[0], "fault reset")
-        finally:
-            if not was_open:
-                self._shutdown()
 
     def close(self) -> None:
         if self.bus is None:
@@ -454,10 +319,6 @@ class CanDriver(Driver):
             },
             "safe_errors": list(self.safe_errors),
         }
-
-    def _safe_failed(self, problem: str) -> None:
-        log.error("%s: safe state incomplete: %s", self.url, problem)
-        self.safe_errors.append(problem)
 
     def _shutdown(self) -> None:
         if self.outbox is not None:
