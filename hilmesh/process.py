@@ -80,7 +80,7 @@ class Process:
                 try:
                     node.activate(session, peers)
                 except Exception as exc:  # one line naming the node, the others stopped
-                    node.error = _what(exc)
+                    node.error = _what(exc).removeprefix(f"{label(node)}: ")
                     node.exit_status = 2
                     self.err(f"hilmesh {label(node)}: error: {node.error}")
                     self._close(node)
@@ -117,7 +117,7 @@ class Process:
         try:
             node.run(stop)
         except Exception as exc:  # a crash of one node: closed as if its process had died
-            node.error = _what(exc)
+            node.error = _what(exc).removeprefix(f"{label(node)}: ")
             node.exit_status = 2 if isinstance(exc, HilmeshError) else 1
             self.err(f"hilmesh {label(node)}: error: {node.error}")
             self._deactivate(node)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 
 from hilmesh.cli.common import add_rig_options, rig_from_args
-from hilmesh.mesh.session import stop_on_signals
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -31,9 +30,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hilmesh.stations.station import StationDaemon, plan
+    from hilmesh.cli.serve import serve
+    from hilmesh.stations.node import StationNode
 
     rig = rig_from_args(args)
-    station_plan = plan(rig, args.name, args.driver)
-    with stop_on_signals() as stop:
-        return StationDaemon(rig, station_plan).run(stop, arm=args.arm)
+    node = StationNode(rig, args.name, driver_url=args.driver, arm=args.arm)
+    _, code = serve(rig, [node])
+    return code

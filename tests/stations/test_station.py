@@ -381,8 +381,8 @@ def test_instrument_that_cannot_open_is_one_line(
     proc = spawn.hilmesh("station", NAME, "--rig", str(rig), "--driver", f"{URL}&fail_open=1")
     assert proc.wait(20.0) == 2
     err = proc.lines("stderr")
-    assert len(err) == 1 and err[0].startswith("hilmesh station: error: "), err
-    assert "station cycler: cannot open sim://" in err[0] and "injected failure" in err[0]
+    assert len(err) == 1 and err[0].startswith("hilmesh station cycler: error: "), err
+    assert "cannot open sim://" in err[0] and "injected failure" in err[0]
 
 
 def test_unreachable_router_is_one_line(spawn: Spawner, tmp_path: Path) -> None:
