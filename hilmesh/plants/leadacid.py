@@ -216,11 +216,7 @@ class LeadAcid(ModelBase):
             why = self._event(str(solution.termination).removeprefix("event: "))
             into = float(solution.t[-1]) - state.t
             message = f"{self.rating.name}: {why} at {current:.6g} A, {into:.3g} s into the step"
-            try:
-                reached = self._from(solution)  # the instant it got there
-            except PlantTrip:
-                reached = None
-            raise PlantTrip(message, reached)
+            raise PlantTrip(message, self._before_event(solution, state))
         return solution
 
     def _event(self, name: str) -> str:
@@ -233,6 +229,27 @@ class LeadAcid(ModelBase):
         if "porosity" in name:
             return f"plates exhausted ({name})"
         return name
+
+    def _before_event(self, solution: Any, start: LeadAcidState) -> LeadAcidState:
+        """The last solver point before the limit (the limit itself would stop every later step,
+        rest included, at once), or the step's start when the limit came first."""
+        ts = np.asarray(solution.all_ts[-1], dtype=float)
+        ys = np.asarray(solution.all_ys[-1], dtype=float)
+        before = np.flatnonzero(ts < ts[-1])
+        if (
+            len(before) == 0
+            or ts[before[-1]] <= start.t
+            or not np.all(np.isfinite(ys[:, before[-1]]))
+        ):
+            return start
+        j = before[-1]
+        return self._at(float(ts[j]), ys[:, j])
+
+    def _at(self, t: float, y: np.ndarray) -> LeadAcidState:
+        solution = pybamm.Solution(
+            [np.array([t])], [y.reshape(-1, 1)], [self._model], [{CURRENT: 0.0}]
+        )
+        return LeadAcidState(solution, t, y, float(self._soc(t, y, 0.0)) / 100.0)
 
     def _from(self, solution: Any) -> LeadAcidState:
         t = float(solution.t[-1])
@@ -290,11 +307,7 @@ class LeadAcid(ModelBase):
         j = min(max(bisect_left(socs, soc), 1), len(socs) - 1)
         a, b = socs[j - 1], socs[j]
         w = (soc - a) / (b - a)
-        y = ys[:, j - 1] * (1.0 - w) + ys[:, j] * w
-        solution = pybamm.Solution(
-            [np.array([0.0])], [y.reshape(-1, 1)], [self._model], [{CURRENT: 0.0}]
-        )
-        return LeadAcidState(solution, 0.0, y, float(self._soc(0.0, y, 0.0)) / 100.0)
+        return self._at(0.0, ys[:, j - 1] * (1.0 - w) + ys[:, j] * w)
 
     def _soc_for_rest(self, v: float, soc: float) -> float:
         """Secant on the Full model's rested voltage, from the table's guess."""

@@ -137,12 +137,16 @@ class Instrument:
         except PlantTrip:
             return Port(math.nan, 0.0)
 
-    def _advance(self, dt: float) -> None:
-        """One model step; a unit that cannot take it trips the output and keeps its state."""
+    def _advance(self, dt: float) -> bool:
+        """One model step; a unit that cannot take it trips the output and keeps its state.
+        False when it could not move (tripped again at rest: the trip stays, reported once)."""
         try:
             self.plant.advance(self.drive, dt)
         except PlantTrip as exc:
+            if self.alarm == "plant" and not self.drive.output:
+                return False
             self._trip("plant", str(exc))
+        return True
 
     def _default_protections(self) -> Protections:
         e = self.emulation
@@ -161,7 +165,8 @@ class Instrument:
         self._t_model = now
         while dt > 0:
             piece = min(dt, MAX_WALL_STEP)
-            self._advance(piece)
+            if not self._advance(piece):
+                break
             dt -= piece
             if self.drive.output:
                 self._check_protections()
