@@ -232,9 +232,33 @@ class CoordinatorNode(Node):
 
     def host_input(self, name: str, k: int, t: float, inputs: dict[str, float]) -> str | None:
         """Step k's inputs of binding `name` from the local sim host; why it was refused."""
+        return self.host_step(k, t, {name: inputs}).get(name)
+
+    def host_step(
+        self, k: int, t: float, inputs: dict[str, dict[str, float]]
+    ) -> dict[str, str | None]:
+        """Step k of every binding at once: all commands go out first, so the stations work in
+        parallel, then the reference and immediate outputs are published. Returns, per binding,
+        why its input was refused (None if taken)."""
+        now = time.monotonic()
         with self._lock:
-            b = self.bindings[name]
-            return self._step_input(b, k, t, inputs)
+            results = []
+            for name, signals in inputs.items():
+                b = self.bindings[name]
+                r = b.on_input(k, t, signals, now)
+                cmd_pub = self._pubs[name][2]
+                if r.command is not None and cmd_pub is not None:
+                    cmd_pub.put(encode(Message(k, r.t_hw, r.command, NAME)))
+                results.append((b, r))
+            refused: dict[str, str | None] = {}
+            for b, r in results:
+                refused[b.name] = r.refused
+                if r.refused is not None:
+                    self._limited("refused", binding=b.name, k=k, reason=r.refused)
+                if r.model_out is not None:
+                    self._pubs[b.name][1].put(encode(Message(k, t, r.model_out, "model")))
+                self._publish(b, r)
+            return refused
 
     def host_run(self, started: bool) -> None:
         """The local sim host starts (True) or ends (False) a run."""

@@ -220,8 +220,9 @@ class SimHostNode(Node):
             if coordinator is not None and up:
                 # Composed: every binding's command goes out first (all stations at once), then
                 # the inputs are published for the recorder while the stations work.
+                why = coordinator.host_step(k, t, {names[c]: demands[c] for c in pubs})
                 for kind in pubs:
-                    if coordinator.host_input(names[kind], k, t, demands[kind]) is not None:
+                    if why[names[kind]] is not None:
                         # Refused (outside the prototype's envelope): never answered by the
                         # mesh, so the local model answers at once rather than after a wait.
                         refused.append(kind)
