@@ -87,6 +87,7 @@ def _positive(value: float | int | None, option: str) -> None:
 
 # -- list ------------------------------------------------------------------------------------------
 def run_list(args: argparse.Namespace) -> int:
+    from hilmesh.view.ask import elsewhere, rigs_seen
     from hilmesh.view.catalog import rig_keys
 
     _positive(args.wait, "--wait")
@@ -95,6 +96,7 @@ def run_list(args: argparse.Namespace) -> int:
     prefix = f"hil/{rig.name}/"
     live: dict[str, int] = {}
     alive: set[str] = set()
+    seen: dict[str, list[str]] = {}
     waited = 0.0
     if not args.static:
         from hilmesh.cli.common import client_session
@@ -115,6 +117,7 @@ def run_list(args: argparse.Namespace) -> int:
             waited = args.wait
             sub.undeclare()
             live = dict(counts)
+            seen = rigs_seen(session, timeout=args.wait)
     rows = []
     known = {e.key for e in entries}
     for e in entries:
@@ -152,6 +155,8 @@ def run_list(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
+    if not args.static and not any(k.startswith(f"{prefix}alive/") for k in alive):
+        print(f"note: {elsewhere(rig.name, seen)}", file=sys.stderr)
     cols = ["key", "kind", "who"] + ([] if args.static else ["live"]) + ["carries"]
     for r in rows:
         r["carries"] = r["signals"] or r["what"]

@@ -52,3 +52,29 @@ def ask_many(
                 with contextlib.suppress(CodecError):
                     out[name] = decode_obj(reply.ok.payload.to_bytes())
     return out
+
+
+def rigs_seen(session: zenoh.Session, timeout: float = 1.0) -> dict[str, list[str]]:
+    """The rigs whose daemons are up on this router, and their daemons (from liveliness)."""
+    out: dict[str, list[str]] = {}
+    try:
+        replies = session.liveliness().get("hil/*/alive/*", timeout=timeout)
+    except zenoh.ZError:
+        return out
+    for reply in replies:
+        if reply.ok is None:
+            continue
+        parts = str(reply.ok.key_expr).split("/")
+        if len(parts) == 4:
+            out.setdefault(parts[1], []).append(parts[3])
+    return {rig: sorted(names) for rig, names in sorted(out.items())}
+
+
+def elsewhere(rig: str, seen: dict[str, list[str]]) -> str:
+    """One sentence for a rig nobody answers for: what this router carries instead."""
+    others = [r for r in seen if r != rig]
+    if rig in seen:
+        return f"rig {rig}: up are {', '.join(seen[rig])}"
+    if others:
+        return f"nothing of rig {rig} is up on this router; it carries rig(s) {', '.join(others)}"
+    return f"nothing of rig {rig} is up on this router (no daemon of any rig either)"

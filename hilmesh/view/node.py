@@ -26,7 +26,7 @@ from hilmesh.mesh.keys import Keys
 from hilmesh.node import Node
 from hilmesh.rig import Rig
 from hilmesh.view import schemas
-from hilmesh.view.ask import NoAnswer, ask, ask_many
+from hilmesh.view.ask import NoAnswer, ask, ask_many, elsewhere, rigs_seen
 from hilmesh.view.replay import StateReplay
 from hilmesh.view.services import make_services
 from hilmesh.view.status import build_status
@@ -112,6 +112,7 @@ class ViewNode(Node):
         self._kinds: dict[str, tuple[str, str]] = {}  # key -> (key kind, binding or station)
         self._fox_log: _FoxgloveLog | None = None
         self.status: dict[str, Any] = {}
+        self._told_absent = False
 
     # -- lifecycle ------------------------------------------------------------------------------
     def on_activate(self, session: zenoh.Session) -> None:
@@ -350,6 +351,14 @@ class ViewNode(Node):
             view[f"replay_{b}_lost"] = int(replay.lost)
         self.status = build_status(self.rig, ctl if ctl and ctl.get("ok") else None, replies, view)
         self._log(schemas.status_topic(self.rig.name), self.status)
+        answered = bool(ctl) or any(replies.values())
+        if not answered and not self._told_absent:  # once, until the rig answers again
+            self._told_absent = True
+            where = elsewhere(self.rig.name, rigs_seen(session))
+            self._note(f"no answer from rig {self.rig.name}: {where}")
+        elif answered and self._told_absent:
+            self._told_absent = False
+            self._note(f"rig {self.rig.name} answers")
 
     def _call(self, req: dict[str, Any]) -> dict[str, Any]:
         session = self._session

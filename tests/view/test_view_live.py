@@ -167,3 +167,22 @@ def test_port_in_use_is_one_line_and_exit_2(spawn: Spawner, router: str, tmp_pat
         assert view.wait(30) == 2
     err = [line for line in view.lines("stderr") if line.strip()]
     assert len(err) == 1 and "address already in use" in err[0], err
+
+
+@pytest.mark.timeout(90)
+def test_a_rig_the_router_does_not_carry_is_named(
+    spawn: Spawner, router: str, tmp_path: Path
+) -> None:
+    running = battery_rig(tmp_path, router, name=RIG)
+    station = spawn.hilmesh("station", "cycler", "--rig", str(running))
+    station.wait_line("ready", timeout=30)
+    other = battery_rig(tmp_path, router, name="other")
+    view, _port = _start_view(spawn, other, "--status-period", "0.3")
+    line = view.wait_line(r"no answer from rig other", timeout=20)
+    assert f"it carries rig(s) {RIG}" in line
+    listing = spawn.hilmesh("topic", "list", str(other), "--wait", "0.5")
+    assert listing.wait(30) == 0
+    assert any(f"carries rig(s) {RIG}" in x for x in listing.lines("stderr"))
+    assert all("Hz" not in x for x in listing.lines())  # nothing of rig other is live
+    view.terminate()
+    assert view.wait(20) == 0
