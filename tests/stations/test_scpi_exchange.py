@@ -60,17 +60,15 @@ def test_lockstep_exchange_matches_the_model(spawn: Spawner) -> None:
     dt = 0.01
     url = f"scpi+serial://{path}?spacing=0&clock=command&vmax=14.7&measure=V"
     with (driver := scpi(url)):
-        mark = 0
         for k, current in enumerate(currents):
             got = driver.exchange({"I": current}, k * dt)
             state, out = model.step(state, {"I": current}, dt)
             assert got["V"] == pytest.approx(out["V"], rel=1e-8), k
-            if k == 1:
-                mark = len(proc.lines("stderr"))
     lines = wait_received(proc, "SYST:LOCK OFF")
     assert sum(line.count("SIM:STEP 0.01") for line in lines) == len(currents) - 1
-    steps = [line for line in received(proc, mark) if "MEAS:VOLT?" in line]
-    assert len(steps) == len(currents) - 2  # one measuring line per step after the first two
+    measuring = [line for line in lines if "MEAS:VOLT?" in line]
+    assert len(measuring) == len(currents)  # one measuring line per step
+    assert sum(";:MEAS:VOLT?" in line for line in measuring) == len(currents) - 1  # in the step
 
 
 @pytest.mark.timeout(30)
@@ -108,6 +106,7 @@ def test_short_reply_to_a_compound_line_is_an_error(spawn: Spawner) -> None:
         pytest.raises(DriverError, match=r"1 replies to 2 queries"),
     ):
         driver.measure()
+    wait_received(proc, "MEAS:VOLT?;:MEAS:CURR?")
     with (driver := scpi(f"scpi+serial://{path}?spacing=0&timeout=0.3&compound=false")):
         mark = len(received(proc))
         driver.read_number("measure_voltage")

@@ -33,6 +33,7 @@ def test_same_dialogue_as_over_pyserial(spawn: Spawner) -> None:
         assert driver.identity == "hilmesh,generic-supply,SIM0001,1.0"
         assert driver.info()["driver"] == "scpi+visa"
         driver.exchange({"I": 12.5}, 0.0)
+        wait_received(proc, "MEAS:VOLT?;:MEAS:CURR?")  # the first step's lines are all in
         mark = len(proc.lines("stderr"))
         got = driver.exchange({"I": 10.0}, 0.01)
         step = "SINK:CURR 10;:SINK:CURR?;:SYST:ERR?;:MEAS:VOLT?;:MEAS:CURR?"
