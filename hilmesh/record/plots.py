@@ -236,7 +236,10 @@ def comparison_figure(results: Sequence[BindingResult], title: str | None = None
             _response_panel(ax, r, info, len(results) > 1)
         else:
             _difference_panel(ax, r, info)
-        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+        # Absolute values on the axes (no "+3.7e2" offsets); a small difference in powers of ten.
+        ax.ticklabel_format(
+            axis="y", useOffset=False, style="sci" if what == "difference" else "plain"
+        )
         ax.grid(True, alpha=0.3)
     axes[-1, 0].set_xlabel("time (s)")
     fig.tight_layout()
@@ -318,7 +321,7 @@ def _difference_panel(ax: Any, r: BindingResult, info: RunInfo) -> None:
         pct = ""
     stats = (
         f"bias {_fmt(c.bias, unit, tiny)};  RMS, bias removed {_fmt(c.rms_unbiased, unit, tiny)}"
-        f"{pct};  max |difference| {_fmt(c.max_abs, unit, tiny)};  {c.n} steps"
+        f"{pct}\nmax |difference| {_fmt(c.max_abs, unit, tiny)};  {c.n} steps"
     )
     ax.set_title(f"{r.binding}: difference\n{stats}", fontsize="small")
     ax.legend(loc="best", fontsize="small")
