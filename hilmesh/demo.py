@@ -5,6 +5,12 @@ battery-cycler station, first an Odyssey PC680 (groups pi1, pi2 unmatched) and t
 6TAGM (matched), while an Insight (charge sustaining) and an EV1 (charge depleting) drive
 US06 in lockstep. Each run has its own rig on one shared router; the error is the rescaled
 hardware voltage minus the prototype model's voltage under the same current.
+
+`plant="pybamm"` puts PyBaMM's electrochemical lead-acid battery (hilmesh.plants) behind the
+instrument in place of the rating's 1-RC model: the hardware is then not the model. As in the
+thesis, the station scales with the rating characterisation gave for that battery (the packaged
+`<battery>-loqs` ratings, written by `hilmesh characterize` on the plant), and each battery starts
+at the rest voltage its Table 5-2 V_OC(SOC) has at the prototype's SOC.
 """
 
 from __future__ import annotations
@@ -19,16 +25,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hilmesh.components import registry
+from hilmesh.demo_compare import difference, format_run_against_run, predicted, run_against_run
 from hilmesh.errors import HilmeshError
 from hilmesh.launch import Launcher
 from hilmesh.mesh.codec import CodecError, decode_obj
 from hilmesh.mesh.config import session_config
 from hilmesh.mesh.keys import Keys
 from hilmesh.mesh.session import open_session
-from hilmesh.record.analysis import align, analyze
+from hilmesh.record.analysis import analyze
 from hilmesh.record.plots import plot_comparisons
 
 PROTOTYPE = "deka-6tagm-pack30"
@@ -53,10 +58,24 @@ class RunSpec:
     step: float
     cycle: str
     driver: str = "sim"
+    plant: str = "1rc"
 
     @property
     def rig_name(self) -> str:
         return f"demo-{self.config.lower()}-{self.hardware.split('-')[0]}"
+
+    @property
+    def rating(self) -> str:
+        """The station's rating: what the scaling uses (characterised, for the pybamm plant)."""
+        return self.hardware if self.plant == "1rc" else f"{self.hardware}-loqs"
+
+    @property
+    def start(self) -> tuple[str, float]:
+        """The unit's initial condition: the 1-RC model's SOC, the plant's rest voltage."""
+        if self.plant == "1rc":
+            return "SOC", self.soc
+        model = registry.model(registry.rating(self.hardware))
+        return "V_rest", model.n_cells * model.V_OC(self.soc)  # type: ignore[attr-defined]
 
 
 def soc_for_ocv(rating_name: str, pack_ocv: float) -> float:
@@ -94,7 +113,7 @@ mode = "peer"  # one machine, trusted: daemons talk directly, half the hops of a
 [stations.cycler]
 component = "battery"
 driver = "{driver_url}"
-rating = "{run.hardware}"
+rating = "{run.rating}"
 # The EV1's peaks (about 340 A on the pack) pull a single 12 V AGM battery below the Deka's
 # 9.6 V end-of-discharge figure for a few seconds; like the Odyssey's manual for high-rate
 # pulses, this bench allows 7.2 V, so the matched battery can run the whole EV cycle.
@@ -142,12 +161,15 @@ def _watch(
 def _instrument(run: RunSpec) -> tuple[str, str]:
     """The cycler's driver URL and, with the SCPI driver, the simulator `hilmesh up` starts:
     Zenoh -> station -> pyserial -> a simulated SCPI instrument on a pty, the whole real path."""
+    name, value = run.start
+    plant = "" if run.plant == "1rc" else f"&plant={run.plant}"
     if run.driver != "scpi":
         url = (
-            f"sim://battery?rating={run.hardware}&SOC={run.soc:.6f}"
+            f"sim://battery?rating={run.hardware}&{name}={value:.6f}{plant}"
             "&noise_V=0.002&quant_V=0.001&seed=7"
         )
         return url, ""
+    start = ["--soc", f"{value:.6f}"] if name == "SOC" else ["--initial", f"{name}={value:.6f}"]
     args = [
         "--model",
         "battery",
@@ -156,8 +178,8 @@ def _instrument(run: RunSpec) -> tuple[str, str]:
         "--pty",
         "--clock",
         "command",
-        "--soc",
-        f"{run.soc:.6f}",
+        *start,
+        *(["--plant", run.plant] if run.plant != "1rc" else []),
         "--max-current",  # the range of the thesis's ABC-150: 530 A, 125 kW
         "530",
         "--max-power",
@@ -175,6 +197,7 @@ def run_demo(
     parallel: int = 4,
     driver: str = "scpi",
     log: Callable[[str], None] = lambda s: print(s, file=sys.stderr),
+    plant: str = "pybamm",
 ) -> dict[str, Any]:
     """Run the four experiments, each brought up like `hilmesh up`, on one router; return
     {"runs": [...]} with the error statistics."""
@@ -186,7 +209,7 @@ def run_demo(
     for config in ("PAR", "EV"):
         soc = soc_for_ocv(PROTOTYPE, INITIAL_OCV[config])
         for hw in HARDWARE:
-            runs.append(RunSpec(config, hw, soc, step, cycle, driver))
+            runs.append(RunSpec(config, hw, soc, step, cycle, driver, plant))
     results: list[dict[str, Any]] = []
     shown: dict[str, float] = {}
     lock = threading.Lock()
@@ -234,7 +257,9 @@ def run_demo(
                     results.append(_result(r, ups[r].result(), done.get(r.rig_name, {}), out))
     if sys.stderr.isatty():
         log("")
-    return {"runs": results, "wall_s": round(time.monotonic() - t0, 1), "out": str(out)}
+    wall = round(time.monotonic() - t0, 1)
+    against = run_against_run(results, HARDWARE[0], HARDWARE[1])
+    return {"runs": results, "against": against, "wall_s": wall, "out": str(out), "plant": plant}
 
 
 def _result(run: RunSpec, up: dict[str, Any], done: dict[str, Any], out: Path) -> dict[str, Any]:
@@ -245,21 +270,19 @@ def _result(run: RunSpec, up: dict[str, Any], done: dict[str, Any], out: Path) -
     log = logs[-1]
     (result,) = analyze(log, ["battery"], "model", ["V"])
     plot_comparisons([result], out / f"{run.rig_name}.png")
-    c = result.comparison
-    # How the error develops along the cycle (thesis: it grows in the charge-depleting run):
-    # the RMS of the difference, bias included, over each third of the compared steps.
-    _k, yt, yr = align(result.test.k, result.test.y, result.reference.k, result.reference.y)
-    diff = yt - yr
-    thirds = [float(np.sqrt(np.mean(part * part))) for part in np.array_split(diff, 3)]
+    # Bias (the mean of the difference), RMS with and without it, and how the error develops
+    # along the cycle (thesis: it grows in the charge-depleting run): both RMS by thirds.
+    stats = difference(log)
     return {
         "vehicle": run.config,
         "hardware": run.hardware,
-        "bias_v": round(c.bias, 4),
-        "rms_v": round(c.rms_unbiased, 4),
-        "rms_pct": round(100.0 * c.rms_unbiased / INITIAL_OCV[run.config], 3),
-        "max_v": round(c.max_abs, 4),
-        "rms_thirds_v": [round(x, 3) for x in thirds],
-        "steps": c.n,
+        "rating": run.rating,
+        "plant": run.plant,
+        **stats,
+        "rms_pct": round(100.0 * stats["rms_v"] / INITIAL_OCV[run.config], 3),
+        "predicted_rms_v": predicted(
+            PROTOTYPE, run.rating, VEHICLES[run.config], run.cycle, run.step
+        ),
         "initial_ocv_v": INITIAL_OCV[run.config],
         "steps_per_s": done.get("steps_per_s"),
         "log": str(log),
@@ -268,10 +291,13 @@ def _result(run: RunSpec, up: dict[str, Any], done: dict[str, Any], out: Path) -
 
 
 def format_table(result: dict[str, Any]) -> str:
-    """The result table beside the thesis's measured values."""
+    """The result table beside the ratings' prediction and the thesis's measured values.
+    Bias is the mean of the difference; RMS includes it; thirds: bias included / removed."""
     lines = [
-        "vehicle  hardware        bias (V)  RMS, bias removed (V)  % of initial OCV  "
-        "RMS by thirds (V)      | thesis: bias    RMS      %",
+        f"against the shadow model (pack volts; plant {result.get('plant', '1rc')})",
+        "vehicle  hardware        bias (V)  RMS (V)  RMS, bias removed (V)  % of initial OCV  "
+        "RMS by thirds, with bias | bias removed (V)  predicted (V) "
+        "| thesis: bias    RMS      %",
     ]
     for r in result["runs"]:
         th = r["thesis"]
@@ -280,14 +306,21 @@ def format_table(result: dict[str, Any]) -> str:
             if th
             else "  (the reference)"
         )
-        thirds = " / ".join(f"{x:.2f}" for x in r["rms_thirds_v"])
+        with_bias = " / ".join(f"{x:.2f}" for x in r["rms_thirds_v"])
+        removed = " / ".join(f"{x:.2f}" for x in r["rms_thirds_unbiased_v"])
         lines.append(
-            f"{r['vehicle']:<8} {r['hardware']:<15} {r['bias_v']:>8.3f}  "
-            f"{r['rms_v']:>21.3f}  {r['rms_pct']:>16.3f}  {thirds:<22} | {ref}"
+            f"{r['vehicle']:<8} {r['hardware']:<15} {r['bias_v']:>8.3f} {r['rms_total_v']:>8.3f}  "
+            f"{r['rms_v']:>21.3f}  {r['rms_pct']:>16.3f}  {with_bias:<18} | {removed:<18} "
+            f"{r['predicted_rms_v']:>12.3f} | {ref}"
         )
+    if result.get("against"):
+        thesis = {v: THESIS[(v, HARDWARE[0])] for v in VEHICLES if (v, HARDWARE[0]) in THESIS}
+        lines += ["", format_run_against_run(result["against"], thesis)]
     return "\n".join(lines)
 
 
 def main_json(result: dict[str, Any]) -> str:
-    keep = ("vehicle", "hardware", "bias_v", "rms_v", "rms_pct", "steps")
-    return json.dumps({"runs": [{k: r[k] for k in keep} for r in result["runs"]]})
+    keep = ("vehicle", "hardware", "rating", "plant", "bias_v", "rms_total_v", "rms_v", "rms_pct")
+    more = ("rms_thirds_v", "rms_thirds_unbiased_v", "predicted_rms_v", "steps")
+    runs = [{k: r[k] for k in (*keep, *more)} for r in result["runs"]]
+    return json.dumps({"runs": runs, "against": result.get("against", [])})

@@ -13,7 +13,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run the thesis's chapter-5 battery experiment end to end",
         description="Router, sim host, coordinator and a battery-cycler station as separate "
         "processes: 30 Deka 6TAGM emulated by an Odyssey PC680 and by a Deka 6TAGM, Insight "
-        "(PAR) and EV1 (EV) on US06, in lockstep.",
+        "(PAR) and EV1 (EV) on US06, in lockstep; the batteries electrochemical (PyBaMM) or "
+        "their 1-RC models.",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
@@ -39,6 +40,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="the cycler's driver: scpi (pyserial to a simulated instrument on a pty, "
         "the default) or sim (the model inside the station)",
     )
+    p.add_argument(
+        "--plant",
+        choices=("pybamm", "1rc"),
+        default="pybamm",
+        help="the battery behind the instrument: pybamm (an electrochemical lead-acid battery, "
+        "scaled with the rating characterisation gives for it; the default) or 1rc (the "
+        "battery's own Table 5-2 model, the prototype's model family)",
+    )
     p.set_defaults(func=run)
 
 
@@ -46,7 +55,9 @@ def run(args: argparse.Namespace) -> int:
     from hilmesh.demo import format_table, main_json, run_demo
 
     out = Path(args.out) if args.out else Path("hilmesh-out") / time.strftime("demo-%Y%m%d-%H%M%S")
-    result = run_demo(out, step=args.step, parallel=max(1, args.parallel), driver=args.driver)
+    result = run_demo(
+        out, step=args.step, parallel=max(1, args.parallel), driver=args.driver, plant=args.plant
+    )
     if args.json:
         print(main_json(result))
     else:
