@@ -19,6 +19,7 @@ from collections.abc import Callable
 from typing import Any
 
 import zenoh
+from foxglove.websocket import ServerListener
 
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, decode, decode_obj
@@ -67,6 +68,19 @@ class _FoxgloveLog(logging.Handler):
             pass
 
 
+class _Watchers(ServerListener):
+    """The SDK's listener: a Foxglove client (un)subscribing a channel."""
+
+    def __init__(self, watch: Callable[[str, int], None]) -> None:
+        self.watch = watch
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.watch(channel.topic, 1)
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        self.watch(channel.topic, -1)
+
+
 class ViewNode(Node):
     """Foxglove WebSocket server for one rig."""
 
@@ -96,7 +110,7 @@ class ViewNode(Node):
         self.keys = Keys(rig.name)
         self.throttle = Throttle(rate)
         self.counters = {"malformed": 0, "unknown": 0, "events": 0, "events_dropped": 0}
-        self.counters.update(refused=0, calls=0)
+        self.counters.update(refused=0, calls=0, watched=0)
         self._events: collections.deque[bytes] = collections.deque()
         self._events_lock = threading.Lock()
         first_k = round(rig.start / rig.step) if rig.step > 0 else 0
@@ -110,6 +124,12 @@ class ViewNode(Node):
         self._ctx: Any = None
         self._channels: dict[str, Any] = {}  # topic -> foxglove Channel
         self._kinds: dict[str, tuple[str, str]] = {}  # key -> (key kind, binding or station)
+        # Keys are subscribed only while a Foxglove client watches them: an unwatched key
+        # costs the rig nothing (its publishers send it nowhere new).
+        self._key_of: dict[str, str] = {}  # Foxglove topic -> the key it shows
+        self._watching: dict[str, int] = {}  # key -> subscriptions of clients
+        self._subs: dict[str, Any] = {}  # key -> Zenoh subscriber
+        self._subs_lock = threading.Lock()
         self._fox_log: _FoxgloveLog | None = None
         self.status: dict[str, Any] = {}
         self._told_absent = False
@@ -137,6 +157,7 @@ class ViewNode(Node):
                 capabilities=[Capability.Services],
                 supported_encodings=["json"],
                 services=services,
+                server_listener=_Watchers(self._watch),
                 context=ctx,
             )
         except (RuntimeError, OSError, ValueError) as exc:
@@ -150,16 +171,7 @@ class ViewNode(Node):
             raise ViewError(
                 f"cannot start the Foxglove server on {self.host}:{self.port}: {text}"
             ) from None
-        k = self.keys
-        for expr in (
-            f"{k.prefix}/sim/*/in",
-            f"{k.prefix}/sim/*/out",
-            f"{k.prefix}/sim/*/model",
-            k.cmd_all(),
-            k.meas_all(),
-        ):
-            self.decls.subscriber(expr, self._on_step)
-        self.decls.subscriber(k.events(), self._on_event)
+        self.decls.subscriber(self.keys.events(), self._on_event)
 
     def run(self, stop: threading.Event) -> None:
         """Display loop here, status loop on a thread, until `stop` is set."""
@@ -175,8 +187,26 @@ class ViewNode(Node):
         finally:
             status.join(timeout=self.status_period + 2.0)
 
+    def _watch(self, topic: str, delta: int) -> None:
+        """A client (un)subscribed `topic`: subscribe its key on the mesh, or let it go."""
+        key = self._key_of.get(topic)
+        session = self._session
+        if key is None or session is None:
+            return
+        with self._subs_lock:
+            n = self._watching.get(key, 0) + delta
+            self._watching[key] = max(n, 0)
+            try:
+                if n > 0 and key not in self._subs:
+                    self._subs[key] = session.declare_subscriber(key, self._on_step)
+                elif n <= 0 and key in self._subs:
+                    self._subs.pop(key).undeclare()
+            except Exception as exc:  # a closing session: nothing to watch any more
+                self._note(f"cannot (un)subscribe {key}: {exc}")
+        self.counters["watched"] = len(self._subs)
+
     def on_close(self) -> list[str]:
-        """Stop the WebSocket server (the subscribers are undeclared after this)."""
+        """Stop the WebSocket server, then the subscribers it asked for."""
         errors = []
         if self._server is not None:
             try:
@@ -184,6 +214,13 @@ class ViewNode(Node):
             except Exception as exc:  # exit path
                 errors.append(f"server.stop(): {exc}")
             self._server = None
+        with self._subs_lock:
+            subs, self._subs = self._subs, {}
+        for sub in subs.values():
+            try:
+                sub.undeclare()
+            except Exception as exc:  # exit path
+                errors.append(f"undeclare: {exc}")
         self._detach_sdk_log()
         return errors
 
@@ -222,11 +259,13 @@ class ViewNode(Node):
             keys += [(k.cmd(s), "cmd", s), (k.meas(s), "meas", s)]
         for key, kind, name in keys:
             self._kinds[key] = (kind, name)
+            self._key_of[schemas.topic(key)] = key
             channel(schemas.topic(key), *schemas.schema_for_key(rig, key))
         for b, replay in self._replays.items():
             topic = schemas.state_topic(rig.name, b)
             name = f"hilmesh.{replay.spec.name}.state"
             channel(topic, name, schemas.state_schema(replay.spec, topic))
+            self._key_of[topic] = k.sim_in(b)  # the state is replayed from the inputs
         events = schemas.events_topic(rig.name)
         channel(events, schemas.LOG_SCHEMA_NAME, schemas.log_schema())
         status = schemas.status_topic(rig.name)

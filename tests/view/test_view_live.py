@@ -93,6 +93,8 @@ def test_view_shows_the_rig_and_switches_a_binding(
         assert b["source"] == "hardware" and b["fault"] == "-" and b["station"] == "cycler"
         assert status["stations"]["cycler"]["state"] == "armed"
         assert status["coordinator"] == "ok"
+        # Only what a client watches is subscribed: out, model, in (also for the state), meas.
+        assert status["view"]["watched"] == 4
 
         # A service call with a typo is refused with a hint; the real one switches the binding.
         fox.call(f"/hil/{RIG}/ctl/switch", {"binding": "batery", "to": "model"}, 1)
