@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import signal
+import time
 from pathlib import Path
 from typing import Any
 
@@ -186,13 +187,14 @@ def test_a_second_coordinator_refuses_and_the_first_reports_it(spawn, router, tm
 def test_the_sim_host_answers_from_its_model_when_the_coordinator_dies(
     spawn, router, tmp_path, sync
 ) -> None:  # type: ignore[no-untyped-def]
-    rig = battery_rig(tmp_path, router, sync=sync, duration=20.0 if sync == "realtime" else None)
+    rig = battery_rig(tmp_path, router, sync=sync, duration=10.0)
     with client_session(router) as s:
         outs, host_events = Inbox(), Inbox()
         s.declare_subscriber(KEYS.sim_out("battery"), outs)
         s.declare_subscriber(KEYS.event("simhost"), host_events)
         _, coord, host = start(spawn, rig)
         wait_until(lambda: len(outs.samples) > 100, 30, message="outputs")
+        t_kill = time.time()
         coord.signal(signal.SIGKILL)
         assert host.wait(timeout=90) == 0, host.stderr_text()
     summary = __import__("json").loads(host.lines()[-1])
@@ -201,6 +203,7 @@ def test_the_sim_host_answers_from_its_model_when_the_coordinator_dies(
         e for e in (decode_obj(p) for _, p, _ in host_events.samples) if e["kind"] == "mesh_lost"
     ]
     assert lost and "coordinator" in lost[0]["why"], lost
+    print(f"\n{sync}: sim host on its local model {1000 * (lost[0]['wall'] - t_kill):.1f} ms after")
     if sync == "realtime":
         # the host did not sit on stale outputs: local answers, not deadline misses
         assert summary["deadline_misses"] < 50, summary
