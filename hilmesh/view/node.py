@@ -109,7 +109,7 @@ class ViewNode(Node):
         self.status_period = status_period
         self.keys = Keys(rig.name)
         self.throttle = Throttle(rate)
-        self.counters = {"malformed": 0, "unknown": 0, "events": 0, "events_dropped": 0}
+        self.counters = {"malformed": 0, "events": 0, "events_dropped": 0}
         self.counters.update(refused=0, calls=0, watched=0)
         self._events: collections.deque[bytes] = collections.deque()
         self._events_lock = threading.Lock()
@@ -198,7 +198,7 @@ class ViewNode(Node):
             self._watching[key] = max(n, 0)
             try:
                 if n > 0 and key not in self._subs:
-                    self._subs[key] = session.declare_subscriber(key, self._on_step)
+                    self._subs[key] = session.declare_subscriber(key, self._callback(key))
                 elif n <= 0 and key in self._subs:
                     self._subs.pop(key).undeclare()
             except Exception as exc:  # a closing session: nothing to watch any more
@@ -286,17 +286,19 @@ class ViewNode(Node):
             self._fox_log = None
 
     # -- Zenoh callbacks (short: a clock compare and a reference) --------------------------------
-    def _on_step(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        what = self._kinds.get(key)
-        if what is None:
-            self.counters["unknown"] += 1
-            return
-        if what[0] == "sim_in":
-            replay = self._replays.get(what[1])
-            if replay is not None:
-                self._replay(key, what[1], replay, sample)
-        self.throttle.offer(key, sample)
+    def _callback(self, key: str) -> Callable[[zenoh.Sample], object]:
+        """The Zenoh callback of one key: everything looked up once, here, not per sample."""
+        kind, name = self._kinds[key]
+        replay = self._replays.get(name) if kind == "sim_in" else None
+        offer = self.throttle.offer
+        if replay is None:
+            return lambda sample: offer(key, sample)
+
+        def with_replay(sample: zenoh.Sample) -> None:
+            self._replay(key, name, replay, sample)
+            offer(key, sample)
+
+        return with_replay
 
     def _replay(self, key: str, binding: str, replay: StateReplay, sample: zenoh.Sample) -> None:
         try:

@@ -34,11 +34,11 @@ class Throttle:
     def offer(self, topic: str, frame: Any) -> bool:
         """Keep `frame` for display if its topic is due; True when kept."""
         now = self._clock()
+        self.offered += 1  # counters under the GIL only: a lost increment is harmless
+        if now < self._due.get(topic, 0.0):  # the common case: no lock, no copy
+            self.decimated += 1
+            return False
         with self._lock:
-            self.offered += 1
-            if now < self._due.get(topic, 0.0):
-                self.decimated += 1
-                return False
             self._due[topic] = now + self.interval
             if topic in self._slots:
                 self.dropped += 1
