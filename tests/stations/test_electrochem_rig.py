@@ -20,6 +20,7 @@ import pytest
 pytest.importorskip("pybamm")
 
 from hilmesh.components import registry
+from hilmesh.demo_compare import difference
 from hilmesh.record.reader import iter_messages
 from tests.conftest import Spawner
 
@@ -104,6 +105,14 @@ def test_a_lockstep_rig_runs_on_the_electrochemical_battery_through_scpi(
     assert meas[0] == pytest.approx(12.45, abs=0.05)
     diff = hw - model
     assert float(np.max(np.abs(diff - diff.mean()))) > 0.3, "the plant is not the model"
+    # The demo's statistics of this log: bias the mean, RMS with it, RMS without it, thirds.
+    stats = difference(recording)
+    assert stats["steps"] == len(diff)
+    assert stats["bias_v"] == pytest.approx(float(diff.mean()), abs=1e-4)
+    assert stats["rms_total_v"] == pytest.approx(float(np.sqrt(np.mean(diff**2))), abs=1e-4)
+    assert stats["rms_v"] == pytest.approx(float(diff.std()), abs=1e-4)
+    parts = np.array_split(diff, 3)
+    assert stats["rms_thirds_unbiased_v"] == pytest.approx([p.std() for p in parts], abs=1e-3)
 
 
 @pytest.mark.slow
