@@ -88,9 +88,7 @@ station = "motordyno"
 
 SIM = "sim://battery?rating={hardware}&SOC=0.6"
 SCPI = "scpi+serial://{{pty}}?profile=generic&spacing=0&vmin=6&vmax=15"
-SCPI_SIM = (
-    'simulator = ["--model", "battery", "--rating", "{hardware}", "--pty", "--soc", "0.6"]\n'
-)
+SCPI_SIM = 'simulator = ["--model", "battery", "--rating", "{hardware}", "--pty", "--soc", "0.6"]\n'
 MISS_S = 0.1
 """Staleness bound of every station (miss_limit x step): a busy 2-core machine stalls a process
 for tens of ms now and then, which is a deadline miss, not a lost station."""
@@ -181,7 +179,7 @@ def step_breakdown(n: int = 20000) -> dict[str, float]:
     b.switch("hardware", 0.0)
     msg = Message(123456, 1234.56, {"I": 12.5}, "simhost")
     payload = encode(msg)
-    driver = driver_for_url(SIM)
+    driver = driver_for_url(SIM.format(hardware="deka-6tagm"))
     driver.open()
 
     def per(fn: Any) -> float:
@@ -202,6 +200,32 @@ def step_breakdown(n: int = 20000) -> dict[str, float]:
     out["driver (sim://, apply + measure)"] = per(
         lambda i: (driver.apply({"I": 1.0}, i * 0.01), driver.measure())
     )
+    from hilmesh.stations.core import StationCore
+    from hilmesh.stations.limits import Envelope
+
+    core = StationCore(
+        "cycler",
+        "battery",
+        hw,
+        spec.inputs,
+        spec.outputs,
+        driver,
+        Envelope({"I": (-500.0, 500.0)}),
+        2.0,
+        lambda b: None,
+        lambda e: None,
+        step=0.01,
+    )
+    core.arm()
+    commands = [encode(Message(i, i * 0.01, {"I": 1.0}, "coordinator")) for i in range(n)]
+    out["station core (decode, checks, driver, encode)"] = per(lambda i: core.on_cmd(commands[i]))
+    import zenoh
+
+    from hilmesh.mesh.config import session_config
+
+    with zenoh.open(session_config("peer", timestamping=True)) as session:
+        pub = session.declare_publisher("bench/put")
+        out["put (local cost, no subscriber)"] = per(lambda i: pub.put(payload))
     q: queue.SimpleQueue[Any] = queue.SimpleQueue()
     back: queue.SimpleQueue[Any] = queue.SimpleQueue()
 
@@ -279,7 +303,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"real time {args.rate:g} Hz for {args.seconds:g} s, composed, sim://: {rt['steps']} "
         f"steps, {rt['deadline_misses']} deadline misses ({100 * share:.3f} %; allowed "
         f"{100 * allowed:.3f} %: the raw paced peer ping-pong had "
-        f"{100 * peer_paced['over_1ms']:.3f} % over 1 ms), step p50 {rt['rt_p50_us']:.0f} us p99 {rt['rt_p99_us']:.0f} us"
+        f"{100 * peer_paced['over_1ms']:.3f} % over 1 ms), step p50 {rt['rt_p50_us']:.0f} us "
+        f"p99 {rt['rt_p99_us']:.0f} us"
         f"{verdict(rt)}"
     )
     scpi = up(
@@ -305,13 +330,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     report.update(realtime=rt, realtime_scpi=scpi, realtime_distributed=dist_rt)
 
     parts = step_breakdown()
-    local = sum(parts.values()) - parts["thread hand-off (there and back)"] / 2
-    print(f"one composed lockstep step, p50 {one['rt_p50_us']:.0f} us:")
+    # On the critical path of one composed step: 2 encodes and 2 puts on the host (command,
+    # then output), the binding, the station core (which holds the driver), 2 decodes (station,
+    # coordinator), one hand-off to the host thread; the rest is the network and wake-ups.
+    critical = (
+        2 * parts["encode"]
+        + 2 * parts["put (local cost, no subscriber)"]
+        + parts["binding (input + measurement)"]
+        + parts["station core (decode, checks, driver, encode)"]
+        + parts["decode"]
+        + parts["thread hand-off (there and back)"] / 2
+    )
+    print(f"one composed lockstep step, p50 {one['rt_p50_us']:.0f} us; its pieces (us):")
     for what, us in parts.items():
-        print(f"  {what:<36} {us:7.1f} us")
+        print(f"  {what:<46} {us:7.1f}")
     print(
-        f"  {'network and wake-ups (the rest)':<36} {one['rt_p50_us'] - local:7.1f} us  "
-        f"(raw peer round trip p50 {peer['p50_us']:.0f} us)"
+        f"  {'critical path in Python, summed':<46} {critical:7.1f}\n"
+        f"  {'network, callbacks and wake-ups (the rest)':<46} "
+        f"{one['rt_p50_us'] - critical:7.1f}   (raw peer round trip p50 {peer['p50_us']:.0f} us)"
     )
     report["breakdown_us"] = parts
     print(json.dumps(report, default=str))
