@@ -205,6 +205,8 @@ class CoordinatorNode(Node):
             b = self.bindings[name]
             if b.hardware is None or not b.config.online or b.state is not State.STANDBY:
                 continue
+            if b.want_online:
+                continue  # armed already, joins at the next step
             self._arm_and_join(b, deadline)
 
     def _arm_and_join(self, b: Binding, deadline: float) -> str | None:
