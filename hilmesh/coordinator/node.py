@@ -205,8 +205,6 @@ class CoordinatorNode(Node):
             b = self.bindings[name]
             if b.hardware is None or not b.config.online or b.state is not State.STANDBY:
                 continue
-            if b.want_online:
-                continue  # armed already, joins at the next step
             self._arm_and_join(b, deadline)
 
     def _arm_and_join(self, b: Binding, deadline: float) -> str | None:
@@ -219,11 +217,13 @@ class CoordinatorNode(Node):
                 reason = f"station {b.hardware.station!r} did not arm: {why}"
                 self._emit("arm_refused", binding=b.name, station=b.hardware.station, reason=reason)
                 return reason
+            was = b.want_online
             try:
                 b.begin_online()
             except ValueError as exc:
                 return str(exc)
-            self._emit("preconditioning", binding=b.name, station=b.hardware.station)
+            if not was:  # re-arming (a new run) is quiet: the station may have restarted
+                self._emit("preconditioning", binding=b.name, station=b.hardware.station)
         return None
 
     # -- the local link (sim host in the same process) ------------------------------------------
