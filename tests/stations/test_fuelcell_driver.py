@@ -177,6 +177,21 @@ def test_modbus_server_killed_is_a_driver_error_at_once(
         driver.close()
 
 
+def test_configure_check_and_one_line_steps(load: tuple[Proc, int], bench: ModbusSim) -> None:
+    from hilmesh.components import registry
+
+    driver = driver_for_url(url(load[1], bench.port))
+    assert isinstance(driver, FuelCellDriver)
+    driver.configure({"P_ref": (0.0, 5000.0)}, registry.rating("anl-pem-50kw"))
+    assert driver.min_step() == pytest.approx(2 * 0.005)  # the load's: generic spacing
+    with driver:
+        driver.check()  # the load's identity and a Modbus read
+        first = driver.exchange({"P_ref": 1500.0}, 0.0)
+        later = driver.exchange({"P_ref": 1600.0}, 0.05)
+        assert set(first) == set(later) == {"V", "I", "P", "T_stack"}
+        assert float(scpi(load[1], "SINK:POW?")) == pytest.approx(1600.0)
+
+
 def test_open_fails_cleanly_without_modbus(load: tuple[Proc, int]) -> None:
     with socket.socket() as sock:  # a port nobody listens on
         sock.bind(("127.0.0.1", 0))

@@ -198,3 +198,30 @@ def test_bad_settings() -> None:
         driver.apply({"T": 5.0}, 0.0)
     with pytest.raises(DriverError, match="not finite"):
         driver.apply({"omega": float("inf")}, 0.0)
+
+
+@pytest.mark.timeout(30)
+def test_step_budget_idle_check_and_open_again(spawn: Spawner) -> None:
+    # A step writes and reads back each setpoint and reads each measured signal: 6 frames for
+    # an engine (2 setpoints, T and omega), each after `spacing`.
+    assert ak("ak+serial:///dev/null?spacing=0.01").min_step() == pytest.approx(0.06)
+    assert ak("ak+serial:///dev/null?component=motor&spacing=0.01").min_step() == pytest.approx(
+        0.09
+    )
+    assert ak("ak+serial:///dev/null?spacing=0").min_step() == 0.0  # a pty ignores the baud
+    assert ak("ak+serial:///dev/null?spacing=0&baud=9600").min_step() > 0.1  # a real UART
+    proc, address = start(spawn, ENGINE, "--tcp", "0")
+    driver = ak(f"ak+tcp://{address}?spacing=0&timeout=0.3")
+    for _ in range(2):  # open after close: the station's reset
+        driver.open()
+        driver.check()
+        got = driver.exchange({"omega": 2000 * RPM, "theta_cmd": 0.3}, 0.0)
+        assert got["omega"] == pytest.approx(2000 * RPM, rel=1e-6) and got["T"] > 0
+        driver.close()
+    driver.open()
+    proc.kill()
+    proc.wait()
+    with pytest.raises(DriverError, match=r"unreachable|timeouts"):
+        for _ in range(3):
+            driver.check()
+    driver.close()
