@@ -34,3 +34,12 @@ class Model(Protocol):
     def observe(self, state: Any) -> dict[str, float]:
         """Named state values for logs and alignment (e.g. {"SOC": 0.61, "V_c": -0.2})."""
         ...
+
+    def correct(self, state: Any, commanded: Signals, measured: Signals, dt: float) -> Any:
+        """The state after the last step's commanded input is replaced by the measured one
+        (storage: charge counting of what the hardware really carried); others pass through."""
+        ...
+
+    def align_to_rest(self, state: Any, rest: Signals) -> Any:
+        """The state that explains a rest measurement (battery: SOC from V_OC(SOC))."""
+        ...

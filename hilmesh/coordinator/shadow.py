@@ -22,17 +22,19 @@ from typing import Any
 
 
 def correct(
-    model: Any, state: Any, commanded: Mapping[str, float], measured: Mapping[str, float], dt: float
+    model: Model,
+    state: Any,
+    commanded: Mapping[str, float],
+    measured: Mapping[str, float],
+    dt: float,
 ) -> Any:
     """The state after replacing the commanded input of the last step by the measured one."""
-    fix = getattr(model, "correct", None)
-    return state if fix is None else fix(state, commanded, measured, dt)
+    return model.correct(state, commanded, measured, dt)
 
 
 def align_to_rest(model: Any, state: Any, rest: Mapping[str, float]) -> Any:
     """The state that explains a rest measurement (prototype domain, zero input)."""
-    fix = getattr(model, "align_to_rest", None)
-    return state if fix is None else fix(state, rest)
+    return model.align_to_rest(state, rest)
 
 
 def plausible(
