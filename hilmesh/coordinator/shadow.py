@@ -22,7 +22,7 @@ from typing import Any
 
 
 def correct(
-    model: Model,
+    model: Any,
     state: Any,
     commanded: Mapping[str, float],
     measured: Mapping[str, float],
