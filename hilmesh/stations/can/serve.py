@@ -42,7 +42,7 @@ def serve(
     name = map_name or DEFAULT_MAPS.get(rating.component)
     if name is None:
         known = ", ".join(DEFAULT_MAPS)
-        raise ConfigError("--can", f"no CAN device for a {rating.component} (built-in: {known})")
+        raise ConfigError("--can", f"no CAN device for kind {rating.component} (built-in: {known})")
     canmap = load_map(name, dbc)
     if canmap.component != rating.component:
         raise ConfigError(canmap.origin, f"maps a {canmap.component}, not a {rating.component}")
