@@ -6,7 +6,8 @@ In the same run, alternated and best of two each (load drifts hit every variant 
    WebSocket client) subscribed to every channel;
 3. the same rig with the view composed into the rig's process (`[processes] host = [...,
    "view"]`), the client subscribed likewise.
-Prints steps/s, the ratio to the baseline, and what the view showed, decimated and dropped.
+Prints steps/s, the ratio to the baseline, and what the view showed, decimated and dropped;
+then the deadline misses of a 100 Hz real-time run in each of the three layouts.
 
     python -m bench.view [--steps 4000] [--rate 30]
 """
@@ -59,9 +60,11 @@ def _client(port: int) -> FoxClient:
     return fox
 
 
-def run(work: Path, name: str, router: str, steps: int, view: str, rate: float) -> dict[str, Any]:
+def run(
+    work: Path, name: str, router: str, steps: int, view: str, rate: float, sync: str = "lockstep"
+) -> dict[str, Any]:
     """One `hilmesh up` run; `view` is "", "process" or "composed"."""
-    text = rig_text(name, "lockstep", 0.01, composed=True).replace(
+    text = rig_text(name, sync, 0.01, composed=True).replace(
         'connect = ["tcp/127.0.0.1:7447"]', f'connect = ["{router}"]'
     )
     if view == "composed":
@@ -126,6 +129,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--steps", type=int, default=4000)
     p.add_argument("--rate", type=float, default=30.0)
+    p.add_argument(
+        "--realtime", type=int, default=2000, metavar="N", help="then N real-time steps at 100 Hz"
+    )
     args = p.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="hilmesh-bench-view-"))
     port = _free_port()
@@ -161,6 +167,26 @@ def main(argv: list[str] | None = None) -> int:
             )
         if best["process"].get("view_line"):
             print(f"  {best['process']['view_line']}")
+        if args.realtime:
+            print(f"real time, 100 Hz, {args.realtime} steps: deadline misses")
+            for view, text in (
+                ("", "no view"),
+                ("process", "view in its own process + client"),
+                ("composed", "view composed + client"),
+            ):
+                r = run(
+                    work,
+                    f"rt{view[:1] or 'n'}",
+                    endpoint,
+                    args.realtime,
+                    view,
+                    args.rate,
+                    "realtime",
+                )
+                print(
+                    f"  {text:<48} {r['deadline_misses']} of {r['steps']} steps, "
+                    f"step p50 {r.get('step_p50_us', '?')} us, p99 {r.get('step_p99_us', '?')} us"
+                )
         return 0
     finally:
         router.terminate()

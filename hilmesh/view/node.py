@@ -1,8 +1,10 @@
 """The Foxglove bridge of one rig as a node: a subscriber on the mesh, a WebSocket server.
 
-Zenoh callbacks only hand a sample to the display throttle (or, for events, to a bounded
-queue), so the bridge cannot slow the rig; one display thread encodes JSON and logs to the
-Foxglove channels, one status thread asks the coordinator and the stations once a period.
+A watched key is subscribed with a Zenoh ring channel that keeps its latest sample in Rust, so
+no Python runs per sample and the bridge cannot take the step path's time; the display thread
+takes the latest sample of each key once a tick (`--rate`), and the state replay drains every
+input. Events, rare, come through a callback into a bounded queue. One status thread asks the
+coordinator and the stations once a period.
 A node like every other (configure, activate, run, deactivate, close), so a rig's `[processes]`
 may run it beside the coordinator (`host = [..., "view"]`) or `hilmesh view` on its own.
 """
@@ -31,12 +33,16 @@ from hilmesh.view.ask import NoAnswer, ask, ask_many, elsewhere, rigs_seen
 from hilmesh.view.replay import StateReplay
 from hilmesh.view.services import make_services
 from hilmesh.view.status import build_status
-from hilmesh.view.throttle import Throttle
+from hilmesh.view.throttle import Shown
 
 DEFAULT_PORT = 8765
 PORT_ENV = "HILMESH_VIEW_PORT"
 """Where the view listens when it is not told (`hilmesh up` runs it as one node of a rig)."""
 EVENT_BACKLOG = 2048
+REPLAY_RING = 8192
+"""Inputs kept for the state replay between two display ticks (seconds of a fast lockstep run)."""
+ALL_RING = 1024
+"""Samples kept per key between two display ticks when --rate 0 asks for every one."""
 """Events waiting for the display beyond this are dropped (and counted)."""
 
 
@@ -108,7 +114,8 @@ class ViewNode(Node):
         self.rate = rate
         self.status_period = status_period
         self.keys = Keys(rig.name)
-        self.throttle = Throttle(rate)
+        self.shown = Shown()
+        self._tick = 1.0 / rate if rate > 0 else 0.02
         self.counters = {"malformed": 0, "events": 0, "events_dropped": 0}
         self.counters.update(refused=0, calls=0, watched=0)
         self._events: collections.deque[bytes] = collections.deque()
@@ -180,8 +187,9 @@ class ViewNode(Node):
         )
         status.start()
         try:
-            while not stop.is_set():
-                self.throttle.wait(0.05)
+            next_tick = time.monotonic()
+            while not stop.wait(max(0.0, next_tick - time.monotonic())):
+                next_tick = max(next_tick + self._tick, time.monotonic())
                 self._show_frames()
                 self._show_events()
         finally:
@@ -198,7 +206,8 @@ class ViewNode(Node):
             self._watching[key] = max(n, 0)
             try:
                 if n > 0 and key not in self._subs:
-                    self._subs[key] = session.declare_subscriber(key, self._callback(key))
+                    ring: Any = zenoh.handlers.RingChannel(self._ring(key))
+                    self._subs[key] = session.declare_subscriber(key, ring)
                 elif n <= 0 and key in self._subs:
                     self._subs.pop(key).undeclare()
             except Exception as exc:  # a closing session: nothing to watch any more
@@ -225,7 +234,7 @@ class ViewNode(Node):
         return errors
 
     def summary(self) -> dict[str, Any]:
-        return {**self.throttle.counters(), **self.counters}
+        return {**self.shown.counters(), **self.counters}
 
     @property
     def bound_port(self) -> int:
@@ -285,30 +294,15 @@ class ViewNode(Node):
             logger.propagate = True
             self._fox_log = None
 
-    # -- Zenoh callbacks (short: a clock compare and a reference) --------------------------------
-    def _callback(self, key: str) -> Callable[[zenoh.Sample], object]:
-        """The Zenoh callback of one key: everything looked up once, here, not per sample."""
+    # -- Zenoh: ring channels for steps (no Python per sample), a callback for events ----------
+    def _replay_of(self, key: str) -> StateReplay | None:
         kind, name = self._kinds[key]
-        replay = self._replays.get(name) if kind == "sim_in" else None
-        offer = self.throttle.offer
-        if replay is None:
-            return lambda sample: offer(key, sample)
+        return self._replays.get(name) if kind == "sim_in" else None
 
-        def with_replay(sample: zenoh.Sample) -> None:
-            self._replay(key, name, replay, sample)
-            offer(key, sample)
-
-        return with_replay
-
-    def _replay(self, key: str, binding: str, replay: StateReplay, sample: zenoh.Sample) -> None:
-        try:
-            msg = decode(sample.payload.to_bytes())
-        except CodecError:
-            return  # counted when (if) the frame is shown
-        state = replay.on_input(msg.k, msg.signals)
-        if state is not None:
-            topic = schemas.state_topic(self.rig.name, binding)
-            self.throttle.offer(topic, schemas.step_message(msg.k, msg.t, state, "view"))
+    def _ring(self, key: str) -> int:
+        if self._replay_of(key) is not None:
+            return REPLAY_RING  # the replay integrates every step
+        return 1 if self.rate > 0 else ALL_RING
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
@@ -320,17 +314,47 @@ class ViewNode(Node):
 
     # -- display ----------------------------------------------------------------------------------
     def _show_frames(self) -> None:
-        for key, frame in self.throttle.take().items():
-            if isinstance(frame, dict):  # a replayed state, already a message
-                self._log(key, frame)
-                continue
-            topic = schemas.topic(key)
+        """Once a tick: the latest sample of each watched key (every one for a replay, or with
+        --rate 0), decoded and logged."""
+        with self._subs_lock:
+            subs = list(self._subs.items())
+        for key, sub in subs:
+            replay = self._replay_of(key)
+            samples = []
             try:
-                msg = decode(frame.payload.to_bytes())
-            except CodecError:
-                self.counters["malformed"] += 1
+                while (got := sub.try_recv()) is not None:
+                    samples.append(got)
+                    if replay is None and self.rate > 0:
+                        break  # a ring of one: the latest
+            except Exception:  # undeclared meanwhile (the client went away)
                 continue
-            self._log(topic, schemas.step_message(msg.k, msg.t, msg.signals, msg.source))
+            msgs = []
+            for sample in samples:
+                try:
+                    msgs.append(decode(sample.payload.to_bytes()))
+                except CodecError:
+                    self.counters["malformed"] += 1
+            if replay is not None:
+                self._replay(key, replay, msgs)
+                msgs = msgs[-1:] if self.rate > 0 else msgs
+            topic = schemas.topic(key)
+            for msg in msgs:
+                self.shown.show(key, msg.k)
+                self._log(topic, schemas.step_message(msg.k, msg.t, msg.signals, msg.source))
+
+    def _replay(self, key: str, replay: StateReplay, msgs: list[Any]) -> None:
+        _kind, binding = self._kinds[key]
+        state = None
+        for msg in msgs:
+            now = replay.on_input(msg.k, msg.signals)
+            if now is not None:
+                state = (msg.k, msg.t, now)
+        if state is not None:
+            k, t, values = state
+            self._log(
+                schemas.state_topic(self.rig.name, binding),
+                schemas.step_message(k, t, values, "view"),
+            )
 
     def _show_events(self) -> None:
         with self._events_lock:
@@ -387,7 +411,7 @@ class ViewNode(Node):
             requests[name] = (self.keys.info(name), {})
         replies = ask_many(session, requests, timeout)
         ctl = replies.pop("", None)
-        view = {**self.throttle.counters(), **self.counters}
+        view = {**self.shown.counters(), **self.counters}
         for b, replay in self._replays.items():
             view[f"replay_{b}_lost"] = int(replay.lost)
         self.status = build_status(self.rig, ctl if ctl and ctl.get("ok") else None, replies, view)

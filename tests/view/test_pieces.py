@@ -1,4 +1,4 @@
-"""The view's pure pieces: schemas from specs, event log lines, throttle, replay, status,
+"""The view's pure pieces: schemas from specs, event log lines, shown/skipped, replay, status,
 service requests."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from hilmesh.view import schemas
 from hilmesh.view.replay import StateReplay
 from hilmesh.view.services import RequestError, parse_request
 from hilmesh.view.status import build_status, status_lines
-from hilmesh.view.throttle import Throttle
+from hilmesh.view.throttle import Shown
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "deploy" / "rigs" / "demo.toml"
@@ -65,21 +65,15 @@ def test_events_become_log_lines_with_levels() -> None:
     assert odd["timestamp"] == {"sec": 0, "nsec": 5} and odd["line"] == 0
 
 
-def test_throttle_decimates_and_counts() -> None:
-    now = [0.0]
-    th = Throttle(10.0, clock=lambda: now[0])
-    assert th.offer("a", 1)
-    assert not th.offer("a", 2)  # within 0.1 s: decimated
-    assert th.offer("b", 3)  # another topic has its own interval
-    now[0] = 0.1
-    assert th.offer("a", 4)  # replaces 1 before the display took it: dropped
-    assert th.take() == {"a": 4, "b": 3}
-    assert th.take() == {}
-    c = th.counters()
-    assert c == {"offered": 4, "decimated": 1, "dropped": 1, "shown": 2}
-    assert Throttle(0).offer("a", 1) and Throttle(0).interval == 0.0
-    with pytest.raises(ValueError):
-        Throttle(-1)
+def test_skipped_steps_are_counted_from_k() -> None:
+    shown = Shown()
+    for k in (0, 1, 5, 6, 10):
+        shown.show("a", k)
+    shown.show("b", 3)  # keys count apart
+    assert shown.counters() == {"shown": 6, "skipped": 6}  # 2, 3, 4 and 7, 8, 9
+    shown.show("a", 0)  # the run starts again: no negative gap, no skip
+    shown.show("a", 2)
+    assert shown.counters() == {"shown": 8, "skipped": 7}
 
 
 def test_replay_follows_from_the_first_step_and_says_when_lost() -> None:
