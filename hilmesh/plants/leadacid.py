@@ -14,8 +14,14 @@ V_OC are what a characterisation of this plant finds, as for a battery on a benc
   plate pairs in parallel to 8 * Q / Q_S, so the plant holds Q between SOC 1 and 0, every current
   density (so every overpotential) is Sulzer's at the same C-rate, and resistances scale as 1/Q;
 - cells: the pack voltage is n_cells times the cell's, every cell carrying the pack current;
-- window: the cut-offs are the rating's `[limits] V` per cell (else Sulzer's 1.75 / 2.42 V); a step
-  that crosses one, or that the solver cannot take, raises PlantTrip and leaves the state as it was.
+- window: the cut-offs are the rating's `[limits] V` per cell (else Sulzer's 1.75 / 2.42 V), and
+  the cell is empty when its electrolyte falls to 2 % of the initial concentration (an event
+  PyBaMM lacks). A step that reaches a limit raises PlantTrip carrying the state just before it
+  (so the unit can rest or be recharged after a trip); a step the solver cannot take, or cannot
+  start (already outside the window under the new current), raises it with no state.
+
+SOC is PyBaMM's: the mean electrolyte concentration over its initial value (the plates' change of
+volume makes it a little steeper than linear in the charge drawn).
 
 A state at SOC s (or rest voltage V_rest) is reached the way a bench does: from full, discharged at
 C/20 (one solve, kept as a table of states over SOC; LOQS's state depends on the charge drawn only),
