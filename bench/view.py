@@ -183,10 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                     args.rate,
                     "realtime",
                 )
-                print(
-                    f"  {text:<48} {r['deadline_misses']} of {r['steps']} steps, "
-                    f"step p50 {r.get('step_p50_us', '?')} us, p99 {r.get('step_p99_us', '?')} us"
-                )
+                print(f"  {text:<48} {r['deadline_misses']} of {r['steps']} steps")
         return 0
     finally:
         router.terminate()
