@@ -48,6 +48,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     sw.add_argument("binding")
     sw.add_argument("to", choices=("hardware", "model"))
+    sw.add_argument(
+        "--now",
+        action="store_true",
+        help="to hardware: join at the next step without the rest step and re-alignment (the "
+        "mixer absorbs the offset; for a unit that must not be brought to rest under load)",
+    )
     sw.add_argument("--json", action="store_true")
     for op, text in (
         ("arm", "arm the binding's station"),
@@ -121,6 +127,8 @@ def run(args: argparse.Namespace) -> int:
         _check_binding(args)
     if args.op == "switch":
         req["to"] = args.to
+        if args.now:
+            req["rest"] = False
     reply = request(args, req, args.timeout)
     if not reply.get("ok", False):
         raise HilmeshError(reply.get("error", "refused"))

@@ -78,7 +78,8 @@ def switch(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
 
 
 def online(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
-    """Arm the station; the binding joins at the next step through the on-line sequence."""
+    """Arm the station; the binding joins at the next step through the on-line sequence (or,
+    with `rest: false`, directly)."""
     b = _binding(node, req)
     if b.hardware is None:
         raise ControlError(f"binding {b.name!r} has no station")
@@ -87,6 +88,18 @@ def online(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
             raise ControlError(f"binding {b.name!r} has a latched fault ({b.fault}); reset first")
         if b.state in (State.ONLINE, State.PRECONDITIONING):
             return _reply(b, note="already on the hardware")
+    if req.get("rest", True) is False:
+        # Join at once, no rest step: the shadow keeps its state, the mixer absorbs the offset.
+        assert b.hardware is not None
+        key = node.keys.station_ctl(b.hardware.station)
+        reply = node._query(key, {"op": "arm"}, _deadline())
+        if not reply or not reply.get("ok"):
+            why = (reply or {}).get("error") or "no answer"
+            raise ControlError(f"station {b.hardware.station!r} did not arm: {why}")
+        with node._lock:
+            b.switch("hardware", b.last_t)
+            node._emit("transfer", binding=b.name, to="hardware", reason="operator", k=b.last_k)
+            return _reply(b, note="on the hardware from the next step, without a rest step")
     why = node._arm_and_join(b, _deadline())
     if why is not None:
         raise ControlError(why)

@@ -18,7 +18,7 @@ from tests.coordinator.rigs import battery_rig
 STEP = 0.01
 
 
-def _ctl(session, rig: str, **req: str) -> dict:  # type: ignore[no-untyped-def]
+def _ctl(session, rig: str, **req: object) -> dict:  # type: ignore[no-untyped-def]
     """Ask the coordinator directly (what `hilmesh ctl` does), so the switch lands on time."""
     for reply in session.get(Keys(rig).ctl(), payload=encode_obj(req), timeout=5.0):
         answer = decode_obj(reply.ok.payload.to_bytes())
@@ -78,8 +78,7 @@ def _run(spawn, router, tmp_path, t_b: float) -> dict[str, tuple[float, float]]:
         # Model -> hardware at about t = 27 s. A direct switch, not the on-line sequence: its rest
         # alignment would absorb the calibration error.
         wait_until(lambda: len(outs.samples) > 100, 30, message="1 s of the run")
-        _ctl(s, rig.stem, op="arm", binding="battery")
-        _ctl(s, rig.stem, op="switch", binding="battery", to="hardware")
+        _ctl(s, rig.stem, op="switch", binding="battery", to="hardware", rest=False)
         n = len(outs.samples)
         wait_until(lambda: len(outs.samples) > n + 50, 10, message="steps after the switch")
         result["to hardware"] = _jump_ratio(outs, "hardware")
