@@ -50,6 +50,8 @@ from hilmesh.stations.limits import rating_windows
 NAME = "coordinator"
 WATCH_S = 0.002
 """How often the watchdog looks at pending steps (s)."""
+LOCKSTEP_STALE_S = 0.5
+"""The least silence taken for a frozen station in lockstep (s)."""
 EVENT_INTERVAL_S = 0.1
 """Repeated events of one kind (refused, malformed) go out at most this often, with a count."""
 
@@ -101,8 +103,11 @@ class CoordinatorNode(Node):
             if cfg.station:
                 self.by_station[cfg.station] = b
                 st = rig.stations[cfg.station]
-                # A frozen station shows only as silence: N missed steps of wall time.
-                self._timeouts[cfg.name] = max(0.02, st.miss_limit * rig.step)
+                # A frozen station shows only as silence: N missed steps of wall time. In
+                # lockstep a step has no wall-clock deadline, so a busy machine's pause is not
+                # taken for a frozen station: at least LOCKSTEP_STALE_S.
+                floor = LOCKSTEP_STALE_S if rig.sync == "lockstep" else 0.02
+                self._timeouts[cfg.name] = max(floor, st.miss_limit * rig.step)
 
     # -- activation -----------------------------------------------------------------------------
     def on_activate(self, session: zenoh.Session) -> None:
