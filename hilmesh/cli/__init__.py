@@ -74,8 +74,16 @@ def _chosen(argv: Sequence[str]) -> str | None:
     return None
 
 
+def _alias(argv: list[str]) -> list[str]:
+    """`hilmesh station info RIG NAME` is `hilmesh station-info RIG NAME` (a station daemon is
+    `hilmesh station NAME --rig RIG`: a rig path after `info` tells the two apart)."""
+    if len(argv) >= 3 and argv[:2] == ["station", "info"] and not argv[2].startswith("-"):
+        return ["station-info", *argv[2:]]
+    return argv
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = _alias(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser(_chosen(argv))
     args = parser.parse_args(argv)
     func = getattr(args, "func", None)
