@@ -65,7 +65,7 @@ def test_introspection_of_a_running_rig(spawn: Spawner, router: str, tmp_path: P
     assert "missing" in out[-1]
 
     # station-info: rating with units, state, link latency.
-    code, out, err = _done(spawn.hilmesh("station-info", r, "cycler"))
+    code, out, err = _done(spawn.hilmesh("station", "info", r, "cycler"))
     assert code == 0, err
     text = "\n".join(out)
     assert "station cycler (battery): state armed, fault -" in text
