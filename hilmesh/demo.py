@@ -165,7 +165,7 @@ def _instrument(run: RunSpec) -> tuple[str, str]:
     plant = "" if run.plant == "1rc" else f"&plant={run.plant}"
     if run.driver != "scpi":
         url = (
-            f"sim://battery?rating={run.hardware}&{name}={value:.6f}{plant}"
+            f"sim://battery?rating={run.rating}&{name}={value:.6f}{plant}"
             "&noise_V=0.002&quant_V=0.001&seed=7"
         )
         return url, ""
@@ -174,7 +174,7 @@ def _instrument(run: RunSpec) -> tuple[str, str]:
         "--model",
         "battery",
         "--rating",
-        run.hardware,
+        run.rating,  # the plant takes its capacity, cells and window
         "--pty",
         "--clock",
         "command",

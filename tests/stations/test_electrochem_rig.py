@@ -20,8 +20,11 @@ import pytest
 pytest.importorskip("pybamm")
 
 from hilmesh.components import registry
+from hilmesh.demo import INITIAL_OCV, PROTOTYPE, RunSpec, _instrument, rig_text, soc_for_ocv
 from hilmesh.demo_compare import difference
 from hilmesh.record.reader import iter_messages
+from hilmesh.rig import check, load_rig
+from hilmesh.stations.plan import plan
 from tests.conftest import Spawner
 
 RIG = """\
@@ -145,3 +148,26 @@ def test_a_battery_that_leaves_its_window_trips_and_the_binding_falls_back(
     first_model = srcs.index("model", 1)
     assert all(s == "model" for s in srcs[first_model:])  # latched: no return to the hardware
     assert all(math.isfinite(v) for v, _ in out.values())
+
+
+def test_the_demos_rigs_with_the_electrochemical_plant_are_consistent(tmp_path: Path) -> None:
+    """The station scales with the characterised rating, the plant is built from it (same Q,
+    cells and window as Table 5-2's), and the battery starts at its Table 5-2 rest voltage."""
+    soc = soc_for_ocv(PROTOTYPE, INITIAL_OCV["PAR"])
+    table = registry.model(registry.rating("odyssey-pc680"))
+    v_rest = table.n_cells * table.V_OC(soc)  # type: ignore[attr-defined]
+    sim_run = RunSpec("PAR", "odyssey-pc680", soc, 0.05, "us06", "sim", "pybamm")
+    url, simulator = _instrument(sim_run)
+    assert simulator == "" and "plant=pybamm" in url and f"V_rest={v_rest:.6f}" in url
+    path = tmp_path / "sim.toml"
+    path.write_text(rig_text(sim_run, "tcp/127.0.0.1:7447", url, simulator))
+    rig = load_rig(path)
+    check(rig)
+    station = plan(rig, "cycler")  # builds the driver: the plant behind sim://
+    assert station.rating.name == "odyssey-pc680-loqs"
+    assert type(station.driver.model).__name__ == "LeadAcid"  # type: ignore[attr-defined]
+    scpi_run = RunSpec("PAR", "odyssey-pc680", soc, 0.05, "us06", "scpi", "pybamm")
+    url, simulator = _instrument(scpi_run)
+    for arg in ('"--plant", "pybamm"', f'"V_rest={v_rest:.6f}"', '"odyssey-pc680-loqs"'):
+        assert arg in simulator, (arg, simulator)
+    assert "--soc" not in simulator
