@@ -5,15 +5,15 @@ measured in the same run on python-can's `virtual` bus (one process, no wire).
 
 Rows:
 - raw step: the frames of one motor-inverter step moved with python-can alone: the host sends
-  INV_Command and DYNO_Command, the device receives both and sends INV_Status and INV_DcBus,
-  the host receives both (bytes prepared beforehand; the baseline);
+  INV_Command and DYNO_Command, the device receives both and sends INV_Status, INV_DcBus and
+  DYNO_Status, the host receives them (bytes prepared beforehand; the baseline);
 - driver exchange: `CanDriver.exchange()` with `wait=latest` against the simulated inverter
   (setpoints checked and swapped in, the newest measurement collected);
 - encode per frame: what the driver's periodic send task adds to each command frame (cantools
   packing, alive counter, CRC8);
 - receive per frame: what its Notifier listener adds to each measurement frame (checksum,
   counter, cantools decoding, SI scaling, waking a waiting step).
-Per-step driver overhead = exchange + 2 x encode + 2 x receive (two frames each way per step).
+Per-step driver overhead = exchange + 2 x encode + 3 x receive (the frames of one cycle).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def raw_step(channel: str) -> tuple[Callable[[], object], Callable[[], object]]:
     host = can.Bus(interface="virtual", channel=channel)
     device = can.Bus(interface="virtual", channel=channel)
     out = [FrameCodec(canmap.db, canmap.commands[n]) for n in ("INV_Command", "DYNO_Command")]
-    back = [FrameCodec(canmap.db, canmap.measurements[n]) for n in ("INV_Status", "INV_DcBus")]
+    back = [FrameCodec(canmap.db, m) for m in canmap.measurements.values()]
     commands = [c.frame(c.defaults()) for c in out]
     replies = [c.frame(c.defaults()) for c in back]
 
@@ -163,11 +163,11 @@ def main() -> int:
     overhead = (
         pct(times["driver exchange"], 0.5)
         + 2 * pct(times["encode per frame"], 0.5)
-        + 2 * pct(times["receive per frame"], 0.5)
+        + len(load_map(MAP).measurements) * pct(times["receive per frame"], 0.5)
     )
     print(
-        f"driver per-step overhead {overhead:.1f} us at p50 (exchange + 2 encodes + 2 receives) "
-        f"= {overhead / raw:.2f}x the raw python-can send/receive of the same 4 frames "
+        f"driver per-step overhead {overhead:.1f} us at p50 (exchange + 2 encodes + 3 receives) "
+        f"= {overhead / raw:.2f}x the raw python-can send/receive of the same 5 frames "
         f"({raw:.1f} us)"
     )
     return 0

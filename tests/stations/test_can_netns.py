@@ -121,7 +121,10 @@ DRIVER = textwrap.dedent(
 def test_driver_and_device_in_two_processes(lab: Lab, spawn: Spawner, tmp_path: Path) -> None:
     device = inverter(lab, spawn)
     gone = tmp_path / "gone"
-    url = f"can+udp_multicast://239.74.163.2?map=motor-inverter&wait=next&bus_port={lab.port}"
+    url = (
+        "can+udp_multicast://239.74.163.2?map=motor-inverter&wait=next"
+        f"&bus_port={lab.port}&timeout=0.25"
+    )
     client = spawn(lab.argv("-c", DRIVER, url, str(gone)))
     steps = json.loads(client.wait_line(r"^steps ", timeout=60)[6:])
     model = registry.model(registry.rating("induction-35kw"))
@@ -134,7 +137,7 @@ def test_driver_and_device_in_two_processes(lab: Lab, spawn: Spawner, tmp_path: 
     device.wait()
     gone.touch()
     after = client.wait_line(r"^after ", timeout=30)
-    assert re.search(r"no fresh INV_\w+ \(\w+\) within \d+ ms \(measurement timeout\)", after)
+    assert re.search(r"no fresh INV_\w+ \(\w+\) within 250 ms \(measurement timeout\)", after)
     info = json.loads(client.wait_line(r"^info ", timeout=30)[5:])
     assert info["counters"]["wrong checksum"] == 0 and info["counters"]["stale alive counter"] == 0
     assert info["safe_errors"]  # the standby read-back had nobody to answer it
@@ -145,7 +148,10 @@ def rig(tmp_path: Path, lab: Lab, sync: str, step: str, wait: str) -> Path:
     text = (REPO / "deploy/rigs/motor-can.toml").read_text(encoding="utf-8")
     text = text.replace('sync = "realtime"', f'sync = "{sync}"\nstart = "30 s"')
     text = text.replace('step = "10 ms"', f'step = "{step}"')
-    text = text.replace("wait=latest", f"wait={wait}&bus_port={lab.port}")
+    # A shared 2-core machine stalls processes for tens of ms: generous timeouts, so that this
+    # test is about the path, not about the machine's load (bench.can measures the timing).
+    text = text.replace("wait=latest", f"wait={wait}&bus_port={lab.port}&timeout=0.25")
+    text = text.replace("miss_limit = 5", "miss_limit = 25")
     text = text.replace('lease = "1 s"', 'lease = "1 s"\nmode = "peer"')
     assert f"bus_port={lab.port}" in text and 'start = "30 s"' in text
     path = tmp_path / f"motor-can-{sync}.toml"
