@@ -180,7 +180,7 @@ def _ak_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> S
     from hilmesh.stations.instrument.ak import AkDyno
 
     if args.plant != "1rc" or args.plant_model is not None:
-        raise ConfigError("instrument-sim", f"a {args.model} dyno has no --plant choice")
+        raise ConfigError("instrument-sim", f"the {args.model} dyno has no --plant choice")
     if args.clock != "wall" or args.initial or args.soc is not None:
         raise ConfigError(
             "instrument-sim",

@@ -45,7 +45,7 @@ def plant_model(rating: Rating, plant: str = "1rc", form: str | None = None) -> 
         raise ConfigError("plant", f"unknown model {form!r} (known: {', '.join(FORMS)})")
     if rating.component != "battery":
         raise ConfigError(
-            "plant", f"the pybamm plant is a lead-acid battery, not a {rating.component}"
+            "plant", f"the pybamm plant is a lead-acid battery; {rating.name} is not a battery"
         )
     try:
         from hilmesh.plants.leadacid import LeadAcid

@@ -25,9 +25,10 @@ volume makes it a little steeper than linear in the charge drawn).
 
 A state at SOC s (or rest voltage V_rest) is reached the way a bench does: from full, discharged at
 C/20 (one solve, kept as a table of states over SOC; LOQS's state depends on the charge drawn only),
-for `Full` then rested for four hours so the electrolyte is uniform; a start below SOC 0.1 is
-refused. Outputs follow the Model convention: a step's V is the terminal voltage at its start
-with its current applied; the state advances to its end.
+for `Full` then rested for four hours so the electrolyte is uniform; a start below the table's
+lowest SOC (about 0.12: the C/20 discharge stops after 90 % of Q) is refused. Outputs follow
+the Model convention: a step's V is the terminal voltage at its start with its current applied;
+the state advances to its end.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ CURRENT = "Current function [A]"
 PLATES = "Number of electrodes connected in parallel to make a cell"
 REST_FULL = 4 * 3600.0  # s of rest that make the Full model's electrolyte uniform
 TABLE_POINTS = 400
-LOWEST_SOC = 0.1  # the table of states reaches down to here (C/20 from full)
+LOWEST_SOC = 0.1  # the table's C/20 discharge draws (1 - this) x Q: down to SOC about 0.12
 EXHAUSTED = 0.02  # of the initial electrolyte concentration: below it the cell is empty
 MAX_C_RATE = 1000.0  # |I| beyond 1000 C is held there (the solver refuses long before)
 END_OF_DISCHARGE = 1.75  # V per cell: where lead-acid capacity ratings end (Sulzer's cut-off)
@@ -270,14 +271,20 @@ class LeadAcid(ModelBase):
         if self._table is None:
             current = self.Q / (20 * 3600.0)
             t_end = (1.0 - LOWEST_SOC) * 20 * 3600.0
-            solution = self._solver.step(
-                None,
-                self._model,
-                t_end,
-                t_eval=np.linspace(0.0, t_end, TABLE_POINTS),
-                inputs={CURRENT: current},
-                save=False,
-            )
+            try:
+                solution = self._solver.step(
+                    None,
+                    self._model,
+                    t_end,
+                    t_eval=np.linspace(0.0, t_end, TABLE_POINTS),
+                    inputs={CURRENT: current},
+                    save=False,
+                )
+            except Exception as exc:  # e.g. a window that excludes the full cell's rest voltage
+                first = (str(exc).strip() or type(exc).__name__).splitlines()[0]
+                raise ConfigError(
+                    self.rating.origin, f"the {self.form} plant cannot start: {first}", "limits.V"
+                ) from None
             ts = np.concatenate([np.asarray(t, dtype=float) for t in solution.all_ts])
             ys = np.concatenate([np.asarray(y, dtype=float) for y in solution.all_ys], axis=1)
             socs = np.array([float(self._soc(t, ys[:, j], 0.0)) / 100 for j, t in enumerate(ts)])

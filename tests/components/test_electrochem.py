@@ -165,11 +165,14 @@ def test_the_plant_is_chosen_by_name_with_one_line_errors() -> None:
         plant_model(ody, "1rc", "full")
     with pytest.raises(ConfigError, match="unknown model"):
         plant_model(ody, "pybamm", "spm")
-    with pytest.raises(ConfigError, match="lead-acid battery, not a ultracap"):
+    with pytest.raises(ConfigError, match="maxwell-pc2500 is not a battery"):
         plant_model(registry.rating("maxwell-pc2500"), "pybamm")
     narrow = dataclasses.replace(ody, limits={"V.lo": 15.0, "V.hi": 14.0})
     with pytest.raises(ConfigError, match="window"):
         plant_model(narrow, "pybamm")
+    below_full = dataclasses.replace(ody, limits={"V.lo": 7.2, "V.hi": 12.0})
+    with pytest.raises(ConfigError, match="cannot start"):  # the full cell rests at 12.99 V
+        plant_model(below_full, "pybamm").initial(SOC=0.5)
 
 
 @pytest.mark.slow
