@@ -48,8 +48,8 @@ def _rig(tmp_path: Path, endpoint: str, name: str = "live") -> Path:
 
 def _recorder(spawn: Spawner, rig: Path, out: Path, *extra: str) -> tuple[Proc, Path]:
     proc = spawn.hilmesh("record", "--rig", str(rig), "-o", str(out), *extra)
-    line = proc.wait_line(r"^hilmesh record: writing ", timeout=30)
-    return proc, Path(line.split("writing ", 1)[1])
+    line = proc.wait_line(r"^hilmesh record: ready, writing ", timeout=30)
+    return proc, Path(line.split("writing ", 1)[1].split(" (")[0])
 
 
 def _publisher(spawn: Spawner, endpoint: str, rate: int, count: int, sent: Path) -> Proc:
