@@ -14,12 +14,16 @@ import argparse
 import csv
 import json
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from hilmesh.characterize.predict import LOOPS, Prediction, predict
-from hilmesh.characterize.report import text_report
-from hilmesh.characterize.runs import Request, check_followed, prepare
 from hilmesh.errors import ConfigError
+
+if TYPE_CHECKING:
+    from hilmesh.characterize.predict import Prediction
+
+# The loops a run may trace (hilmesh.characterize.simulate.LOOPS; spelled here so that
+# `hilmesh --help` does not import the simulation and pint).
+LOOPS: tuple[str, ...] = ("prototype", "hardware")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -107,6 +111,10 @@ def _initial(items: list[str]) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hilmesh.characterize.predict import predict
+    from hilmesh.characterize.report import text_report
+    from hilmesh.characterize.runs import Request, check_followed, prepare
+
     if not (math.isfinite(args.target) and args.target > 0):
         raise ConfigError("--target", f"must be a positive percentage, got {args.target}")
     prep = prepare(

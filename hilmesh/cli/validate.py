@@ -12,9 +12,11 @@ import argparse
 import json
 from typing import Any
 
-from hilmesh.characterize.report import display
-from hilmesh.characterize.thesis import STAT_LABEL, case_keys, cases, run_case
 from hilmesh.errors import ConfigError
+
+CASE_KEYS = ("motor", "nimh", "nimh-30s", "li-ion", "engine", "fuelcell", "fuelcell-ts")
+"""hilmesh.characterize.thesis.case_keys(), spelled here so `hilmesh --help` stays fast (the
+cases import the simulation and pint); a test keeps the two equal."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -29,9 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--case",
         action="append",
-        choices=case_keys(),
+        choices=CASE_KEYS,
         metavar="CASE",
-        help=f"run only this case (repeatable; {', '.join(case_keys())})",
+        help=f"run only this case (repeatable; {', '.join(CASE_KEYS)})",
     )
     p.add_argument("--dt", type=float, default=0.05, metavar="S", help="step (default 0.05 s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -39,6 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hilmesh.characterize.thesis import cases, run_case
+
     if not args.dt > 0:
         raise ConfigError("--dt", f"must be a positive number of seconds, got {args.dt}")
     results = []
@@ -53,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _value(x: float | None, unit: str, scale: float = 1.0) -> str:
+    from hilmesh.characterize.report import display
+
     if x is None:
         return "-"
     shown, f = display(unit)
@@ -62,6 +68,8 @@ def _value(x: float | None, unit: str, scale: float = 1.0) -> str:
 
 
 def _text(d: dict[str, Any]) -> str:
+    from hilmesh.characterize.thesis import STAT_LABEL
+
     window = d["window"]
     lines = [
         f"{d['section']} {d['case']}: {d['title']}",

@@ -82,3 +82,10 @@ def test_fuel_cell_time_scaling_leaves_the_two_warm_up_groups() -> None:
     p_real = next(f["ours"] for f in real["figures"] if f["signal"] == "P")
     p_scaled = next(f["ours"] for f in scaled["figures"] if f["signal"] == "P")
     assert 0 < p_scaled < p_real
+
+
+def test_the_command_lists_exactly_the_thesis_cases() -> None:
+    from hilmesh.characterize.thesis import case_keys
+    from hilmesh.cli.validate import CASE_KEYS
+
+    assert case_keys() == CASE_KEYS
