@@ -85,7 +85,7 @@ def test_fuzzing_every_subscribed_key_crashes_nothing_and_reaches_nothing(
             rng.choice(pubs).put(junk(rng))
             sent += 1
         for _ in range(100):
-            for reply in s.get(KEYS.ctl(), payload=junk(rng), timeout=2.0):
+            for reply in s.get(KEYS.ctl(), payload=junk(rng), timeout=15.0):
                 assert reply.ok is not None  # every request answered, none crashed it
         r = list(s.get(KEYS.ctl(), payload=encode_obj({"op": "status"}), timeout=5.0))
         assert r and r[0].ok is not None

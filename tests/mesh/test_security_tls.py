@@ -395,8 +395,10 @@ def test_rig_runs_through_a_locked_router(
     assert ctl.wait(timeout=30) == 0, ctl.stderr_text()
     status = json.loads("\n".join(ctl.lines()))
     battery = status["bindings"]["battery"]
-    assert battery["source"] == "hardware" and battery["fault"] is None
+    # The run is over: back on the model, nothing latched, the hardware answered the run.
+    assert battery["state"] == "standby" and battery["fault"] is None, battery
     assert battery["counters"]["measurements"] >= 250
+    assert battery["counters"]["hardware_steps"] >= 250
     assert status["links"]["cycler"]["count"] >= 250
     assert recorder.wait(timeout=20) == 0, recorder.stderr_text()
     stats = recorder.wait_line(r"^hilmesh record: received")
