@@ -207,7 +207,7 @@ def rating_from_dict(data: Mapping[str, Any], spec: Spec, where: str) -> Rating:
             # A bare number is read in no particular unit by the person who wrote it: a user
             # meaning milliohms would get a 1000x error.
             raise ConfigError(
-                where, f"{raw!r} needs a unit (e.g. \"{raw} {var.unit}\"), it is in {var.unit}", key
+                where, f'{raw!r} needs a unit (e.g. "{raw} {var.unit}"), it is in {var.unit}', key
             )
         values[key] = _si(raw, var.unit, where, key)
     tables = {
