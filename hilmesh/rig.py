@@ -7,9 +7,6 @@ start with one line naming the file and the entry, never mid-run.
 
 from __future__ import annotations
 
-import functools
-import math
-import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -17,53 +14,34 @@ from pathlib import Path
 from typing import Any, Literal
 
 from hilmesh.errors import ConfigError
+from hilmesh.rig_entries import (
+    BindingConfig,
+    StationConfig,
+    TransferMethod,
+    binding_entry,
+    flag,
+    name_of,
+    only,
+    processes_entry,
+    quantity,
+    station_entry,
+    string,
+    table,
+)
+
+__all__ = [
+    "DEFAULT_CONNECT",
+    "BindingConfig",
+    "Rig",
+    "StationConfig",
+    "TransferMethod",
+    "check",
+    "load_rig",
+    "rig_from_dict",
+]
 
 SyncMode = Literal["lockstep", "realtime"]
-TransferMethod = Literal["offset", "crossfade"]
-_NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
-
-
-@dataclass(frozen=True)
-class StationConfig:
-    """A station of the rig: its component kind, driver URL and safe envelope (hardware, SI)."""
-
-    name: str
-    component: str
-    driver: str
-    rating: str | None = None
-    limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)
-    rate_limits: Mapping[str, float] = field(default_factory=dict)
-    miss_limit: int = 5
-    cmd_timeout: float = 2.0
-    units: Mapping[str, str] = field(default_factory=dict)  # "limits.I" -> the unit text given
-    # The instrument simulators `hilmesh up` starts beside the station, by name, in order:
-    # (name, program, arguments); program is "instrument-sim" or "modbus-sim".
-    simulators: tuple[tuple[str, str, tuple[str, ...]], ...] = ()
-
-    @property
-    def needs_simulator(self) -> bool:
-        """The driver URL has a `{pty}`, `{port}`, ... that a simulator fills in."""
-        return "{" in self.driver
-
-
-@dataclass(frozen=True)
-class BindingConfig:
-    """One component of the vehicle bound to a station (or, without one, to its model)."""
-
-    name: str
-    component: str
-    prototype: str
-    station: str | None = None
-    initial: Mapping[str, float] = field(default_factory=dict)
-    transfer_method: TransferMethod = "offset"
-    T_b: float = 0.5
-    auto_return: bool = False
-    online: bool = True
-    compensate: bool = False  # real time across sites: answer each step from a prediction
-    limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)  # prototype inputs
-    units: Mapping[str, str] = field(default_factory=dict)
-    from_model: tuple[str, ...] = ()  # outputs the hardware does not measure (the shadow's)
 
 
 @dataclass(frozen=True)
@@ -147,36 +125,36 @@ def load_rig(path: str | Path, connect: tuple[str, ...] | None = None) -> Rig:
 
 def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
     """Build a Rig from parsed TOML, checking every entry."""
-    _only(data, {"rig", "mesh", "stations", "bindings", "record", "processes"}, where, "")
-    head = _table(data, "rig", where, required=True)
-    _only(
+    only(data, {"rig", "mesh", "stations", "bindings", "record", "processes"}, where, "")
+    head = table(data, "rig", where, required=True)
+    only(
         head,
         {"name", "step", "sync", "time_scaling", "cycle", "vehicle", "duration", "start"},
         where,
         "rig",
     )
-    name = _name(head.get("name"), where, "rig.name")
-    step = _quantity(head.get("step", 0.01), "s", where, "rig.step")
+    name = name_of(head.get("name"), where, "rig.name")
+    step = quantity(head.get("step", 0.01), "s", where, "rig.step")
     if not 1e-5 <= step <= 10.0:
         raise ConfigError(where, f"must be between 10 us and 10 s, got {step} s", "rig.step")
     sync = head.get("sync", "lockstep")
     if sync not in ("lockstep", "realtime"):
         raise ConfigError(where, f"must be 'lockstep' or 'realtime', got {sync!r}", "rig.sync")
-    time_scaling = _bool(head.get("time_scaling", False), where, "rig.time_scaling")
-    cycle = _str(head.get("cycle", "us06"), where, "rig.cycle")
-    vehicle = _str(head.get("vehicle", "insight"), where, "rig.vehicle")
+    time_scaling = flag(head.get("time_scaling", False), where, "rig.time_scaling")
+    cycle = string(head.get("cycle", "us06"), where, "rig.cycle")
+    vehicle = string(head.get("vehicle", "insight"), where, "rig.vehicle")
     duration = None
     if "duration" in head:
-        duration = _quantity(head["duration"], "s", where, "rig.duration")
+        duration = quantity(head["duration"], "s", where, "rig.duration")
         if duration <= 0:
             raise ConfigError(where, "must be positive", "rig.duration")
 
-    start = _quantity(head.get("start", 0.0), "s", where, "rig.start")
+    start = quantity(head.get("start", 0.0), "s", where, "rig.start")
     if start < 0:
         raise ConfigError(where, "must not be negative", "rig.start")
 
-    mesh = _table(data, "mesh", where)
-    _only(mesh, {"connect", "lease", "mode", "listen"}, where, "mesh")
+    mesh = table(data, "mesh", where)
+    only(mesh, {"connect", "lease", "mode", "listen"}, where, "mesh")
     mode = mesh.get("mode", "client")
     if mode not in ("client", "peer"):
         raise ConfigError(where, f"must be 'client' or 'peer', got {mode!r}", "mesh.mode")
@@ -192,14 +170,14 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
         raise ConfigError(where, "must be a list of endpoint strings", "mesh.connect")
     lease_ms = None
     if "lease" in mesh:
-        lease_ms = round(_quantity(mesh["lease"], "s", where, "mesh.lease") * 1000)
+        lease_ms = round(quantity(mesh["lease"], "s", where, "mesh.lease") * 1000)
 
     stations: dict[str, StationConfig] = {}
-    for sname, sdata in _table(data, "stations", where).items():
-        stations[sname] = _station(sname, sdata, where)
+    for sname, sdata in table(data, "stations", where).items():
+        stations[sname] = station_entry(sname, sdata, where)
     bindings: dict[str, BindingConfig] = {}
-    for bname, bdata in _table(data, "bindings", where).items():
-        b = _binding(bname, bdata, where)
+    for bname, bdata in table(data, "bindings", where).items():
+        b = binding_entry(bname, bdata, where)
         if b.station is not None:
             if b.station not in stations:
                 known = ", ".join(sorted(stations)) or "none"
@@ -221,10 +199,10 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
         if used.count(s) > 1:
             raise ConfigError(where, f"station {s!r} is bound twice", "bindings")
 
-    rec = _table(data, "record", where)
-    _only(rec, {"enabled", "out_dir"}, where, "record")
-    record = _bool(rec.get("enabled", True), where, "record.enabled")
-    processes = _processes(_table(data, "processes", where), stations, record, where)
+    rec = table(data, "record", where)
+    only(rec, {"enabled", "out_dir"}, where, "record")
+    record = flag(rec.get("enabled", True), where, "record.enabled")
+    processes = processes_entry(table(data, "processes", where), stations, record, where)
     return Rig(
         name=name,
         path=where,
@@ -243,224 +221,9 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
         stations=stations,
         bindings=bindings,
         record=record,
-        out_dir=_str(rec.get("out_dir", "hilmesh-out"), where, "record.out_dir"),
+        out_dir=string(rec.get("out_dir", "hilmesh-out"), where, "record.out_dir"),
         processes=processes,
         raw=dict(data),
-    )
-
-
-def _station(name: str, data: Any, where: str) -> StationConfig:
-    at = f"stations.{name}"
-    _name(name, where, at)
-    if not isinstance(data, Mapping):
-        raise ConfigError(where, "must be a table", at)
-    _only(
-        data,
-        {
-            "component",
-            "driver",
-            "rating",
-            "limits",
-            "rate_limits",
-            "miss_limit",
-            "cmd_timeout",
-            "simulator",
-        },
-        where,
-        at,
-    )
-    component = _str(data.get("component"), where, f"{at}.component")
-    driver = _str(data.get("driver"), where, f"{at}.driver")
-    if "://" not in driver:
-        raise ConfigError(
-            where,
-            f"driver must be a URL like sim://battery?rating=NAME, got {driver!r}",
-            f"{at}.driver",
-        )
-    rating = data.get("rating")
-    if rating is not None:
-        rating = _str(rating, where, f"{at}.rating")
-    units: dict[str, str] = {}
-    limits = _windows(data.get("limits", {}), where, f"{at}.limits", units)
-    rate_limits: dict[str, float] = {}
-    raw_rates = data.get("rate_limits", {})
-    if not isinstance(raw_rates, Mapping):
-        raise ConfigError(where, "must be a table of signal = rate", f"{at}.rate_limits")
-    for sig, val in raw_rates.items():
-        r = _quantity(val, None, where, f"{at}.rate_limits.{sig}")
-        if isinstance(val, str):
-            units[f"rate_limits.{sig}"] = val
-        if r <= 0:
-            raise ConfigError(where, "must be positive", f"{at}.rate_limits.{sig}")
-        rate_limits[sig] = r
-    miss_limit = data.get("miss_limit", 5)
-    if not isinstance(miss_limit, int) or isinstance(miss_limit, bool) or miss_limit < 1:
-        raise ConfigError(where, "must be a whole number >= 1", f"{at}.miss_limit")
-    cmd_timeout = _quantity(data.get("cmd_timeout", 2.0), "s", where, f"{at}.cmd_timeout")
-    simulators = _simulators(data.get("simulator"), where, f"{at}.simulator")
-    return StationConfig(
-        name=name,
-        component=component,
-        driver=driver,
-        rating=rating,
-        limits=limits,
-        rate_limits=rate_limits,
-        miss_limit=miss_limit,
-        cmd_timeout=cmd_timeout,
-        units=units,
-        simulators=simulators,
-    )
-
-
-SIMULATORS = ("instrument-sim", "modbus-sim")
-
-
-def _simulators(raw: Any, where: str, at: str) -> tuple[tuple[str, str, tuple[str, ...]], ...]:
-    """`simulator = [args of instrument-sim]`, or `simulator = { NAME = ["instrument-sim" |
-    "modbus-sim", args...], ... }` for several (a fuel-cell bench: its load and its Modbus
-    side). The driver URL names what they open: `{pty}`, `{host}`, `{port}`, or
-    `{NAME.port}` for a named one; a later simulator's arguments may name an earlier one's."""
-    if raw is None:
-        return ()
-    if isinstance(raw, list):
-        raw = {"": ["instrument-sim", *raw]}
-    if not isinstance(raw, Mapping):
-        raise ConfigError(where, "must be a list of instrument-sim arguments or a table", at)
-    out = []
-    for name, args in raw.items():
-        if name:
-            _name(name, where, f"{at}.{name}")
-        if not isinstance(args, list) or not args or not all(isinstance(a, str) for a in args):
-            raise ConfigError(where, "must be a non-empty list of strings", f"{at}.{name}")
-        if args[0] not in SIMULATORS:
-            raise ConfigError(
-                where,
-                f"starts with {args[0]!r}; a simulator is one of {', '.join(SIMULATORS)}",
-                f"{at}.{name}",
-            )
-        out.append((name, args[0], tuple(args[1:])))
-    return tuple(out)
-
-
-def _windows(
-    raw: Any, where: str, at: str, units: dict[str, str]
-) -> dict[str, tuple[float, float]]:
-    """`{signal = ["lo unit", "hi unit"]}` in SI; the unit texts are kept to check them
-    against the signals' dimensions once the component is known."""
-    if not isinstance(raw, Mapping):
-        raise ConfigError(where, "must be a table of signal = [lo, hi]", at)
-    out: dict[str, tuple[float, float]] = {}
-    for sig, pair in raw.items():
-        lat = f"{at}.{sig}"
-        if not isinstance(pair, list) or len(pair) != 2:
-            raise ConfigError(where, "must be a pair [lo, hi]", lat)
-        lo = _quantity(pair[0], None, where, lat)
-        hi = _quantity(pair[1], None, where, lat)
-        if not lo < hi:
-            raise ConfigError(where, f"low {lo} must be below high {hi}", lat)
-        for end in pair:
-            if isinstance(end, str):
-                units[f"{at.rsplit('.', 1)[-1]}.{sig}"] = end
-        out[sig] = (lo, hi)
-    return out
-
-
-NODE_KINDS = ("coordinator", "simhost", "recorder", "view")
-
-
-def _processes(
-    raw: Mapping[str, Any], stations: Mapping[str, Any], record: bool, where: str
-) -> dict[str, tuple[str, ...]]:
-    """`[processes] name = ["simhost", "coordinator", "station:cycler", ...]`: which nodes
-    share a process. Unknown nodes, or a node placed twice, are refused at load."""
-    known = {*NODE_KINDS, *(f"station:{s}" for s in stations)}
-    if not record:
-        known.discard("recorder")
-    seen: dict[str, str] = {}
-    out: dict[str, tuple[str, ...]] = {}
-    for name, group in raw.items():
-        at = f"processes.{name}"
-        _name(name, where, at)
-        if not isinstance(group, list) or not group or not all(isinstance(n, str) for n in group):
-            raise ConfigError(where, "must be a non-empty list of node names", at)
-        for node in group:
-            if node not in known:
-                raise ConfigError(
-                    where, f"unknown node {node!r} (nodes: {', '.join(sorted(known))})", at
-                )
-            if node in seen:
-                raise ConfigError(
-                    where, f"node {node!r} is placed twice (also in {seen[node]})", at
-                )
-            seen[node] = name
-        out[name] = tuple(group)
-    return out
-
-
-def _binding(name: str, data: Any, where: str) -> BindingConfig:
-    at = f"bindings.{name}"
-    _name(name, where, at)
-    if not isinstance(data, Mapping):
-        raise ConfigError(where, "must be a table", at)
-    _only(
-        data,
-        {
-            "component",
-            "prototype",
-            "station",
-            "initial",
-            "transfer",
-            "auto_return",
-            "online",
-            "compensate",
-            "limits",
-            "from_model",
-        },
-        where,
-        at,
-    )
-    component = _str(data.get("component"), where, f"{at}.component")
-    prototype = _str(data.get("prototype"), where, f"{at}.prototype")
-    station = data.get("station")
-    if station is not None:
-        station = _name(station, where, f"{at}.station")
-    initial: dict[str, float] = {}
-    raw_init = data.get("initial", {})
-    if not isinstance(raw_init, Mapping):
-        raise ConfigError(where, "must be a table", f"{at}.initial")
-    for key, val in raw_init.items():
-        initial[key] = _quantity(val, None, where, f"{at}.initial.{key}")
-    transfer = data.get("transfer", {})
-    if not isinstance(transfer, Mapping):
-        raise ConfigError(where, "must be a table", f"{at}.transfer")
-    _only(transfer, {"method", "T_b"}, where, f"{at}.transfer")
-    method = transfer.get("method", "offset")
-    if method not in ("offset", "crossfade"):
-        raise ConfigError(
-            where, f"must be 'offset' or 'crossfade', got {method!r}", f"{at}.transfer.method"
-        )
-    t_b = _quantity(transfer.get("T_b", 0.5), "s", where, f"{at}.transfer.T_b")
-    if t_b < 0:
-        raise ConfigError(where, "must not be negative", f"{at}.transfer.T_b")
-    units: dict[str, str] = {}
-    limits = _windows(data.get("limits", {}), where, f"{at}.limits", units)
-    from_model = data.get("from_model", [])
-    if not isinstance(from_model, list) or not all(isinstance(n, str) for n in from_model):
-        raise ConfigError(where, "must be a list of output names", f"{at}.from_model")
-    return BindingConfig(
-        name=name,
-        component=component,
-        prototype=prototype,
-        limits=limits,
-        units=units,
-        from_model=tuple(from_model),
-        station=station,
-        initial=initial,
-        transfer_method=method,
-        T_b=t_b,
-        auto_return=_bool(data.get("auto_return", False), where, f"{at}.auto_return"),
-        compensate=_bool(data.get("compensate", False), where, f"{at}.compensate"),
-        online=_bool(data.get("online", True), where, f"{at}.online"),
     )
 
 
@@ -468,83 +231,6 @@ def _replace(rig: Rig, **changes: Any) -> Rig:
     from dataclasses import replace
 
     return replace(rig, **changes)
-
-
-def _only(data: Mapping[str, Any], allowed: set[str], where: str, at: str) -> None:
-    for key in data:
-        if key not in allowed:
-            prefix = f"{at}." if at else ""
-            raise ConfigError(
-                where, f"unknown entry (allowed: {', '.join(sorted(allowed))})", prefix + key
-            )
-
-
-def _table(data: Mapping[str, Any], key: str, where: str, required: bool = False) -> Mapping:
-    if key not in data:
-        if required:
-            raise ConfigError(where, "missing section", f"[{key}]")
-        return {}
-    value = data[key]
-    if not isinstance(value, Mapping):
-        raise ConfigError(where, "must be a table", key)
-    return value
-
-
-def _name(value: Any, where: str, at: str) -> str:
-    if not isinstance(value, str) or not _NAME.match(value):
-        raise ConfigError(
-            where, f"must be a name of letters, digits, '-' or '_', got {value!r}", at
-        )
-    return value
-
-
-def _str(value: Any, where: str, at: str) -> str:
-    if not isinstance(value, str) or not value:
-        raise ConfigError(where, "missing or not a string", at)
-    return value
-
-
-def _bool(value: Any, where: str, at: str) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigError(where, f"must be true or false, got {value!r}", at)
-    return value
-
-
-def _quantity(value: Any, unit: str | None, where: str, at: str) -> float:
-    """A number (already SI) or a string with units, converted to SI base units."""
-    if isinstance(value, bool):
-        raise ConfigError(where, f"must be a number or a quantity string, got {value!r}", at)
-    if isinstance(value, int | float):
-        number = float(value)
-    elif isinstance(value, str):
-        number = _parse(value, unit, where, at)
-    else:
-        raise ConfigError(where, f"must be a number or a quantity string, got {value!r}", at)
-    if not math.isfinite(number):
-        raise ConfigError(where, "must be finite", at)
-    return number
-
-
-@functools.cache
-def _registry() -> Any:
-    import pint
-
-    return pint.UnitRegistry()
-
-
-def _parse(text: str, unit: str | None, where: str, at: str) -> float:
-    import pint
-
-    try:
-        q = _registry().Quantity(text)
-        if unit is not None:
-            q = q.to(unit)
-        return float(q.to_base_units().magnitude)
-    except (pint.errors.PintError, ValueError, TypeError, AttributeError) as exc:
-        expect = f" in {unit}" if unit else ""
-        raise ConfigError(
-            where, f"cannot read {text!r} as a quantity{expect} ({exc})", at
-        ) from None
 
 
 def check(rig: Rig) -> None:
