@@ -1,0 +1,78 @@
+"""What a Binding counts, remembers and answers: plain values, no behaviour."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from hilmesh.similitude.spec import Rating
+
+Window = tuple[float, float]
+
+
+@dataclass
+class Counters:
+    """Per-binding counts reported by `hilmesh ctl status` and the run summary."""
+
+    steps: int = 0
+    commands: int = 0
+    measurements: int = 0
+    clamped: int = 0
+    late: int = 0
+    malformed: int = 0
+    refused: int = 0
+    transfers: int = 0
+    faults: int = 0
+    hardware_steps: int = 0  # steps answered by the hardware
+    model_steps: int = 0  # steps answered by the shadow model
+
+
+@dataclass(slots=True)
+class Pending:
+    """A step whose command went out and whose measurement has not come back yet."""
+
+    k: int
+    t: float
+    model_out: dict[str, float]
+    sent: float  # wall time (s, monotonic) the command went out
+    inputs: Mapping[str, float]  # the prototype-domain inputs of the step
+    rest: bool = False  # the pre-conditioning command of the on-line sequence
+
+
+@dataclass(frozen=True)
+class Hardware:
+    """What the station told us about its unit: rating, envelope, driver."""
+
+    station: str
+    rating: Rating
+    limits: Mapping[str, Window]
+    driver: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Output:
+    """Prototype-domain outputs of step k for the vehicle, and which source made them."""
+
+    k: int
+    t: float
+    signals: dict[str, float]
+    source: str
+
+
+@dataclass(slots=True)
+class Result:
+    """What the node must do after an input or a measurement.
+
+    `command` goes to the station (hardware domain, time `t_hw`); `model_out` is the shadow's
+    output of the step (published as the reference); `outputs` answer steps of the vehicle;
+    `refused` says why an input was not taken; `fault` is a fault latched just now; `online`
+    marks the measurement that completed the on-line sequence.
+    """
+
+    command: dict[str, float] | None = None
+    t_hw: float = 0.0
+    model_out: dict[str, float] | None = None
+    outputs: list[Output] = field(default_factory=list)
+    refused: str | None = None
+    fault: str | None = None
+    online: bool = False
