@@ -52,6 +52,8 @@ WATCH_S = 0.002
 """How often the watchdog looks at pending steps (s)."""
 LOCKSTEP_STALE_S = 0.5
 """The least silence taken for a frozen station in lockstep (s)."""
+MEAS_QUEUE = 4096
+"""Composed: measurements the channel holds until the sim host takes them."""
 EVENT_INTERVAL_S = 0.1
 """Repeated events of one kind (refused, malformed) go out at most this often, with a count."""
 
@@ -82,6 +84,8 @@ class CoordinatorNode(Node):
         self._todo: list[tuple[str, str]] = []  # (what, binding) for the watchdog thread
         self._run_active = False
         self._stop: threading.Event | None = None
+        self._meas_chan: Any = None  # composed: measurements the sim host's thread pumps
+        self._meas_handler: Callable[[Any], None] | None = None
         for cfg in rig.bindings.values():
             spec = registry.spec(cfg.component)
             prototype = registry.rating(cfg.prototype, cfg.component)
@@ -121,7 +125,13 @@ class CoordinatorNode(Node):
         on = self._guarded
         if not self._host_is_local():
             d.subscriber(k.sim_in_all(), on("in", self._on_input))
-        d.subscriber(k.meas_all(), on("meas", self._on_meas))
+        if self._host_is_local():
+            # Composed: the sim host's thread takes the measurements off a channel itself
+            # (`pump`), so a step's answer needs no hand-off between threads.
+            self._meas_handler = on("meas", self._on_meas)
+            self._meas_chan = d.subscriber(k.meas_all(), zenoh.handlers.FifoChannel(MEAS_QUEUE))
+        else:
+            d.subscriber(k.meas_all(), on("meas", self._on_meas))
         d.subscriber(k.events(), on("event", self._on_event))
         d.liveliness_subscriber(k.alive_all(), on("alive", self._on_alive), history=True)
         d.queryable(k.ctl(), self._on_ctl)
@@ -266,6 +276,18 @@ class CoordinatorNode(Node):
                     self._pubs[b.name][1].put(encode(Message(k, t, r.model_out, "model")))
                 self._publish(b, r)
             return refused
+
+    def pump(self) -> int:
+        """Composed: handle every measurement that has arrived, on the caller's thread (the sim
+        host's); their outputs reach its sink at once. Returns how many were handled."""
+        chan, handle = self._meas_chan, self._meas_handler
+        if chan is None or handle is None:
+            return 0
+        n = 0
+        while (sample := chan.try_recv()) is not None:
+            handle(sample)
+            n += 1
+        return n
 
     def host_run(self, started: bool) -> None:
         """The local sim host starts (True) or ends (False) a run."""

@@ -16,6 +16,7 @@ model, counts the outage and reports it as an event with its gap, again once a r
 from __future__ import annotations
 
 import contextlib
+import os
 import queue
 import threading
 import time
@@ -40,6 +41,10 @@ from hilmesh.vehicle.presets import load_vehicle
 
 NAME = "simhost"
 PROGRESS_S = 0.5
+SPIN_S = 0.002
+"""Composed: how long a step waits for its answer awake before it naps (s)."""
+NAP_S = 0.0002
+"""Composed: a nap between looks at the measurements once the spin is over (s)."""
 SOURCES = frozenset({"hardware", "model", "predicted"})
 GONE = ("", None)
 """Put on the outputs queue when the coordinator's token disappears."""
@@ -202,6 +207,15 @@ class SimHostNode(Node):
         degraded_t = t_start
         last_progress = t_start
         received = dict.fromkeys(self.bound, -1)
+        # Composed, in lockstep: wait for a step's answer on the CPU, not asleep (a sleeping
+        # thread's wake-up costs more than the round trip), when a core is left for every
+        # station process; otherwise, and in real time, yield the CPU while waiting.
+        station_processes = sum(
+            1
+            for nodes in self.rig.layout().values()
+            if "simhost" not in nodes and any(n.startswith("station:") for n in nodes)
+        )
+        spin = lockstep and (os.cpu_count() or 1) > station_processes
         for k in range(first, first + n):
             if stop.is_set():
                 self.stopped_by_signal = True
@@ -243,11 +257,31 @@ class SimHostNode(Node):
                 deadline = t_start + (k - first + 1) * dt
             waiting = set(pubs).difference(refused)
             while waiting:
-                left = deadline - time.monotonic()
-                try:
-                    item = q.get(timeout=left) if left > 0 else q.get_nowait()
-                except queue.Empty:
-                    break
+                if coordinator is not None:
+                    # Composed: take the measurements ourselves, awake for the first SPIN_S
+                    # of the wait (a sleeping thread's wake-up costs more than the round
+                    # trip), then in short naps.
+                    coordinator.pump()
+                    try:
+                        item = q.get_nowait()
+                    except queue.Empty:
+                        now = time.monotonic()
+                        if now >= deadline:
+                            break
+                        if now - sent <= SPIN_S:
+                            if not spin:
+                                time.sleep(0)  # awake, but the CPU goes to whoever waits
+                            continue
+                        try:
+                            item = q.get(timeout=min(NAP_S, deadline - now))
+                        except queue.Empty:
+                            continue
+                else:
+                    left = deadline - time.monotonic()
+                    try:
+                        item = q.get(timeout=left) if left > 0 else q.get_nowait()
+                    except queue.Empty:
+                        break
                 if item is GONE:
                     up = False
                     break
