@@ -235,7 +235,7 @@ def step_breakdown(n: int = 20000) -> dict[str, float]:
 
     t = threading.Thread(target=echo, daemon=True)
     t.start()
-    out["thread hand-off (there and back)"] = per(lambda i: (q.put(i), back.get()))
+    out["thread hand-off, there and back (not on the path)"] = per(lambda i: (q.put(i), back.get()))
     q.put(None)
     driver.close()
     return out
@@ -288,12 +288,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     three = up(work, "lock3", rig_text("lock3", "lockstep", 0.01, three=True), args.steps)
     one_s = 1e6 / one["steps_per_s"]
-    three_s = 1e6 / three["steps_per_s"]
+    for label, result in (("each station its own process", three),):
+        three_s = 1e6 / result["steps_per_s"]
+        print(
+            f"lockstep, 3 bindings (cycler, engine and motor dynos; series vehicle), {label}: "
+            f"{result['steps_per_s']:.0f} steps/s, {three_s:.0f} us a step = "
+            f"x{three_s / one_s:.2f} the one-binding step ({one_s:.0f} us){verdict(result)}"
+        )
+    lab = '\nlab = ["station:cycler", "station:dyno", "station:motordyno"]\n'
+    three1 = up(work, "lock3l", rig_text("lock3l", "lockstep", 0.01, three=True) + lab, args.steps)
+    three1_s = 1e6 / three1["steps_per_s"]
     print(
-        f"lockstep, 3 bindings (cycler, engine and motor dynos; series vehicle): "
-        f"{three['steps_per_s']:.0f} steps/s, {three_s:.0f} us a step = x{three_s / one_s:.2f} "
-        f"the one-binding step ({one_s:.0f} us){verdict(three)}"
+        f"lockstep, 3 bindings, the three stations in one process: {three1['steps_per_s']:.0f} "
+        f"steps/s, {three1_s:.0f} us a step = x{three1_s / one_s:.2f} the one-binding step"
+        f"{verdict(three1)}"
     )
+    report["three_one_station_process"] = three1
     report.update(lockstep=one, lockstep_recorded=rec, lockstep_distributed=dist, three=three)
 
     rt = up(work, "rt", rig_text("rt", "realtime", 1.0 / args.rate, args.seconds))
@@ -330,16 +340,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     report.update(realtime=rt, realtime_scpi=scpi, realtime_distributed=dist_rt)
 
     parts = step_breakdown()
-    # On the critical path of one composed step: 2 encodes and 2 puts on the host (command,
-    # then output), the binding, the station core (which holds the driver), 2 decodes (station,
-    # coordinator), one hand-off to the host thread; the rest is the network and wake-ups.
+    # On the critical path of one composed step: an encode and a put of the command on the
+    # host, the station core (decode, checks, driver, encode of the measurement), its put, the
+    # coordinator's decode and the binding, all on the sim host's thread once the measurement
+    # is in (no hand-off: it takes it off the channel itself); the rest is the network and
+    # Zenoh's threads.
     critical = (
         2 * parts["encode"]
         + 2 * parts["put (local cost, no subscriber)"]
         + parts["binding (input + measurement)"]
         + parts["station core (decode, checks, driver, encode)"]
         + parts["decode"]
-        + parts["thread hand-off (there and back)"] / 2
     )
     print(f"one composed lockstep step, p50 {one['rt_p50_us']:.0f} us; its pieces (us):")
     for what, us in parts.items():
