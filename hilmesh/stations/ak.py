@@ -1,7 +1,7 @@
 """AK-protocol dyno driver over pyserial: `ak+serial:///dev/ttyS0?component=engine` and `ak+tcp://`
 (or any pyserial URL handler, see transport).
 
-Dyno controllers speak the AK protocol (findings, serial instruments): STX, a don't-care byte, a
+Dyno controllers speak the AK protocol: STX, a don't-care byte, a
 4-letter function code, ` K0`, optional data, ETX; every command is answered with the code and
 an error status digit. The driver takes the controller from manual into remote on connect and
 parks it in standby (drive disabled); the first setpoint enables the drive (SREM); safe() sets

@@ -1,13 +1,13 @@
 """Fuel-cell bench driver: `fc+tcp://LOAD_HOST:PORT?modbus=HOST:PORT&unit=1&temp_max=90`.
 
 A fuel-cell bench is driven through its electronic load (SCPI, power mode) and a Modbus
-sub-device for the H2 valve and the stack temperature (findings, instruments). The load is a
+sub-device for the H2 valve and the stack temperature. The load is a
 `ScpiDriver` over `scpi+tcp` (composition: its read-backs, error-queue checks and safe state
 are reused as they are); the sub-device is read with pymodbus. Register map: see modbus_sim.
 
 The H2 valve is opened on open() and read back; every apply() first confirms on the device
 that it is open and that the stack temperature is at most `temp_max`, so power is never drawn
-from a starved or overheated stack. Safe state (findings): load setpoint 0 and output off,
+from a starved or overheated stack. Safe state: load setpoint 0 and output off,
 then the H2 valve closed and read back; safe() never raises and records what failed.
 
 URL settings: `modbus` host:port of the sub-device (required), `unit` (1), `temp_max` (degC,

@@ -1,7 +1,7 @@
 """A Modbus TCP server simulating the sub-device of a fuel-cell bench: H2 valve, temperature.
 
-A fuel-cell bench is driven through its electronic load (SCPI) and a Modbus sub-device
-(findings, instruments); this is that sub-device, so the `fc+tcp` driver runs end to end without
+A fuel-cell bench is driven through its electronic load (SCPI) and a Modbus sub-device;
+this is that sub-device, so the `fc+tcp` driver runs end to end without
 hardware. The wire side is a minimal Modbus TCP (MBAP) server written against the protocol
 specification, so the driver's client (pymodbus) is checked against an independent
 implementation. Function codes 1 (read coils), 3 (read holding), 4 (read input), 5 (write coil)

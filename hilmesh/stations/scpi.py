@@ -6,7 +6,7 @@ current decides whether it sinks (I > 0, battery discharges) or sources (I < 0, 
 the voltage setpoint is the discharge (`vmin`) or charge (`vmax`) limit of that direction. The
 command strings come from a profile (see scpi_profile). Every setpoint written is read back and
 compared, and the error queue is read after every change: supplies may ignore an out-of-range
-value silently (findings, serial instruments). Protections are armed and read back on every
+value silently. Protections are armed and read back on every
 connect. Every failure of the instrument (unplugged, frozen, refusing, babbling) is one
 DriverError; `safe()` never raises, because it runs on every exit path.
 

@@ -5,7 +5,7 @@ Every port is opened with `serial.serial_for_url`, so a driver's transport is a 
 `scpi+serial:///dev/ttyUSB0` opens the device (exclusive), `scpi+tcp://host:5025` is
 `socket://host:5025` (TCP_NODELAY), and pyserial's own handlers work too: `scpi+loop://`
 (an echo, for tests), `scpi+spy:///dev/ttyUSB0` (a hex trace of both directions, on stderr or
-`?trace=FILE`), `scpi+rfc2217://host:port`. Failure behaviour (findings, serial instruments):
+`?trace=FILE`), `scpi+rfc2217://host:port`. Failure behaviour, as pyserial shows it:
 a dead port raises at once on read and write (SerialException, plain OSError from in_waiting,
 termios.error from a hung-up pty), each of which is LinkDown; a silent one times out per read and
 `max_timeouts` consecutive timeouts make the instrument frozen.

@@ -1,6 +1,6 @@
 """The simulated instrument: SCPI command table, setpoints, protections, error queue, watchdog.
 
-It behaves the way the findings describe real bidirectional supplies: an out-of-range setpoint
+It behaves the way real bidirectional supplies do: an out-of-range setpoint
 goes to the error queue (-222) and leaves the setpoint as it was, protections trip the output
 off and latch until cleared, a communication watchdog turns the output off when the host goes
 quiet. Time comes from the wall clock (the model advances by the time since the last command)

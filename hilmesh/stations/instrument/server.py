@@ -2,7 +2,7 @@
 
 One select loop serves every endpoint and the instrument's timers, so the instrument state has
 one owner and no locks. A pty ignores the baud rate, so wire time is emulated by sleeping ten
-bit times per byte (findings, serial instruments). The simulator keeps the pty's slave side open
+bit times per byte. The simulator keeps the pty's slave side open
 itself so a client may close and reopen the port; when the simulator dies the kernel hangs the
 slave up and the client's pyserial raises at once, as with an unplugged USB adapter.
 """
