@@ -85,6 +85,7 @@ class Up:
         out_dir: Path,
         log: Log = _stderr,
         steps: int | None = None,
+        view_port: int | None = None,
     ) -> None:
         self.rig = rig
         self.endpoint = endpoint
@@ -92,6 +93,7 @@ class Up:
         self.out_dir = out_dir
         self.log = log
         self.steps = steps
+        self.view_port = view_port
         self.groups = [Group(name, nodes) for name, nodes in rig.layout().items()]
         self.simulators: dict[str, Child] = {}
         self.drivers: dict[str, str] = {}
@@ -141,6 +143,8 @@ class Up:
                 args += ["--driver", f"{node[8:]}={self.drivers[node[8:]]}"]
         if self.steps is not None and group.has_simhost:
             args += ["--steps", str(self.steps)]
+        if self.view_port is not None and "view" in group.nodes:
+            args += ["--view-port", str(self.view_port)]
         return [*args, *group.nodes]
 
     def _spawn(self, group: Group) -> None:

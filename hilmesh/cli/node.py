@@ -34,6 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--steps", type=int, metavar="N", help="sim host: stop after N steps")
     p.add_argument("--wait", type=float, default=20.0, metavar="S", help="start-up wait (s)")
+    p.add_argument("--view-port", type=int, metavar="N", help="the view's WebSocket port (8765)")
     p.add_argument("--json", action="store_true", help="print every node's summary as JSON last")
     p.set_defaults(func=run)
 
@@ -51,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--driver", f"must be STATION=URL, got {item!r}")
         drivers[name] = url
     options = NodeOptions(out_dir=args.out, drivers=drivers, steps=args.steps, wait=args.wait)
+    if args.view_port is not None:
+        options.view["port"] = args.view_port
     nodes = [make_node(rig, spec, options) for spec in args.nodes]
     process, code = serve(rig, nodes)
     for node in process.nodes:

@@ -44,6 +44,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--steps", type=int, metavar="N", help="stop the run after N steps")
     p.add_argument(
+        "--view-port",
+        type=int,
+        metavar="N",
+        help='the live view\'s port, when [processes] places "view" (default 8765)',
+    )
+    p.add_argument(
         "--json",
         action="store_true",
         help="print the run's summary, each node's status and the recordings as JSON, last",
@@ -140,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
 
         session.declare_subscriber(Keys(rig.name).events(), on_event)
         with Launcher(out / "logs") as launcher:
-            up = Up(rig, ep, launcher, out, log=_say, steps=args.steps)
+            up = Up(rig, ep, launcher, out, log=_say, steps=args.steps, view_port=args.view_port)
             try:
                 up.start()
             except HilmeshError as exc:
