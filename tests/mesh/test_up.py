@@ -179,3 +179,17 @@ def test_every_example_rig_runs_with_its_instrument_simulator(spawn, tmp_path, n
     assert counts["local"] == 0 and counts["hardware"] >= 250, counts
     assert all(n["status"] == 0 for n in result["nodes"].values()), result["nodes"]
     assert result["recordings"], result
+
+
+@pytest.mark.timeout(90)
+def test_a_composed_view_serves_on_the_port_asked(spawn, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from tests.conftest import free_port
+
+    port = free_port()
+    processes = '\n[processes]\nhost = ["simhost", "coordinator", "view"]\n'
+    rig = write_rig(tmp_path, "up-view", processes, duration=2.0)
+    proc = up(spawn, rig, tmp_path / "out", "--view-port", str(port))
+    assert proc.wait(timeout=60) == 0, proc.stderr_text()
+    assert f"ws://127.0.0.1:{port}" in proc.stderr_text()
+    result = json.loads(proc.lines()[-1])
+    assert result["nodes"]["view"]["status"] == 0, result["nodes"]
