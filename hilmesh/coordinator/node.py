@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import queue
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -52,6 +53,8 @@ WATCH_S = 0.002
 """How often the watchdog looks at pending steps (s)."""
 LOCKSTEP_STALE_S = 0.5
 """The least silence taken for a frozen station in lockstep (s)."""
+EVENTS_DRAIN_S = 2.0
+"""At close, how long the events still queued may take to go out (s)."""
 MEAS_QUEUE = 4096
 """Composed: measurements the channel holds until the sim host takes them."""
 EVENT_INTERVAL_S = 0.1
@@ -84,6 +87,8 @@ class CoordinatorNode(Node):
         self._todo: list[tuple[str, str]] = []  # (what, binding) for the watchdog thread
         self._run_active = False
         self._stop: threading.Event | None = None
+        self._events: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self._event_thread: threading.Thread | None = None
         self._meas_chan: Any = None  # composed: measurements the sim host's thread pumps
         self._meas_handler: Callable[[Any], None] | None = None
         for cfg in rig.bindings.values():
@@ -119,6 +124,10 @@ class CoordinatorNode(Node):
         presence.claim(session, self.keys, NAME, "the coordinator")
         d, k = self.decls, self.keys
         self._event_pub = d.publisher(k.event(NAME))
+        self._event_thread = threading.Thread(
+            target=self._send_events, name="coordinator-events", daemon=True
+        )
+        self._event_thread.start()
         for name, b in self.bindings.items():
             cmd = d.publisher(k.cmd(b.config.station)) if b.config.station else None
             self._pubs[name] = (d.publisher(k.sim_out(name)), d.publisher(k.sim_model(name)), cmd)
@@ -376,9 +385,8 @@ class CoordinatorNode(Node):
                 self.log(f"hilmesh coordinator: another coordinator tried to start: {ev}")
                 self._emit("intruder_seen", pid=ev.get("pid"), host=ev.get("host"))
             return
-        if source == "simhost" and kind == "done" and not self._host_is_local():
-            self._todo.append(("run_end", ""))
-            return
+        # A run ends when the sim host's token goes, not on its `done` event: an event is a
+        # put anyone on the mesh can make, a token only its owner can withdraw.
         b = self.by_station.get(source)
         if b is None or kind != "fault":
             return
@@ -542,6 +550,13 @@ class CoordinatorNode(Node):
         }
 
     # -- deactivation ---------------------------------------------------------------------------
+    def on_close(self) -> list[str]:
+        """Send the events still queued (the last ones of the run), then stop their thread."""
+        self._events.put(None)
+        if self._event_thread is not None:
+            self._event_thread.join(EVENTS_DRAIN_S)
+        return []
+
     def on_deactivate(self) -> None:
         """Answer every pending step from the model; stations in use go safe."""
         with self._lock:
@@ -588,8 +603,15 @@ class CoordinatorNode(Node):
             for n, v in detail.items()
         }
         step = k if isinstance(k, int) and k >= 0 else None
-        with contextlib.suppress(CodecError, zenoh.ZError):
-            self._event_pub.put(encode_obj(make_event(kind, NAME, k=step, **detail)))
+        with contextlib.suppress(CodecError):
+            self._events.put(encode_obj(make_event(kind, NAME, k=step, **detail)))
+
+    def _send_events(self) -> None:
+        """Events are put from this thread, never under the bindings' lock: a put that waits
+        on a congested link must not hold up the callbacks that would drain it."""
+        while (payload := self._events.get()) is not None:
+            with contextlib.suppress(zenoh.ZError):
+                self._event_pub.put(payload)
 
     def _limited(self, kind: str, **detail: Any) -> None:
         """At most one event of `kind` per EVENT_INTERVAL_S, carrying how many were held back."""
