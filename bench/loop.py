@@ -288,13 +288,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     three = up(work, "lock3", rig_text("lock3", "lockstep", 0.01, three=True), args.steps)
     one_s = 1e6 / one["steps_per_s"]
-    for label, result in (("each station its own process", three),):
-        three_s = 1e6 / result["steps_per_s"]
-        print(
-            f"lockstep, 3 bindings (cycler, engine and motor dynos; series vehicle), {label}: "
-            f"{result['steps_per_s']:.0f} steps/s, {three_s:.0f} us a step = "
-            f"x{three_s / one_s:.2f} the one-binding step ({one_s:.0f} us){verdict(result)}"
-        )
+    three_s = 1e6 / three["steps_per_s"]
+    print(
+        "lockstep, 3 bindings (cycler, engine and motor dynos; series vehicle), each station its "
+        f"own process: {three['steps_per_s']:.0f} steps/s, {three_s:.0f} us a step = "
+        f"x{three_s / one_s:.2f} the one-binding step ({one_s:.0f} us){verdict(three)}"
+    )
     lab = '\nlab = ["station:cycler", "station:dyno", "station:motordyno"]\n'
     three1 = up(work, "lock3l", rig_text("lock3l", "lockstep", 0.01, three=True) + lab, args.steps)
     three1_s = 1e6 / three1["steps_per_s"]

@@ -118,10 +118,7 @@ class Launcher:
         self.children: list[Child] = []
 
     def hilmesh(self, name: str, *args: str) -> Child:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        child = Child(name, [sys.executable, "-m", "hilmesh", *args], self.log_dir, env)
-        self.children.append(child)
-        return child
+        return self.python(name, "-m", "hilmesh", *args)
 
     def python(self, name: str, *args: str) -> Child:
         """A `python ARGS...` child (e.g. `-m hilmesh.stations.modbus_sim`)."""

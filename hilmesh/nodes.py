@@ -29,10 +29,6 @@ class NodeOptions:
     view: dict[str, Any] = field(default_factory=dict)  # port, rate
 
 
-def known(rig: Rig) -> tuple[str, ...]:
-    return rig.nodes()
-
-
 def make_node(rig: Rig, spec: str, options: NodeOptions | None = None) -> Node:
     """The node `spec` names, configured from the rig (no I/O)."""
     o = options or NodeOptions()

@@ -99,12 +99,12 @@ def run(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop, open_session(conf) as session:
         print(f"hilmesh router: listening on {endpoints}", flush=True)
         print(f"hilmesh router: zid {session.zid()}", file=sys.stderr, flush=True)
-        session.liveliness().declare_subscriber("hil/*/alive/*", _log_node, history=True)
+        session.liveliness().declare_subscriber("hil/*/alive/*", log_node, history=True)
         stop.wait()
     return 0
 
 
-def _log_node(sample: object) -> None:
+def log_node(sample: object) -> None:
     """One line per node that joins or leaves, with its rig: which rigs this router serves."""
     from hilmesh.mesh.keys import InvalidKey, parse_key
 

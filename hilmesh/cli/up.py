@@ -64,8 +64,8 @@ def _say(line: str) -> None:
 @contextlib.contextmanager
 def _router(endpoint: str, start: bool, rig_name: str) -> Iterator[tuple[str, Any]]:
     """A router at `endpoint` (started here if asked), and a session to watch the rig with."""
+    from hilmesh.cli.router import log_node
     from hilmesh.mesh.config import resolve_port_zero, session_config
-    from hilmesh.mesh.keys import parse_key
     from hilmesh.mesh.session import open_session
 
     if start:
@@ -77,13 +77,7 @@ def _router(endpoint: str, start: bool, rig_name: str) -> Iterator[tuple[str, An
         if start:
             _say(f"hilmesh up: router listening on {endpoint}")
 
-            def on_alive(smp: Any) -> None:
-                with contextlib.suppress(Exception):
-                    info = parse_key(smp.key_expr)
-                    what = "joined" if str(smp.kind).endswith("PUT") else "left"
-                    _say(f"hilmesh router: rig {info.rig}: {info.name} {what}")
-
-            session.liveliness().declare_subscriber("hil/*/alive/*", on_alive, history=True)
+            session.liveliness().declare_subscriber("hil/*/alive/*", log_node, history=True)
         yield endpoint, session
 
 

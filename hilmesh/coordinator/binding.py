@@ -16,7 +16,7 @@ the vehicle is never fed a diverged value. Both entry points answer with one `Re
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from hilmesh.components.base import Model
@@ -28,7 +28,16 @@ from hilmesh.coordinator.transfer import Source, Transfer
 from hilmesh.rig import BindingConfig
 from hilmesh.similitude.spec import Rating, Spec
 
-__all__ = ["Binding", "Counters", "Hardware", "Output", "Pending", "Result", "physical_windows"]
+__all__ = [
+    "Binding",
+    "Counters",
+    "Hardware",
+    "Output",
+    "Pending",
+    "Result",
+    "output_envelope",
+    "physical_windows",
+]
 
 MAX_JUMP_S = 60.0
 """A step may skip forward by at most this much prototype time (a mesh outage); further is
@@ -114,12 +123,8 @@ class Binding:
         self.state = new
 
     @property
-    def state_name(self) -> str:
-        return self.state.value
-
-    @property
     def source(self) -> Source:
-        return "hardware" if self.state is State.ONLINE else "model"
+        return source_of(self.state)
 
     @property
     def on_hardware(self) -> bool:
@@ -391,7 +396,7 @@ class Binding:
     def status(self) -> dict[str, Any]:
         hw = self.hardware
         return {
-            "source": source_of(self.state),
+            "source": self.source,
             "fault": self.fault,
             "state": self.state.value,
             "want_online": self.want_online,
@@ -425,3 +430,11 @@ def physical_windows(windows: Mapping[str, Window], widen: float = 0.5) -> dict[
         span = hi - lo
         out[name] = (lo - widen * span, hi + widen * span)
     return out
+
+
+def output_envelope(prototype: Rating, outputs: Sequence[str]) -> dict[str, Window]:
+    """The prototype's physical envelope of its outputs: its rating's windows, widened."""
+    from hilmesh.stations.limits import rating_windows
+
+    windows = rating_windows(prototype.limits)
+    return physical_windows({n: w for n, w in windows.items() if n in outputs})

@@ -3,7 +3,7 @@
 The step path runs where the data arrives, under one lock, so the bindings are touched by one
 thread at a time and lockstep runs are deterministic. Distributed, that is the Zenoh callback
 of `sim/<b>/in` and of `station/<s>/meas`. Composed with the sim host in one process, the sim
-host calls `host_input` directly and receives its outputs through `attach_host`'s sink: the
+host calls `host_step` directly and receives its outputs through `attach_host`'s sink: the
 critical path is a call, not a publication, and every key is still published for the recorder
 and any other subscriber. The node's `run` is the watchdog: staleness, timeouts, runs starting
 and ending, automatic returns.
@@ -27,7 +27,7 @@ from typing import Any
 import zenoh
 
 from hilmesh.components import registry
-from hilmesh.coordinator.binding import Binding, Hardware, Output, Result, physical_windows
+from hilmesh.coordinator.binding import Binding, Hardware, Output, Result, output_envelope
 from hilmesh.coordinator.links import LinkStats
 from hilmesh.coordinator.states import State
 from hilmesh.errors import HilmeshError
@@ -94,10 +94,9 @@ class CoordinatorNode(Node):
         for cfg in rig.bindings.values():
             spec = registry.spec(cfg.component)
             prototype = registry.rating(cfg.prototype, cfg.component)
-            windows = rating_windows(prototype.limits)
-            inputs = {n: w for n, w in windows.items() if n in spec.inputs}
+            inputs = {n: w for n, w in rating_windows(prototype.limits).items() if n in spec.inputs}
             inputs.update({n: w for n, w in cfg.limits.items() if n in spec.inputs})
-            outputs = physical_windows({n: w for n, w in windows.items() if n in spec.outputs})
+            outputs = output_envelope(prototype, spec.outputs)
             b = Binding(
                 cfg,
                 spec,
@@ -255,10 +254,6 @@ class CoordinatorNode(Node):
         """The sim host of this process receives outputs through `sink` (called under the lock,
         from the thread that produced them) instead of from the network."""
         self._sink = sink
-
-    def host_input(self, name: str, k: int, t: float, inputs: dict[str, float]) -> str | None:
-        """Step k's inputs of binding `name` from the local sim host; why it was refused."""
-        return self.host_step(k, t, {name: inputs}).get(name)
 
     def host_step(
         self, k: int, t: float, inputs: dict[str, dict[str, float]]

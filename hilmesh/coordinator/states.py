@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Mapping
+from typing import Literal
 
 from hilmesh.errors import HilmeshError
 
@@ -54,6 +55,6 @@ def check(old: State, new: State) -> None:
         raise InvalidTransition(f"cannot go from {old.value} to {new.value}")
 
 
-def source_of(state: State) -> str:
+def source_of(state: State) -> Literal["hardware", "model"]:
     """Which source feeds the vehicle in `state`."""
     return "hardware" if state is State.ONLINE else "model"

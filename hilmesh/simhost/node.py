@@ -26,7 +26,7 @@ from typing import Any
 import zenoh
 
 from hilmesh.components import registry
-from hilmesh.coordinator.binding import Output, physical_windows
+from hilmesh.coordinator.binding import Output, output_envelope
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh import presence
 from hilmesh.mesh.codec import CodecError, Message, decode, encode, encode_obj, make_event
@@ -34,7 +34,6 @@ from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
 from hilmesh.node import Node, NodeError
 from hilmesh.rig import Rig
 from hilmesh.simhost.host import RunStats, sized_by_bindings
-from hilmesh.stations.limits import rating_windows
 from hilmesh.vehicle.cycles import load_cycle
 from hilmesh.vehicle.powertrain import VehicleSim
 from hilmesh.vehicle.presets import load_vehicle
@@ -108,10 +107,7 @@ class SimHostNode(Node):
         self.windows: dict[str, dict[str, tuple[float, float]]] = {}
         for kind, name in self.bound.items():
             proto = registry.rating(rig.bindings[name].prototype, kind)
-            outs = registry.spec(kind).outputs
-            self.windows[kind] = physical_windows(
-                {n: w for n, w in rating_windows(proto.limits).items() if n in outs}
-            )
+            self.windows[kind] = output_envelope(proto, registry.spec(kind).outputs)
         self.stats = RunStats()
         self.answers: dict[str, dict[str, int]] = {
             name: {"hardware": 0, "model": 0, "local": 0, "refused": 0}

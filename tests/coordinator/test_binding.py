@@ -171,7 +171,7 @@ def test_online_sequence_preconditions_aligns_and_joins_without_a_jump() -> None
     got = b.on_measurement(0, {"V": rest_hw, "I": 0.0})
     assert got.online and got.outputs[0].source == "model"
     answered = got.outputs[0].signals["V"]
-    assert b.source == "hardware" and b.state_name == "online"
+    assert b.source == "hardware" and b.state is State.ONLINE
     assert b.model.observe(b.shadow)["SOC"] == pytest.approx(0.5, abs=1e-9)
     r = b.on_input(1, 0.01, {"I": 10.0}, now=0.0)
     hw_v = 1.02 * r.model_out["V"]  # type: ignore[index]

@@ -150,6 +150,17 @@ class BindingMachine(RuleBasedStateMachine):
         self.b.begin_online()
 
     @rule()
+    def switch_now(self) -> None:
+        """`ctl switch hardware --now`: joins without the rest step, never past a fault."""
+        was = self.b.state
+        try:
+            self.b.switch("hardware", self.b.last_t)
+        except ValueError:
+            assert was is State.FAULT
+            return
+        assert self.b.state is State.ONLINE
+
+    @rule()
     def offline(self) -> None:
         self._took(self.b.to_model(self.b.last_t))
         assert self.b.state in (State.STANDBY, State.FAULT)
