@@ -373,10 +373,16 @@ class Binding:
         return result
 
     def _begin_model(self, t: float) -> None:
+        # The transfer is taken against the first step the model will answer: the oldest
+        # pending one if any (a flush answers it next), so the vehicle sees no jump there and
+        # the offset never adds one step's model change to another's.
         self._join = False
-        old = self.last_out or self.last_model
+        first = min(self.pending.values(), key=lambda p: p.k) if self.pending else None
+        new = first.model_out if first is not None else self.last_model
+        t0 = first.t if first is not None else t
+        old = self.last_out or new
         self.transfer = xfer.start(
-            "model", t, old, self.last_model, self.config.transfer_method, self.config.T_b
+            "model", t0, old, new, self.config.transfer_method, self.config.T_b
         )
         self.counters.transfers += 1
 
@@ -389,6 +395,14 @@ class Binding:
                 self.transfer = None
             else:
                 new = xfer.mix(tr, t, new, other)
+        for name, (lo, hi) in self._output_windows.items():
+            # The last guard before the vehicle: a transfer offset can carry a value that
+            # each source kept inside the prototype's envelope past its edge.
+            v = new.get(name)
+            if v is not None and not lo <= v <= hi:
+                new = dict(new)
+                new[name] = lo if v < lo else hi
+                self.counters.clamped_out += 1
         self.last_out = new
         return new
 

@@ -17,7 +17,8 @@ class Counters:
     steps: int = 0
     commands: int = 0
     measurements: int = 0
-    clamped: int = 0
+    clamped: int = 0  # commands held at the station's limits
+    clamped_out: int = 0  # outputs held at the prototype's envelope
     late: int = 0
     malformed: int = 0
     refused: int = 0

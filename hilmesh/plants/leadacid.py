@@ -34,10 +34,14 @@ the state advances to its end.
 from __future__ import annotations
 
 import math
+import os
 import re
 from bisect import bisect_left
 from dataclasses import dataclass, field
 from typing import Any
+
+# A bench tool does not report its use: PyBaMM's telemetry stays off (and no upload thread).
+os.environ.setdefault("PYBAMM_DISABLE_TELEMETRY", "true")
 
 import casadi
 import numpy as np

@@ -279,3 +279,39 @@ def test_a_new_run_may_start_at_any_step() -> None:
     assert b.on_input(0, 0.0, {"I": 1.0}, now=0.0).refused is not None
     b.new_run()
     assert b.on_input(0, 0.0, {"I": 1.0}, now=0.0).refused is None
+
+
+def test_a_fall_back_with_steps_in_flight_continues_from_the_last_output() -> None:
+    """Two steps in flight when the station drops out: the first answered by the model is the
+    one the offset is taken against, so it carries the last output on (no jump), and the
+    transfer never adds the second step's model change to the first."""
+    b = make(t_b=0.2)
+    b.switch("hardware", 0.0)
+    r = b.on_input(0, 0.0, {"I": 10.0}, now=0.0)
+    got = out(b.on_measurement(0, {"V": r.model_out["V"] * 0.98 / 30.0}))  # type: ignore[index]
+    assert got is not None
+    heavy = b.on_input(1, 0.01, {"I": 290.0}, now=0.0).model_out
+    light = b.on_input(2, 0.02, {"I": 0.0}, now=0.0).model_out
+    assert heavy is not None and light is not None and light["V"] - heavy["V"] > 50.0
+    flushed = b.trip("station fault: test", b.last_t).outputs
+    assert [o.k for o in flushed] == [1, 2]
+    assert flushed[0].signals["V"] == pytest.approx(got["V"])
+    offset = got["V"] - heavy["V"]
+    assert flushed[1].signals["V"] == pytest.approx(light["V"] + offset * math.exp(-0.01 / 0.2))
+
+
+def test_no_output_leaves_the_prototypes_envelope() -> None:
+    """However the transfer mixes the sources, the vehicle sees the envelope's edge at most,
+    and the binding counts each such value."""
+    b = make(t_b=0.2)
+    b._output_windows = {"V": (300.0, 420.0)}
+    b.switch("hardware", 0.0)
+    for k in range(200):  # the hardware at 417 V, inside the envelope, the model at 375 V
+        b.on_input(k, k * 0.01, {"I": 0.0}, now=0.0)
+        last = out(b.on_measurement(k, {"V": 13.9}))
+    assert last == {"V": pytest.approx(417.0)}
+    b.switch("model", 1.99)  # an offset of +42 V, decaying
+    r = b.on_input(200, 2.0, {"I": -150.0}, now=0.0)  # charging: the model rises to 414 V
+    assert r.model_out is not None and r.model_out["V"] < 420.0
+    assert out(r) == {"V": 420.0}
+    assert b.counters.clamped_out == 1

@@ -13,7 +13,7 @@ from __future__ import annotations
 import copy
 import math
 
-from hypothesis import settings
+from hypothesis import Phase, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
 
@@ -207,7 +207,14 @@ class BindingMachine(RuleBasedStateMachine):
         assert alone.state in STABLE, alone.state
 
 
-BindingMachine.TestCase.settings = settings(max_examples=150, stateful_step_count=60)
+# No explain phase: on Python < 3.12 it traces every line and a failing case would outlast the
+# test's timeout instead of being reported.
+BindingMachine.TestCase.settings = settings(
+    max_examples=150,
+    stateful_step_count=60,
+    deadline=None,
+    phases=[p for p in Phase if p is not Phase.explain],
+)
 TestBindingStates = BindingMachine.TestCase
 
 
