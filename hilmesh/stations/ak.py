@@ -211,8 +211,19 @@ class AkDriver(Driver):
         self._drop()
 
     def reset_fault(self) -> None:
-        """Clear the controller's latched fault (an operator's reset)."""
-        self._ask("SRES")
+        """Clear the controller's latched fault (an operator's reset); on a closed driver over
+        a link of its own, since `open()` refuses a controller that reports one."""
+        if self.link is not None:
+            self._ask("SRES")
+            return
+        port = open_port(self.url, self._target, self.baud, self.timeout)
+        self.link = Link(
+            port, "\x03", self.timeout, self.spacing, self.timeouts, self.address, start="\x02"
+        )
+        try:
+            self._ask("SRES")
+        finally:
+            self._drop()
 
     def info(self) -> dict[str, Any]:
         return {

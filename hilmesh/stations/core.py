@@ -224,10 +224,11 @@ class StationCore:
         return self._reply(True)
 
     def reset(self) -> dict[str, Any]:
-        """Leave a latched fault: close and re-open the driver, then standby; else nothing."""
+        """Leave a latched fault: close the driver, clear the instrument's own latch, open it
+        again, then standby; else nothing."""
         if self.state != FAULT:
             return self._reply(True)
-        error = self._reopen()
+        error = self._reopen(clear=True)
         if error:
             self._event("reset_failed", None, error=error, fault=self.fault)
             return self._reply(False, f"re-open failed, fault stays latched: {error}")
@@ -348,11 +349,15 @@ class StationCore:
         except Exception as exc:  # a driver bug is a fault too, never a dead station
             self.latch(f"driver check: {type(exc).__name__}: {exc}", None, cause="check")
 
-    def _reopen(self) -> str | None:
+    def _reopen(self, clear: bool = False) -> str | None:
+        """Close and open the driver again; `clear` (an operator's reset) first clears the
+        instrument's own latched protection, which `open()` would otherwise refuse."""
         self.counters["reopens"] += 1
         with contextlib.suppress(Exception):  # a dead link may not close; opening is what counts
             self.driver.close()
         try:
+            if clear:
+                self.driver.reset_fault()
             self.driver.open()
         except Exception as exc:  # reported to the operator; the fault stays latched
             what = str(exc) if isinstance(exc, DriverError) else f"{type(exc).__name__}: {exc}"

@@ -16,6 +16,7 @@ The station calls a driver in this order, from one thread:
     check()                     about once a second while no commands flow
     safe()                      whenever the station goes safe
     close()                     safe(), then release; open() may follow
+    reset_fault()               at an operator's reset, on the closed driver, before open()
 """
 
 from __future__ import annotations
@@ -67,6 +68,13 @@ class Driver(abc.ABC):
     def open(self) -> None:
         """Connect, identify, arm protections; raise DriverError when that fails. Works again
         after `close()`: an instrument back on the same URL is used again."""
+
+    def reset_fault(self) -> None:
+        """Clear the instrument's own latched protection (a dyno controller's fault, a supply's
+        over-voltage trip): called only at an operator's reset, on the closed driver, which
+        connects for it if it must. Raise DriverError if the instrument refuses. The default
+        has nothing to clear."""
+        return None
 
     @abc.abstractmethod
     def apply(self, setpoints: Mapping[str, float], t: float) -> None:

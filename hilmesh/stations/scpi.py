@@ -290,12 +290,21 @@ class ScpiDriver(ScpiSession, Driver):
                 log.warning("%s: could not return to local: %s", self.url, exc)
         self._drop_link()
 
-    def reset_protection(self) -> None:
-        """Clear a latched protection alarm and the error queue (an operator's reset)."""
-        if "protection_clear" in self.profile.commands:
-            self._send("protection_clear")
-        if "clear" in self.profile.commands:
-            self._send("clear")
+    def reset_fault(self) -> None:
+        """Clear a latched protection alarm and the error queue (an operator's reset); on a
+        closed driver over a connection of its own."""
+        commands = [c for c in ("protection_clear", "clear") if c in self.profile.commands]
+        if not commands:
+            return
+        was_open = self.link is not None
+        if not was_open:
+            self.link = self._connect()
+        try:
+            for command in commands:
+                self._send(command)
+        finally:
+            if not was_open:
+                self._drop_link()
 
     def info(self) -> dict[str, Any]:
         counters = self.link.counters() if self.link is not None else {}

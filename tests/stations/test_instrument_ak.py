@@ -7,13 +7,17 @@ from __future__ import annotations
 import os
 import time
 import tty
+from typing import Any
 
 import pytest
 
 from hilmesh.components import registry
+from hilmesh.mesh.codec import Message, decode, encode
 from hilmesh.stations.ak import RPM, AkDriver
+from hilmesh.stations.core import FAULT, STANDBY, StationCore
 from hilmesh.stations.driver import DriverError, driver_for_url
 from hilmesh.stations.instrument.ak import AkDyno, parse
+from hilmesh.stations.limits import Envelope
 from tests.conftest import Proc, Spawner
 
 ENGINE = "toyota-1p8l-90kw"
@@ -163,8 +167,55 @@ def test_motor_over_tcp_and_a_latched_fault(spawn: Spawner) -> None:
     with pytest.raises(DriverError, match="fault latched"):
         driver.apply({"theta": 0.1}, 1.0)
     driver.close()
+    again = ak(f"ak+tcp://{address}?component=motor&spacing=0")
     with pytest.raises(DriverError, match="latched fault"):
-        ak(f"ak+tcp://{address}?component=motor&spacing=0").open()  # not reset by a driver
+        again.open()  # opening does not clear it
+    again.reset_fault()  # an operator's reset, on the closed driver
+    again.open()
+    assert again.info()["mode"] == "STBY"
+    again.close()
+    assert " SRES K0" in frames(proc, " SMAN K0")
+
+
+@pytest.mark.timeout(30)
+def test_a_station_reset_clears_the_controllers_latched_fault(spawn: Spawner) -> None:
+    """The controller's watchdog latches while the station is quiet; the station faults on its
+    next command; the operator's reset clears the controller too, and the run goes on."""
+    proc, path = start(spawn, ENGINE, "--pty")
+    driver = ak(f"ak+serial://{path}?spacing=0&watchdog=0.3")
+    driver.open()
+    meas: list[Message] = []
+    events: list[dict[str, Any]] = []
+    core = StationCore(
+        name="dyno",
+        component="engine",
+        rating=registry.rating(ENGINE),
+        inputs=("omega", "theta_cmd"),
+        outputs=("T",),
+        driver=driver,
+        envelope=Envelope({"omega": (0.0, 600.0), "theta_cmd": (0.0, 1.0), "T": (-50.0, 200.0)}),
+        cmd_timeout=30.0,
+        put_meas=lambda b: meas.append(decode(b)),
+        put_event=events.append,
+        step=0.01,
+    )
+
+    def cmd(k: int) -> None:
+        core.on_cmd(encode(Message(k, k * 0.01, {"omega": 2000 * RPM, "theta_cmd": 0.3})))
+
+    try:
+        core.arm()
+        cmd(0)
+        assert [m.k for m in meas] == [0]
+        proc.wait_line(r"^! watchdog", stream="stderr", timeout=10)
+        cmd(1)
+        assert core.state == FAULT and "fault latched" in str(core.fault)
+        assert core.reset() == {"ok": True, "state": STANDBY, "fault": None}
+        core.arm()
+        cmd(0)
+        assert [m.k for m in meas] == [0, 0] and meas[-1].signals["T"] > 0
+    finally:
+        driver.close()
 
 
 @pytest.mark.timeout(30)

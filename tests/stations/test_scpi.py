@@ -235,6 +235,21 @@ def test_refusal_in_the_error_queue_raises(spawn: Spawner) -> None:
 
 
 @pytest.mark.timeout(30)
+def test_a_tripped_protection_holds_until_an_operators_reset(spawn: Spawner) -> None:
+    _proc, path = sim(spawn, "--pty")
+    url = f"scpi+serial://{path}?spacing=0&sink_ocp=30"
+    with (driver := scpi(url)), pytest.raises(DriverError, match="204 Sink overcurrent"):
+        driver.apply({"I": 35.0}, 0.0)
+    with (driver := scpi(url)), pytest.raises(DriverError, match="output did not turn on"):
+        driver.apply({"I": 5.0}, 0.0)  # opening again does not clear the alarm
+    driver = scpi(url)
+    driver.reset_fault()  # on the closed driver, as the station's reset calls it
+    with driver:
+        driver.apply({"I": 5.0}, 0.0)
+        assert driver.measure()["I"] == 5.0
+
+
+@pytest.mark.timeout(30)
 def test_instrument_watchdog_armed_by_the_driver_trips(spawn: Spawner) -> None:
     proc, path = sim(spawn, "--pty")
     with (driver := scpi(f"scpi+serial://{path}?spacing=0&watchdog=0.3")):

@@ -123,7 +123,7 @@ class DeviceStates:
         and the latched fault cleared."""
         faults, hs = self.map.faults, self.map.handshake
         if faults is None or faults.reset is None:
-            raise DriverError(f"{self.url}: this map has no fault reset")
+            return  # nothing to pulse: `open()` says whether the device still reports a fault
         was_open = self.bus is not None
         if not was_open:
             self._connect()
