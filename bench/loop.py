@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -33,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.baseline import format_result, zenoh_pingpong
+from hilmesh import steptrace
 
 HEAD = """\
 [rig]
@@ -134,15 +136,22 @@ def rig_text(
     return text
 
 
-def up(work: Path, name: str, text: str, steps: int | None = None) -> dict[str, Any]:
-    """`hilmesh up` of one rig on its own router; the run's JSON summary."""
+def up(
+    work: Path, name: str, text: str, steps: int | None = None, trace: bool = False
+) -> dict[str, Any]:
+    """`hilmesh up` of one rig on its own router; the run's JSON summary. `trace`: every
+    process marks each step's points (`hilmesh.steptrace`), read back as `result["trace"]`."""
     rig = work / f"{name}.toml"
     rig.write_text(text)
     args = [sys.executable, "-m", "hilmesh", "up", str(rig), "--router", "tcp/127.0.0.1:0"]
     args += ["--out", str(work / name), "--json"]
     if steps:
         args += ["--steps", str(steps)]
-    proc = subprocess.run(args, capture_output=True, text=True, timeout=900)
+    env = dict(os.environ)
+    env.pop(steptrace.ENV, None)
+    if trace:
+        env[steptrace.ENV] = str(work / f"{name}-trace")
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=900, env=env)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
     if proc.returncode != 0 or not lines:
         tail = "\n".join(proc.stderr.splitlines()[-8:])
@@ -152,7 +161,42 @@ def up(work: Path, name: str, text: str, steps: int | None = None) -> dict[str, 
         c.get("local", 0) == 0 and c.get("model", 0) <= 1
         for c in result.get("bindings", {}).values()
     )
+    if trace:
+        points = steptrace.load(work / f"{name}-trace")
+        result["trace"] = steptrace.segments(points, TRACE_PATH)
     return result
+
+
+TRACE_PATH = (
+    "simhost.start",
+    "simhost.sent",
+    "coordinator.battery.cmd",
+    "station.cycler.cmd",
+    "station.cycler.driver",
+    "station.cycler.sent",
+    "coordinator.battery.meas",
+    "coordinator.battery.out",
+    "simhost.answered",
+)
+"""The points of one composed step of the battery rig, in the order a step passes them."""
+
+TRACE_NAMES = (
+    "sim host: vehicle step and local model",
+    "coordinator: binding, shadow step, encode",
+    "command: put, network, station wake-up",
+    "station: decode, k/t checks, limits",
+    "station: driver exchange, encode",
+    "measurement: put, network, sim host polls",
+    "coordinator: decode, binding, publish",
+    "sim host: takes the output",
+    "the whole step (start to answered)",
+)
+
+
+def print_trace(title: str, result: dict[str, Any]) -> None:
+    print(f"{title}, traced in every process (us; p50 / p90 / p99):")
+    for name, (_, q) in zip(TRACE_NAMES, result["trace"], strict=True):
+        print(f"  {name:<44} {q['p50']:6.0f} {q['p90']:6.0f} {q['p99']:6.0f}")
 
 
 def verdict(result: dict[str, Any]) -> str:
@@ -360,6 +404,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{one['rt_p50_us'] - critical:7.1f}   (raw peer round trip p50 {peer['p50_us']:.0f} us)"
     )
     report["breakdown_us"] = parts
+    # The same pieces as they happen, in runs of their own (the marks cost a little): on a warm
+    # CPU in lockstep, and on CPUs that sleep between the steps of the real-time run.
+    traced_lock = up(work, "lock1t", rig_text("lock1t", "lockstep", 0.01), 2000, trace=True)
+    print_trace("one composed lockstep step", traced_lock)
+    traced_rt = up(
+        work,
+        "rtt",
+        rig_text("rtt", "realtime", 1.0 / args.rate, min(args.seconds, 10.0)),
+        trace=True,
+    )
+    print_trace(f"one composed real-time step at {args.rate:g} Hz", traced_rt)
+    report.update(trace_lockstep=traced_lock["trace"], trace_realtime=traced_rt["trace"])
     print(json.dumps(report, default=str))
     return 0
 

@@ -26,6 +26,7 @@ from typing import Any
 
 import zenoh
 
+from hilmesh import steptrace
 from hilmesh.components import registry
 from hilmesh.coordinator.binding import Binding, Hardware, Output, Result, output_envelope
 from hilmesh.coordinator.links import LinkStats
@@ -91,6 +92,15 @@ class CoordinatorNode(Node):
         self._event_thread: threading.Thread | None = None
         self._meas_chan: Any = None  # composed: measurements the sim host's thread pumps
         self._meas_handler: Callable[[Any], None] | None = None
+        self._trace = steptrace.TRACE
+        self._points: dict[str, tuple[int, int, int]] = {}  # binding -> (cmd, meas, out)
+        if self._trace is not None:
+            for name in rig.bindings:
+                self._points[name] = (
+                    self._trace.point(f"coordinator.{name}.cmd"),
+                    self._trace.point(f"coordinator.{name}.meas"),
+                    self._trace.point(f"coordinator.{name}.out"),
+                )
         for cfg in rig.bindings.values():
             spec = registry.spec(cfg.component)
             prototype = registry.rating(cfg.prototype, cfg.component)
@@ -267,9 +277,7 @@ class CoordinatorNode(Node):
             for name, signals in inputs.items():
                 b = self.bindings[name]
                 r = b.on_input(k, t, signals, now)
-                cmd_pub = self._pubs[name][2]
-                if r.command is not None and cmd_pub is not None:
-                    cmd_pub.put(encode(Message(k, r.t_hw, r.command, NAME)))
+                self._command(b, k, r)
                 results.append((b, r))
             refused: dict[str, str | None] = {}
             for b, r in results:
@@ -318,16 +326,23 @@ class CoordinatorNode(Node):
         result = b.on_input(k, t, inputs, time.monotonic())
         if result.refused is not None:
             self._limited("refused", binding=b.name, k=k, reason=result.refused)
-        _, model_pub, cmd_pub = self._pubs[b.name]
         # The command first: the station's round trip is the critical path, the rest overlaps it.
-        if result.command is not None and cmd_pub is not None:
-            cmd_pub.put(encode(Message(k, result.t_hw, result.command, NAME)))
+        self._command(b, k, result)
         if result.model_out is not None:
-            model_pub.put(encode(Message(k, t, result.model_out, "model")))
+            self._pubs[b.name][1].put(encode(Message(k, t, result.model_out, "model")))
         self._publish(b, result)
         return result.refused
 
+    def _command(self, b: Binding, k: int, result: Result) -> None:
+        cmd_pub = self._pubs[b.name][2]
+        if result.command is not None and cmd_pub is not None:
+            payload = encode(Message(k, result.t_hw, result.command, NAME))
+            if self._trace is not None:
+                self._trace.mark(k, self._points[b.name][0])
+            cmd_pub.put(payload)
+
     def _on_meas(self, smp: Any) -> None:
+        arrived = time.monotonic_ns() if self._trace is not None else 0
         try:
             station = parse_key(smp.key_expr).name
         except InvalidKey:
@@ -345,6 +360,8 @@ class CoordinatorNode(Node):
             if b.pending:
                 self._publish(b, b.trip(f"garbage measurement ({exc})", b.last_t))
             return
+        if self._trace is not None and type(msg.k) is int:
+            self._trace.mark(msg.k, self._points[b.name][1], arrived)
         self._publish(b, b.on_measurement(msg.k, msg.signals, time.monotonic()))
 
     def _publish(self, b: Binding, result: Result) -> None:
@@ -361,6 +378,9 @@ class CoordinatorNode(Node):
             )
         out_pub = self._pubs[b.name][0]
         sink = self._sink
+        if self._trace is not None:
+            for out in result.outputs:
+                self._trace.mark(out.k, self._points[b.name][2])
         for out in result.outputs:
             if sink is not None:
                 sink(b.name, out)  # the local sim host goes on while the output is published

@@ -25,6 +25,7 @@ from typing import Any
 
 import zenoh
 
+from hilmesh import steptrace
 from hilmesh.components import registry
 from hilmesh.coordinator.binding import Output, output_envelope
 from hilmesh.errors import HilmeshError
@@ -212,10 +213,17 @@ class SimHostNode(Node):
             if "simhost" not in nodes and any(n.startswith("station:") for n in nodes)
         )
         spin = lockstep and (os.cpu_count() or 1) > station_processes
+        trace = steptrace.TRACE
+        if trace is not None:
+            at_start, at_sent, at_answered = (
+                trace.point(f"simhost.{p}") for p in ("start", "sent", "answered")
+            )
         for k in range(first, first + n):
             if stop.is_set():
                 self.stopped_by_signal = True
                 break
+            if trace is not None:
+                trace.mark(k, at_start)
             t = k * dt
             if self.trace is not None:
                 self.trace.append((k, {c: dict(v) for c, v in feedback.items()}))
@@ -225,6 +233,8 @@ class SimHostNode(Node):
                 state, local_out[kind] = model.step(state, demands[kind], dt)
                 local[kind] = (model, state)
             sent = time.monotonic()
+            if trace is not None:
+                trace.mark(k, at_sent)
             up = alive.is_set()
             refused = []
             if coordinator is not None and up:
@@ -308,6 +318,8 @@ class SimHostNode(Node):
                     ] += 1
             if not waiting:
                 stats.round_trips.append(time.monotonic() - sent)
+                if trace is not None:
+                    trace.mark(k, at_answered)
                 if degraded_at is not None:
                     gap: dict[str, Any] = {
                         "from_k": degraded_at,

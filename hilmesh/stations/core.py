@@ -28,6 +28,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from hilmesh import steptrace
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, Message, decode, decode_obj, encode, make_event
 from hilmesh.similitude.spec import Rating
@@ -132,12 +133,20 @@ class StationCore:
         self._exchange: Callable[[Mapping[str, float], float], dict[str, float]] = (
             exchange if callable(exchange) else self._apply_measure
         )
+        self._trace = steptrace.TRACE
+        self._points = (
+            tuple(self._trace.point(f"station.{name}.{p}") for p in ("cmd", "driver", "sent"))
+            if self._trace is not None
+            else ()
+        )
 
     # -- step path ------------------------------------------------------------------------------
     def on_cmd(self, payload: bytes) -> None:
         """Handle one command payload: decode, check k and t, clamp, exchange, publish."""
         counters = self.counters
         counters["commands"] += 1
+        trace = self._trace
+        arrived = time.monotonic_ns() if trace is not None else 0
         try:
             msg = decode(payload, signals=self._allowed)
         except CodecError as exc:
@@ -160,6 +169,9 @@ class StationCore:
         if clamps:
             counters["clamped"] += 1
             self._limited("clamp", msg.k, signals=clamp_detail(clamps, self.envelope))
+        if trace is not None:
+            trace.mark(msg.k, self._points[0], arrived)
+            trace.mark(msg.k, self._points[1])
         try:
             measured = self._exchange(setpoints, verdict.t)
         except Exception as exc:  # any driver failure latches a fault, whatever its type
@@ -174,10 +186,13 @@ class StationCore:
             self.latch(f"driver measured {broken[0]} = {broken[1]!r}", msg.k)
             return
         try:
-            self._put_meas(encode(Message(msg.k, msg.t, measured, self.name)))
+            payload = encode(Message(msg.k, msg.t, measured, self.name))
         except CodecError as exc:
             self.latch(f"driver measurement not encodable: {exc}", msg.k)
             return
+        if trace is not None:
+            trace.mark(msg.k, self._points[2])
+        self._put_meas(payload)
         counters["applied"] += 1
         bad = outside(measured, self.envelope.limits, self.outputs)
         if bad is not None:
