@@ -83,6 +83,8 @@ class Recorder:
         self.keys = Keys(rig.name)
         self.info_timeout = info_timeout
         self._decls: list[Any] = []
+        self._end: bytes | None = None  # the `recording_end` event close() waits for
+        self._end_heard = threading.Event()
 
     def start(self, wait: float = 2.0) -> bool:
         """Subscribe, then put a `recording` event and wait until it comes back through the
@@ -95,9 +97,12 @@ class Recorder:
         def on_sample(sample: Any) -> None:
             now = time.time_ns()
             key = str(sample.key_expr)
-            put(key, sample.payload.to_bytes(), now, _ns(sample) or now)
+            payload = sample.payload.to_bytes()
+            put(key, payload, now, _ns(sample) or now)
             if key == own:
                 heard.set()
+                if payload == self._end:
+                    self._end_heard.set()
 
         def on_alive(sample: Any) -> None:
             now = time.time_ns()
@@ -158,7 +163,15 @@ class Recorder:
         finally:
             pub.undeclare()
 
-    def close(self) -> RecorderStats:
+    def close(self, wait: float = 2.0) -> RecorderStats:
+        """Stop recording. First a `recording_end` event of its own, waited for (up to `wait`
+        s): the subscription delivers in order, so once it is back every sample this process
+        published before it is in the log, however far behind its callback thread ran."""
+        if self._decls:
+            self._end = encode_obj(make_event("recording_end", SOURCE))
+            with contextlib.suppress(zenoh.ZError):
+                self.session.put(self.keys.event(SOURCE), self._end)
+                self._end_heard.wait(wait)
         for decl in self._decls:
             with contextlib.suppress(zenoh.ZError):
                 decl.undeclare()
