@@ -98,7 +98,9 @@ def online(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
             raise ControlError(f"station {b.hardware.station!r} did not arm: {why}")
         with node._lock:
             b.switch("hardware", b.last_t)
-            node._emit("transfer", binding=b.name, to="hardware", reason="operator", k=b.last_k)
+            node.events.emit(
+                "transfer", binding=b.name, to="hardware", reason="operator", k=b.last_k
+            )
             return _reply(b, note="on the hardware from the next step, without a rest step")
     why = node._arm_and_join(b, _deadline())
     if why is not None:
@@ -116,7 +118,7 @@ def offline(
         was = b.state
         node._publish(b, b.to_model(b.last_t))
         if was in (State.ONLINE, State.PRECONDITIONING):
-            node._emit(
+            node.events.emit(
                 "transfer",
                 binding=b.name,
                 to="model",
@@ -154,7 +156,7 @@ def reset(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
             raise ControlError(f"station {b.hardware.station!r} did not reset: {why}")
     with node._lock:
         b.reset()
-        node._emit("reset", binding=b.name)
+        node.events.emit("reset", binding=b.name)
         return _reply(b)
 
 

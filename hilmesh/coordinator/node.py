@@ -17,8 +17,6 @@ falls back to the model bumplessly and commands the station safe.
 from __future__ import annotations
 
 import contextlib
-import math
-import queue
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -29,6 +27,7 @@ import zenoh
 from hilmesh import steptrace
 from hilmesh.components import registry
 from hilmesh.coordinator.binding import Binding, Hardware, Output, Result, output_envelope
+from hilmesh.coordinator.events import EventStream
 from hilmesh.coordinator.links import LinkStats
 from hilmesh.coordinator.states import State
 from hilmesh.errors import HilmeshError
@@ -40,13 +39,11 @@ from hilmesh.mesh.codec import (
     decode_obj,
     encode,
     encode_obj,
-    make_event,
 )
 from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
 from hilmesh.node import Node
 from hilmesh.rig import Rig
 from hilmesh.similitude.law import ScalingLaw
-from hilmesh.similitude.spec import Rating
 from hilmesh.stations.limits import rating_windows
 
 NAME = "coordinator"
@@ -54,12 +51,8 @@ WATCH_S = 0.002
 """How often the watchdog looks at pending steps (s)."""
 LOCKSTEP_STALE_S = 0.5
 """The least silence taken for a frozen station in lockstep (s)."""
-EVENTS_DRAIN_S = 2.0
-"""At close, how long the events still queued may take to go out (s)."""
 MEAS_QUEUE = 4096
 """Composed: measurements the channel holds until the sim host takes them."""
-EVENT_INTERVAL_S = 0.1
-"""Repeated events of one kind (refused, malformed) go out at most this often, with a count."""
 
 Sink = Callable[[str, Output], None]
 
@@ -80,16 +73,13 @@ class CoordinatorNode(Node):
         self.links: dict[str, LinkStats] = {}
         self.malformed = 0
         self._pubs: dict[str, tuple[Any, Any, Any]] = {}  # binding -> (out, model, cmd|None)
-        self._event_pub: Any = None
         self._session: zenoh.Session | None = None
         self._timeouts: dict[str, float] = {}  # binding -> staleness limit (s)
-        self._gates: dict[str, tuple[float, int]] = {}
         self._sink: Sink | None = None
         self._todo: list[tuple[str, str]] = []  # (what, binding) for the watchdog thread
         self._run_active = False
         self._stop: threading.Event | None = None
-        self._events: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
-        self._event_thread: threading.Thread | None = None
+        self.events = EventStream(NAME)
         self._meas_chan: Any = None  # composed: measurements the sim host's thread pumps
         self._meas_handler: Callable[[Any], None] | None = None
         self._trace = steptrace.TRACE
@@ -132,11 +122,7 @@ class CoordinatorNode(Node):
         self._session = session
         presence.claim(session, self.keys, NAME, "the coordinator")
         d, k = self.decls, self.keys
-        self._event_pub = d.publisher(k.event(NAME))
-        self._event_thread = threading.Thread(
-            target=self._send_events, name="coordinator-events", daemon=True
-        )
-        self._event_thread.start()
+        self.events.start(d.publisher(k.event(NAME)))
         for name, b in self.bindings.items():
             cmd = d.publisher(k.cmd(b.config.station)) if b.config.station else None
             self._pubs[name] = (d.publisher(k.sim_out(name)), d.publisher(k.sim_model(name)), cmd)
@@ -178,7 +164,7 @@ class CoordinatorNode(Node):
                     handler(item)
                 except Exception as exc:  # a bad sample must never stop the data path
                     self.malformed += 1
-                    self._limited("error", where=where, error=f"{type(exc).__name__}: {exc}")
+                    self.events.limited("error", where=where, error=f"{type(exc).__name__}: {exc}")
 
         return callback
 
@@ -197,30 +183,19 @@ class CoordinatorNode(Node):
                     f"and connected to {', '.join(self.rig.connect)}?"
                 )
             try:
-                r = info["rating"]
-                hardware = Rating(
-                    component=r["component"],
-                    name=r["name"],
-                    source=r.get("source", ""),
-                    values=dict(r["values"]),
-                )
-                limits = {n: (float(lo), float(hi)) for n, (lo, hi) in info["limits"].items()}
-            except (KeyError, TypeError, ValueError) as exc:
-                raise HilmeshError(f"station {station!r} sent an unusable info ({exc})") from None
-            if hardware.component != b.spec.name:
-                raise HilmeshError(
-                    f"station {station!r} holds a {hardware.component}, "
-                    f"binding {b.name!r} is a {b.spec.name}"
-                )
+                hw = Hardware.from_info(station, info, b.spec.name)
+            except ValueError as exc:
+                raise HilmeshError(f"binding {b.name!r}: {exc}") from None
+            hardware = hw.rating
             law = ScalingLaw(b.spec, b.prototype, hardware)
             with self._lock:
-                b.attach(Hardware(station, hardware, limits, str(info.get("driver", ""))), law)
+                b.attach(hw, law)
                 self.links[station] = LinkStats()
                 if info.get("state") == "fault":
                     self._publish(
                         b, b.trip(f"station reports a latched fault: {info.get('fault')}", 0)
                     )
-            self._emit(
+            self.events.emit(
                 "attached",
                 binding=b.name,
                 station=station,
@@ -248,7 +223,9 @@ class CoordinatorNode(Node):
             if not reply or not reply.get("ok"):
                 why = (reply or {}).get("error") or (reply or {}).get("fault") or "no answer"
                 reason = f"station {b.hardware.station!r} did not arm: {why}"
-                self._emit("arm_refused", binding=b.name, station=b.hardware.station, reason=reason)
+                self.events.emit(
+                    "arm_refused", binding=b.name, station=b.hardware.station, reason=reason
+                )
                 return reason
             was = b.want_online
             try:
@@ -256,7 +233,7 @@ class CoordinatorNode(Node):
             except ValueError as exc:
                 return str(exc)
             if not was:  # re-arming (a new run) is quiet: the station may have restarted
-                self._emit("preconditioning", binding=b.name, station=b.hardware.station)
+                self.events.emit("preconditioning", binding=b.name, station=b.hardware.station)
         return None
 
     # -- the local link (sim host in the same process) ------------------------------------------
@@ -283,7 +260,7 @@ class CoordinatorNode(Node):
             for b, r in results:
                 refused[b.name] = r.refused
                 if r.refused is not None:
-                    self._limited("refused", binding=b.name, k=k, reason=r.refused)
+                    self.events.limited("refused", binding=b.name, k=k, reason=r.refused)
                 if r.model_out is not None:
                     self._pubs[b.name][1].put(encode(Message(k, t, r.model_out, "model")))
                 self._publish(b, r)
@@ -318,14 +295,14 @@ class CoordinatorNode(Node):
             msg = decode(smp.payload.to_bytes(), b.spec.inputs, b.spec.inputs)
         except CodecError as exc:
             b.counters.malformed += 1
-            self._limited("malformed", binding=name, key=str(smp.key_expr), error=str(exc))
+            self.events.limited("malformed", binding=name, key=str(smp.key_expr), error=str(exc))
             return
         self._step_input(b, msg.k, msg.t, msg.signals)
 
     def _step_input(self, b: Binding, k: int, t: float, inputs: dict[str, float]) -> str | None:
         result = b.on_input(k, t, inputs, time.monotonic())
         if result.refused is not None:
-            self._limited("refused", binding=b.name, k=k, reason=result.refused)
+            self.events.limited("refused", binding=b.name, k=k, reason=result.refused)
         # The command first: the station's round trip is the critical path, the rest overlaps it.
         self._command(b, k, result)
         if result.model_out is not None:
@@ -368,7 +345,7 @@ class CoordinatorNode(Node):
         """Outputs to the vehicle (network and local sink); a fault's events and safe command."""
         if result.online:
             tr = b.transfer
-            self._emit(
+            self.events.emit(
                 "online",
                 binding=b.name,
                 station=b.config.station,
@@ -398,7 +375,7 @@ class CoordinatorNode(Node):
         if source == NAME:
             if kind == "intruder" and ev.get("pid") != presence.me()["pid"]:
                 self.log(f"hilmesh coordinator: another coordinator tried to start: {ev}")
-                self._emit("intruder_seen", pid=ev.get("pid"), host=ev.get("host"))
+                self.events.emit("intruder_seen", pid=ev.get("pid"), host=ev.get("host"))
             return
         # A run ends when the sim host's token goes, not on its `done` event: an event is a
         # put anyone on the mesh can make, a token only its owner can withdraw.
@@ -429,11 +406,11 @@ class CoordinatorNode(Node):
         if b is None:
             return
         if not put:
-            self._emit("station_lost", station=name, binding=b.name)
+            self.events.emit("station_lost", station=name, binding=b.name)
             if b.in_use:
                 self._publish(b, b.trip("station lost (liveliness token gone)", b.last_t))
         else:
-            self._emit("station_seen", station=name, binding=b.name)
+            self.events.emit("station_seen", station=name, binding=b.name)
             if b.state is State.FAULT and b.config.auto_return and b.hardware is not None:
                 self._todo.append(("return", b.name))
 
@@ -484,13 +461,15 @@ class CoordinatorNode(Node):
                 self._publish(b, b.end_run(b.last_t))
                 if b.hardware is not None and was in (State.ONLINE, State.PRECONDITIONING):
                     self._station_ctl_async(b.hardware.station, {"op": "safe", "why": "end of run"})
-            self._emit("run_end", bindings={n: b.state.value for n, b in self.bindings.items()})
+            self.events.emit(
+                "run_end", bindings={n: b.state.value for n, b in self.bindings.items()}
+            )
 
     def _begin_run(self) -> None:
         for b in self.bindings.values():
             b.new_run()
         self._run_active = True
-        self._emit("run_start")
+        self.events.emit("run_start")
 
     def _auto_return(self, b: Binding) -> None:
         """A rig with `auto_return`: a station that is back goes through the on-line sequence."""
@@ -500,21 +479,23 @@ class CoordinatorNode(Node):
         with self._lock:
             if not b.reset():
                 return
-            self._emit("reset", binding=b.name, reason="auto_return")
+            self.events.emit("reset", binding=b.name, reason="auto_return")
         why = self._arm_and_join(b, time.monotonic() + 5.0)
         if why is not None:
-            self._emit("auto_return_failed", binding=b.name, reason=why)
+            self.events.emit("auto_return_failed", binding=b.name, reason=why)
 
     def _report_latched(self) -> None:
         with self._lock:
             for b in self.bindings.values():
                 if b.state is State.FAULT:
-                    self._emit("fault_latched", binding=b.name, reason=b.fault, k=b.last_k)
+                    self.events.emit("fault_latched", binding=b.name, reason=b.fault, k=b.last_k)
 
     # -- faults ---------------------------------------------------------------------------------
     def _after_trip(self, b: Binding) -> None:
-        self._emit("fault", binding=b.name, station=b.config.station, reason=b.fault, k=b.last_k)
-        self._emit(
+        self.events.emit(
+            "fault", binding=b.name, station=b.config.station, reason=b.fault, k=b.last_k
+        )
+        self.events.emit(
             "transfer",
             binding=b.name,
             to="model",
@@ -567,9 +548,7 @@ class CoordinatorNode(Node):
     # -- deactivation ---------------------------------------------------------------------------
     def on_close(self) -> list[str]:
         """Send the events still queued (the last ones of the run), then stop their thread."""
-        self._events.put(None)
-        if self._event_thread is not None:
-            self._event_thread.join(EVENTS_DRAIN_S)
+        self.events.close()
         return []
 
     def on_deactivate(self) -> None:
@@ -610,30 +589,3 @@ class CoordinatorNode(Node):
                 payload=encode_obj(req),
                 timeout=1.0,
             )
-
-    def _emit(self, kind: str, **detail: Any) -> None:
-        k = detail.pop("k", None)
-        detail = {
-            n: (v if not isinstance(v, float) or math.isfinite(v) else None)
-            for n, v in detail.items()
-        }
-        step = k if isinstance(k, int) and k >= 0 else None
-        with contextlib.suppress(CodecError):
-            self._events.put(encode_obj(make_event(kind, NAME, k=step, **detail)))
-
-    def _send_events(self) -> None:
-        """Events are put from this thread, never under the bindings' lock: a put that waits
-        on a congested link must not hold up the callbacks that would drain it."""
-        while (payload := self._events.get()) is not None:
-            with contextlib.suppress(zenoh.ZError):
-                self._event_pub.put(payload)
-
-    def _limited(self, kind: str, **detail: Any) -> None:
-        """At most one event of `kind` per EVENT_INTERVAL_S, carrying how many were held back."""
-        now = time.monotonic()
-        last, held = self._gates.get(kind, (-math.inf, 0))
-        if now - last >= EVENT_INTERVAL_S:
-            self._gates[kind] = (now, 0)
-            self._emit(kind, suppressed=held, **detail)
-        else:
-            self._gates[kind] = (last, held + 1)

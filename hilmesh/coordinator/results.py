@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from hilmesh.similitude.spec import Rating
 
@@ -48,6 +49,25 @@ class Hardware:
     rating: Rating
     limits: Mapping[str, Window]
     driver: str = ""
+
+    @classmethod
+    def from_info(cls, station: str, info: Mapping[str, Any], component: str) -> Hardware:
+        """Parse a station's `info` answer; ValueError (one line) if it is unusable or holds
+        another kind of component than the binding's."""
+        try:
+            r = info["rating"]
+            rating = Rating(
+                component=r["component"],
+                name=r["name"],
+                source=r.get("source", ""),
+                values=dict(r["values"]),
+            )
+            limits = {n: (float(lo), float(hi)) for n, (lo, hi) in info["limits"].items()}
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ValueError(f"station {station!r} sent an unusable info ({exc})") from None
+        if rating.component != component:
+            raise ValueError(f"station {station!r} holds a {rating.component}, not a {component}")
+        return cls(station, rating, limits, str(info.get("driver", "")))
 
 
 @dataclass(frozen=True, slots=True)

@@ -172,7 +172,7 @@ class Recorder:
             with contextlib.suppress(zenoh.ZError):
                 self.session.put(self.keys.event(SOURCE), self._end)
                 self._end_heard.wait(wait)
-        for decl in self._decls:
+        for decl in reversed(self._decls):  # the watch on alive/* before its own token goes
             with contextlib.suppress(zenoh.ZError):
                 decl.undeclare()
         self._decls.clear()

@@ -315,3 +315,20 @@ def test_no_output_leaves_the_prototypes_envelope() -> None:
     assert r.model_out is not None and r.model_out["V"] < 420.0
     assert out(r) == {"V": 420.0}
     assert b.counters.clamped_out == 1
+
+
+def test_a_stations_info_is_parsed_or_refused_in_one_line() -> None:
+    hw = registry.rating("odyssey-pc680")
+    info = {
+        "rating": {"component": "battery", "name": hw.name, "values": dict(hw.values)},
+        "limits": {"I": [-100, 200], "V": [7.2, 14.7]},
+        "driver": "sim://battery",
+    }
+    got = Hardware.from_info("cycler", info, "battery")
+    assert got.rating.name == hw.name and got.limits["I"] == (-100.0, 200.0)
+    assert got.driver == "sim://battery"
+    with pytest.raises(ValueError, match="holds a battery, not a motor"):
+        Hardware.from_info("cycler", info, "motor")
+    for bad in ({}, {"rating": 3}, {**info, "limits": {"I": "wide"}}, {**info, "limits": None}):
+        with pytest.raises(ValueError, match=r"^station 'cycler' sent an unusable info"):
+            Hardware.from_info("cycler", bad, "battery")
