@@ -167,18 +167,7 @@ def up(
     return result
 
 
-TRACE_PATH = (
-    "simhost.start",
-    "simhost.sent",
-    "coordinator.battery.cmd",
-    "station.cycler.cmd",
-    "station.cycler.driver",
-    "station.cycler.sent",
-    "coordinator.battery.meas",
-    "coordinator.battery.out",
-    "simhost.answered",
-)
-"""The points of one composed step of the battery rig, in the order a step passes them."""
+TRACE_PATH = steptrace.step_path("battery", "cycler")
 
 TRACE_NAMES = (
     "sim host: vehicle step and local model",

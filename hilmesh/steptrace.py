@@ -86,6 +86,22 @@ TRACE: StepTrace | None = _from_env()
 """This process's trace, or None when HILMESH_STEP_TRACE is not set."""
 
 
+def step_path(binding: str, station: str) -> tuple[str, ...]:
+    """The points one step of `binding` on `station` passes, in order (the sim host and the
+    coordinator marking on one clock, the station on the same machine's)."""
+    return (
+        "simhost.start",
+        "simhost.sent",
+        f"coordinator.{binding}.cmd",
+        f"station.{station}.cmd",
+        f"station.{station}.driver",
+        f"station.{station}.sent",
+        f"coordinator.{binding}.meas",
+        f"coordinator.{binding}.out",
+        "simhost.answered",
+    )
+
+
 def load(directory: Path) -> dict[str, dict[int, int]]:
     """Every trace file of a run: point -> {k: ns} (the first mark of a step at a point)."""
     points: dict[str, dict[int, int]] = {}

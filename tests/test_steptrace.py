@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from hilmesh import steptrace
-from hilmesh.steptrace import StepTrace, load, segments
+from hilmesh.steptrace import StepTrace, load, segments, step_path
 from tests.conftest import Spawner
 from tests.mesh.test_up import COMPOSED, write_rig
 
@@ -58,17 +58,8 @@ def test_a_traced_run_lines_up_across_its_processes(spawn: Spawner, tmp_path: Pa
     files = sorted(where.glob("steptrace-*.csv"))
     assert len(files) == 2, files  # the host process and the station's
     points = load(where)
-    path = [
-        "simhost.start",
-        "simhost.sent",
-        "coordinator.battery.cmd",
-        "station.cycler.cmd",
-        "station.cycler.driver",
-        "station.cycler.sent",
-        "coordinator.battery.meas",
-        "coordinator.battery.out",
-        "simhost.answered",
-    ]
+    path = step_path("battery", "cycler")
+    assert set(path) == set(points), sorted(points)  # every point marked is on the path
     pieces = segments(points, path, skip=2)
     whole = pieces[-1][1]
     assert whole["n"] >= 190, pieces  # the on-line step at rest is answered by the model
