@@ -49,6 +49,8 @@ from hilmesh.stations.limits import rating_windows
 NAME = "coordinator"
 WATCH_S = 0.002
 """How often the watchdog looks at pending steps (s)."""
+STATE_S = 0.1
+"""How often each binding's shadow state goes out on `sim/<binding>/state` (s)."""
 LOCKSTEP_STALE_S = 0.5
 """The least silence taken for a frozen station in lockstep (s)."""
 MEAS_QUEUE = 4096
@@ -80,6 +82,8 @@ class CoordinatorNode(Node):
         self._run_active = False
         self._stop: threading.Event | None = None
         self.events = EventStream(NAME)
+        self._state_pubs: dict[str, Any] = {}
+        self._state_k: dict[str, int] = {}  # the step of each binding's last state put
         self._meas_chan: Any = None  # composed: measurements the sim host's thread pumps
         self._meas_handler: Callable[[Any], None] | None = None
         self._trace = steptrace.TRACE
@@ -126,6 +130,7 @@ class CoordinatorNode(Node):
         for name, b in self.bindings.items():
             cmd = d.publisher(k.cmd(b.config.station)) if b.config.station else None
             self._pubs[name] = (d.publisher(k.sim_out(name)), d.publisher(k.sim_model(name)), cmd)
+            self._state_pubs[name] = d.publisher(k.sim_state(name))
         on = self._guarded
         if not self._host_is_local():
             d.subscriber(k.sim_in_all(), on("in", self._on_input))
@@ -418,10 +423,19 @@ class CoordinatorNode(Node):
     def run(self, stop: threading.Event) -> None:
         """Until stopped: staleness of pending steps, and the slow work callbacks hand over."""
         self._stop = stop
+        next_state = time.monotonic()
         while not stop.wait(WATCH_S):
+            now = time.monotonic()
+            states: list[tuple[Any, bytes]] = []
             with self._lock:
-                self._check_stale(time.monotonic())
+                self._check_stale(now)
                 todo, self._todo = self._todo, []
+                if now >= next_state:
+                    next_state = now + STATE_S
+                    states = self._states()
+            for pub, payload in states:  # off the lock: a put may wait on a congested link
+                with contextlib.suppress(zenoh.ZError):
+                    pub.put(payload)
             for what, name in todo:
                 if what == "return":
                     self._auto_return(self.bindings[name])
@@ -431,6 +445,23 @@ class CoordinatorNode(Node):
                     self._on_run(False)
                 elif what == "latched":
                     self._report_latched()
+
+    def _states(self) -> list[tuple[Any, bytes]]:
+        """The shadow state of every binding that stepped since its last state put."""
+        out = []
+        for name, b in self.bindings.items():
+            if b.last_k < 0 or self._state_k.get(name) == b.last_k:
+                continue
+            self._state_k[name] = b.last_k
+            state = b.model.observe(b.shadow)
+            if not state:  # a stateless model (engine, motor maps)
+                continue
+            try:
+                payload = encode(Message(b.last_k, b.last_t, state, "model"))
+            except CodecError:  # a non-finite state: the shadow's own envelope check reports it
+                continue
+            out.append((self._state_pubs[name], payload))
+        return out
 
     def _check_stale(self, now: float) -> None:
         for b in self.bindings.values():
@@ -456,6 +487,7 @@ class CoordinatorNode(Node):
             if not self._run_active:
                 return
             self._run_active = False
+            states = self._states()  # the state at the run's last step, before k starts over
             for b in self.bindings.values():
                 was = b.state
                 self._publish(b, b.end_run(b.last_t))
@@ -464,6 +496,9 @@ class CoordinatorNode(Node):
             self.events.emit(
                 "run_end", bindings={n: b.state.value for n, b in self.bindings.items()}
             )
+        for pub, payload in states:
+            with contextlib.suppress(zenoh.ZError):
+                pub.put(payload)
 
     def _begin_run(self) -> None:
         for b in self.bindings.values():

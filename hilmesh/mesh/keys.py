@@ -20,6 +20,7 @@ KINDS = (
     "sim_in",
     "sim_out",
     "sim_model",
+    "sim_state",
     "cmd",
     "meas",
     "info",
@@ -87,6 +88,10 @@ class Keys:
         """Prototype-domain outputs of the component's shadow model each step (the reference)."""
         return f"{self.prefix}/sim/{check_name(component, 'component name')}/model"
 
+    def sim_state(self, component: str) -> str:
+        """The shadow model's state (e.g. SOC), a few times a second: what the prototype holds."""
+        return f"{self.prefix}/sim/{check_name(component, 'component name')}/state"
+
     def cmd(self, station: str) -> str:
         """Hardware-domain command to one station."""
         return f"{self.prefix}/station/{check_name(station, 'station name')}/cmd"
@@ -147,6 +152,7 @@ _SHAPES: dict[tuple[str | None, ...], str] = {
     ("sim", None, "in"): "sim_in",
     ("sim", None, "out"): "sim_out",
     ("sim", None, "model"): "sim_model",
+    ("sim", None, "state"): "sim_state",
     ("station", None, "cmd"): "cmd",
     ("station", None, "meas"): "meas",
     ("station", None, "info"): "info",

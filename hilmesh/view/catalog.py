@@ -59,6 +59,7 @@ def rig_keys(rig: Rig) -> list[KeyEntry]:
                 f"{name} prototype model outputs",
                 outs,
             ),
+            KeyEntry(k.sim_state(name), "publication", "coordinator", f"{name} shadow model state"),
         ]
     for name, s in rig.stations.items():
         ins, outs = _signals(s.component, "inputs"), _signals(s.component, "outputs")

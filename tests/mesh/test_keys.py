@@ -17,6 +17,7 @@ BUILT = {
     "sim_in": (keys.sim_in, "hil/demo/sim/battery/in"),
     "sim_out": (keys.sim_out, "hil/demo/sim/battery/out"),
     "sim_model": (keys.sim_model, "hil/demo/sim/battery/model"),
+    "sim_state": (keys.sim_state, "hil/demo/sim/battery/state"),
     "cmd": (keys.cmd, "hil/demo/station/battery/cmd"),
     "meas": (keys.meas, "hil/demo/station/battery/meas"),
     "info": (keys.info, "hil/demo/station/battery/info"),

@@ -201,7 +201,13 @@ def test_roles() -> None:
     acl = access_control(rig_of("cycler"))
     p = "hil/demo"
     assert sorted(allowed(acl, "coordinator", "ingress", "put")) == sorted(
-        [f"{p}/station/*/cmd", f"{p}/sim/*/out", f"{p}/sim/*/model", f"{p}/event/coordinator"]
+        [
+            f"{p}/station/*/cmd",
+            f"{p}/sim/*/out",
+            f"{p}/sim/*/model",
+            f"{p}/sim/*/state",
+            f"{p}/event/coordinator",
+        ]
     )
     assert allowed(acl, "coordinator", "ingress", "declare_queryable") == [f"{p}/coordinator/ctl"]
     assert f"{p}/station/*/info" in allowed(acl, "coordinator", "ingress", "query")

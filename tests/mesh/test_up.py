@@ -104,6 +104,11 @@ def test_composed_and_distributed_layouts_record_the_same_run(spawn, tmp_path) -
         assert len(processes_seen) == (2 if layout == "composed" else 4), result["nodes"]
         (recording,) = result["recordings"]
         results[layout] = outputs(recording)
+        states = [m.data for m in iter_messages(recording) if m.topic.endswith("/state")]
+        assert states and states[-1]["k"] == 499, states  # the last one at the run's end
+        ks = [s["k"] for s in states]
+        assert ks == sorted(set(ks)), ks
+        assert all(0.5 < s["s"]["SOC"] < 0.6 for s in states), states  # discharging from 0.6
     composed, distributed = results["composed"], results["distributed"]
     assert sorted(composed) == list(range(500))
     assert composed == distributed, "the same outputs, step for step, whatever the layout"

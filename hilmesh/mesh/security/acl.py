@@ -64,7 +64,15 @@ def _grants_coordinator(k: Keys) -> list[Grant]:
     asks = (k.info_all(), f"{p}/station/*/ctl")
     return [
         Grant(
-            IN, ("put",), (k.cmd_all(), k.sim_out_all(), f"{p}/sim/*/model", k.event("coordinator"))
+            IN,
+            ("put",),
+            (
+                k.cmd_all(),
+                k.sim_out_all(),
+                f"{p}/sim/*/model",
+                f"{p}/sim/*/state",
+                k.event("coordinator"),
+            ),
         ),
         Grant(IN, ("declare_subscriber",), (k.sim_in_all(), k.meas_all(), k.events())),
         Grant(OUT, ("put",), (k.sim_in_all(), k.meas_all(), k.events())),
