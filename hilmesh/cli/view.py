@@ -10,8 +10,8 @@ example:
   then in Foxglove: Open connection -> Foxglove WebSocket -> ws://localhost:8765
   (layout for the demo rig: deploy/foxglove/demo-layout.json; any rig: --layout FILE)
 
-channels: /hil/<rig>/sim/<binding>/{in,out,model}, /hil/<rig>/station/<name>/{cmd,meas},
-/hil/<rig>/view/<binding>/state (the prototype model's SOC, ...), /hil/<rig>/events
+channels: /hil/<rig>/sim/<binding>/{in,out,model,state} (state: the shadow model's SOC, ...),
+/hil/<rig>/station/<name>/{cmd,meas}, /hil/<rig>/events
 (foxglove.Log), /hil/<rig>/view/status; services /hil/<rig>/ctl/{switch,online,offline,arm,reset}
 
 as a node of a rig: [processes] host = ["simhost", "coordinator", "view"] and `hilmesh up RIG`

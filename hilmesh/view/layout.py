@@ -1,11 +1,10 @@
 """A Foxglove layout for a rig, built with the SDK's layout types (foxglove.layouts).
 
 Per binding: its outputs fed back to the vehicle (the hardware, rescaled) against the prototype
-model under the same inputs, its inputs in both domains, the model's states (SOC, ...) as the
-view replays them; then the events (Log panel), the status table and a service call panel for
-switching. The topics are those of `hilmesh view` and of `hilmesh log export --format
-foxglove`, so the same layout opens a live rig and its recordings (the replayed states and the
-status exist live only).
+model under the same inputs, its inputs in both domains, the coordinator's shadow states (SOC,
+...); then the events (Log panel), the status table and a service call panel for switching. The
+topics are those of `hilmesh view` and of `hilmesh log export --format foxglove`, so the same
+layout opens a live rig and its recordings (the status exists live only).
 """
 
 from __future__ import annotations
@@ -13,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from hilmesh.components import registry
+from hilmesh.mesh.keys import Keys
 from hilmesh.rig import Rig
 from hilmesh.view import schemas
 from hilmesh.view.services import service_name
@@ -97,8 +97,8 @@ def build_layout(rig: Rig) -> Any:
         if states:
             series = [
                 fl.PlotSeries(
-                    value=f"{schemas.state_topic(rig.name, name)}.s.{st}",
-                    label=f"prototype model {st} (live)",
+                    value=f"{schemas.topic(Keys(rig.name).sim_state(name))}.s.{st}",
+                    label=f"prototype model {st}",
                     color=MODEL,
                 )
                 for st in states

@@ -2,8 +2,8 @@
 
 A watched key is subscribed with a Zenoh ring channel that keeps its latest sample in Rust, so
 no Python runs per sample and the bridge cannot take the step path's time; the display thread
-takes the latest sample of each key once a tick (`--rate`), and the state replay drains every
-input. Events, rare, come through a callback into a bounded queue. One status thread asks the
+takes the latest sample of each key once a tick (`--rate`). Events, rare, come through a
+callback into a bounded queue. One status thread asks the
 coordinator and the stations once a period.
 A node like every other (configure, activate, run, deactivate, close), so a rig's `[processes]`
 may run it beside the coordinator (`host = [..., "view"]`) or `hilmesh view` on its own.
@@ -23,6 +23,7 @@ from typing import Any
 import zenoh
 from foxglove.websocket import ServerListener
 
+from hilmesh.components import registry
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, decode, decode_obj
 from hilmesh.mesh.keys import Keys
@@ -30,7 +31,6 @@ from hilmesh.node import Node
 from hilmesh.rig import Rig
 from hilmesh.view import schemas
 from hilmesh.view.ask import NoAnswer, ask, ask_many, elsewhere, rigs_seen
-from hilmesh.view.replay import StateReplay
 from hilmesh.view.services import make_services
 from hilmesh.view.status import build_status
 from hilmesh.view.throttle import Shown
@@ -39,8 +39,6 @@ DEFAULT_PORT = 8765
 PORT_ENV = "HILMESH_VIEW_PORT"
 """Where the view listens when it is not told (`hilmesh up` runs it as one node of a rig)."""
 EVENT_BACKLOG = 2048
-REPLAY_RING = 8192
-"""Inputs kept for the state replay between two display ticks (seconds of a fast lockstep run)."""
 ALL_RING = 1024
 """Samples kept per key between two display ticks when --rate 0 asks for every one."""
 """Events waiting for the display beyond this are dropped (and counted)."""
@@ -120,12 +118,6 @@ class ViewNode(Node):
         self.counters.update(refused=0, calls=0, watched=0)
         self._events: collections.deque[bytes] = collections.deque()
         self._events_lock = threading.Lock()
-        first_k = round(rig.start / rig.step) if rig.step > 0 else 0
-        self._replays = {
-            name: r
-            for name, cfg in rig.bindings.items()
-            if (r := StateReplay(cfg, rig.step, first_k)).has_states
-        }
         self._session: zenoh.Session | None = None
         self._server: Any = None
         self._ctx: Any = None
@@ -264,17 +256,14 @@ class ViewNode(Node):
         for b in rig.bindings:
             keys += [(k.sim_in(b), "sim_in", b), (k.sim_out(b), "sim_out", b)]
             keys.append((k.sim_model(b), "sim_model", b))
+            if registry.spec(rig.bindings[b].component).names("state"):
+                keys.append((k.sim_state(b), "sim_state", b))
         for s in rig.stations:
             keys += [(k.cmd(s), "cmd", s), (k.meas(s), "meas", s)]
         for key, kind, name in keys:
             self._kinds[key] = (kind, name)
             self._key_of[schemas.topic(key)] = key
             channel(schemas.topic(key), *schemas.schema_for_key(rig, key))
-        for b, replay in self._replays.items():
-            topic = schemas.state_topic(rig.name, b)
-            name = f"hilmesh.{replay.spec.name}.state"
-            channel(topic, name, schemas.state_schema(replay.spec, topic))
-            self._key_of[topic] = k.sim_in(b)  # the state is replayed from the inputs
         events = schemas.events_topic(rig.name)
         channel(events, schemas.LOG_SCHEMA_NAME, schemas.log_schema())
         status = schemas.status_topic(rig.name)
@@ -295,13 +284,7 @@ class ViewNode(Node):
             self._fox_log = None
 
     # -- Zenoh: ring channels for steps (no Python per sample), a callback for events ----------
-    def _replay_of(self, key: str) -> StateReplay | None:
-        kind, name = self._kinds[key]
-        return self._replays.get(name) if kind == "sim_in" else None
-
     def _ring(self, key: str) -> int:
-        if self._replay_of(key) is not None:
-            return REPLAY_RING  # the replay integrates every step
         return 1 if self.rate > 0 else ALL_RING
 
     def _on_event(self, sample: zenoh.Sample) -> None:
@@ -314,17 +297,16 @@ class ViewNode(Node):
 
     # -- display ----------------------------------------------------------------------------------
     def _show_frames(self) -> None:
-        """Once a tick: the latest sample of each watched key (every one for a replay, or with
-        --rate 0), decoded and logged."""
+        """Once a tick: the latest sample of each watched key (every one with --rate 0), decoded
+        and logged."""
         with self._subs_lock:
             subs = list(self._subs.items())
         for key, sub in subs:
-            replay = self._replay_of(key)
             samples = []
             try:
                 while (got := sub.try_recv()) is not None:
                     samples.append(got)
-                    if replay is None and self.rate > 0:
+                    if self.rate > 0:
                         break  # a ring of one: the latest
             except Exception:  # undeclared meanwhile (the client went away)
                 continue
@@ -334,27 +316,10 @@ class ViewNode(Node):
                     msgs.append(decode(sample.payload.to_bytes()))
                 except CodecError:
                     self.counters["malformed"] += 1
-            if replay is not None:
-                self._replay(key, replay, msgs)
-                msgs = msgs[-1:] if self.rate > 0 else msgs
             topic = schemas.topic(key)
             for msg in msgs:
                 self.shown.show(key, msg.k)
                 self._log(topic, schemas.step_message(msg.k, msg.t, msg.signals, msg.source))
-
-    def _replay(self, key: str, replay: StateReplay, msgs: list[Any]) -> None:
-        _kind, binding = self._kinds[key]
-        state = None
-        for msg in msgs:
-            now = replay.on_input(msg.k, msg.signals)
-            if now is not None:
-                state = (msg.k, msg.t, now)
-        if state is not None:
-            k, t, values = state
-            self._log(
-                schemas.state_topic(self.rig.name, binding),
-                schemas.step_message(k, t, values, "view"),
-            )
 
     def _show_events(self) -> None:
         with self._events_lock:
@@ -412,8 +377,6 @@ class ViewNode(Node):
         replies = ask_many(session, requests, timeout)
         ctl = replies.pop("", None)
         view = {**self.shown.counters(), **self.counters}
-        for b, replay in self._replays.items():
-            view[f"replay_{b}_lost"] = int(replay.lost)
         self.status = build_status(self.rig, ctl if ctl and ctl.get("ok") else None, replies, view)
         self._log(schemas.status_topic(self.rig.name), self.status)
         answered = bool(ctl) or any(replies.values())

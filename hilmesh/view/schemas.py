@@ -9,6 +9,7 @@ slash, live and in exported recordings alike, so one layout works for both.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -64,10 +65,6 @@ def status_topic(rig: str) -> str:
     return f"/hil/{rig}/view/status"
 
 
-def state_topic(rig: str, binding: str) -> str:
-    return f"/hil/{rig}/view/{binding}/state"
-
-
 def _signal_props(spec: Spec, names: tuple[str, ...], domain: str) -> dict[str, Any]:
     props: dict[str, Any] = {}
     for name in names:
@@ -108,10 +105,13 @@ def step_schema(spec: Spec, kind: str, title: str) -> dict[str, Any]:
 
 
 def state_schema(spec: Spec, title: str) -> dict[str, Any]:
-    """The prototype model's states (SOC, ...) as the view replays them from the inputs."""
+    """The shadow model's states (SOC, ...) as the coordinator puts them on sim/<b>/state."""
     return {
         "title": title,
-        "description": f"{spec.name}: prototype model state, replayed by the view from sim in",
+        "description": (
+            f"{spec.name}: the prototype model's state in the coordinator (its shadow, "
+            "corrected by each measurement and aligned at each on-line sequence)"
+        ),
         "type": "object",
         "properties": {
             "k": {"type": "integer", "description": "step index"},
@@ -295,6 +295,11 @@ def schema_for(kind: str, component: str, title: str) -> tuple[str, dict[str, An
     """(schema name, jsonschema) of a key of `kind` carrying a `component` ("" if unknown)."""
     if kind == "event":
         return "hilmesh.event", event_schema(title)
+    if kind == "sim_state" and component:
+        from hilmesh.components import registry
+
+        with contextlib.suppress(Exception):  # other kinds than this build's: loosely
+            return f"hilmesh.{component}.state", state_schema(registry.spec(component), title)
     if kind in _STEP_KINDS and component:
         from hilmesh.components import registry
 

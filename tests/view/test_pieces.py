@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from hilmesh.components import registry
+from hilmesh.mesh.keys import Keys
 from hilmesh.rig import load_rig
 from hilmesh.view import schemas
-from hilmesh.view.replay import StateReplay
 from hilmesh.view.services import RequestError, parse_request
 from hilmesh.view.status import build_status, status_lines
 from hilmesh.view.throttle import Shown
@@ -76,21 +76,15 @@ def test_skipped_steps_are_counted_from_k() -> None:
     assert shown.counters() == {"shown": 8, "skipped": 7}
 
 
-def test_replay_follows_from_the_first_step_and_says_when_lost() -> None:
+def test_the_shadow_state_has_its_own_schema_and_a_stateless_kind_none() -> None:
     rig = load_rig(DEMO)
-    cfg = rig.bindings["battery"]
-    r = StateReplay(cfg, rig.step, 0)
-    soc0 = cfg.initial["SOC"]
-    s1 = r.on_input(0, {"I": 50.0})
-    s2 = r.on_input(1, {"I": 50.0})
-    assert s1 is not None and s2 is not None
-    assert s2["SOC"] < s1["SOC"] < soc0  # discharging
-    assert r.on_input(3, {"I": 50.0}) is None and r.lost  # step 2 missed
-    assert r.on_input(4, {"I": 50.0}) is None
-    again = r.on_input(0, {"I": 50.0})  # a new run from its start
-    assert again == s1 and not r.lost
-    late = StateReplay(cfg, rig.step, 0)
-    assert late.on_input(500, {"I": 1.0}) is None and late.lost
+    name, schema = schemas.schema_for_key(rig, Keys(rig.name).sim_state("battery"))
+    assert name == "hilmesh.battery.state"
+    props = schema["properties"]["s"]["properties"]
+    assert set(registry.spec("battery").names("state")) <= set(props)
+    assert "SOC" in props and "shadow" in schema["description"]
+    loose = schemas.schema_for("sim_state", "no-such-kind", "/x")[1]
+    assert loose["additionalProperties"] is True
 
 
 def test_status_from_replies_and_from_silence() -> None:

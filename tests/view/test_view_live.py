@@ -57,7 +57,7 @@ def test_view_shows_the_rig_and_switches_a_binding(
             _topic("sim/battery/out"),
             _topic("sim/battery/model"),
             _topic("sim/battery/in"),
-            _topic("view/battery/state"),
+            _topic("sim/battery/state"),
             _topic("station/cycler/meas"),
             _topic("events"),
             _topic("view/status"),
@@ -93,8 +93,8 @@ def test_view_shows_the_rig_and_switches_a_binding(
         assert b["source"] == "hardware" and b["fault"] == "-" and b["station"] == "cycler"
         assert status["stations"]["cycler"]["state"] == "armed"
         assert status["coordinator"] == "ok"
-        # Only what a client watches is subscribed: out, model, in (also for the state), meas.
-        assert status["view"]["watched"] == 4
+        # Only what a client watches is subscribed: out, model, in, state, meas.
+        assert status["view"]["watched"] == 5
 
         # A service call with a typo is refused with a hint; the real one switches the binding.
         fox.call(f"/hil/{RIG}/ctl/switch", {"binding": "batery", "to": "model"}, 1)
@@ -123,7 +123,7 @@ def test_view_shows_the_rig_and_switches_a_binding(
             10,
             "the transfer event as a log line",
         )
-        states = fox.of(_topic("view/battery/state"))
+        states = fox.of(_topic("sim/battery/state"))
         assert states and 0.0 < states[-1]["s"]["SOC"] < 1.0
         assert view.alive()
     finally:
