@@ -2,7 +2,8 @@
 
 A put that waits on a congested link must never be made under the bindings' lock, or it holds
 up the very callbacks that would drain the link; so `emit` only encodes and queues, and one
-thread puts. Repeated events of one kind (a flood of refused or malformed samples) go out at
+thread puts (on a publisher that waits rather than drops: an event is never lost to a busy
+link). Repeated events of one kind (a flood of refused or malformed samples) go out at
 most once per interval, each carrying how many were held back.
 """
 

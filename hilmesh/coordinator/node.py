@@ -126,7 +126,11 @@ class CoordinatorNode(Node):
         self._session = session
         presence.claim(session, self.keys, NAME, "the coordinator")
         d, k = self.decls, self.keys
-        self.events.start(d.publisher(k.event(NAME)))
+        # Events wait for a congested link rather than being dropped after 1 ms: they have
+        # their own thread, so the wait costs the step path nothing.
+        self.events.start(
+            d.publisher(k.event(NAME), congestion_control=zenoh.CongestionControl.BLOCK)
+        )
         for name, b in self.bindings.items():
             cmd = d.publisher(k.cmd(b.config.station)) if b.config.station else None
             self._pubs[name] = (d.publisher(k.sim_out(name)), d.publisher(k.sim_model(name)), cmd)

@@ -94,7 +94,7 @@ def test_introspection_of_a_running_rig(spawn: Spawner, router: str, tmp_path: P
     events = ("events", "--log", str(rec_dir), "-n", "200", "--follow", "--for", "2")
     code, out, err = _done(spawn.hilmesh("ctl", "--rig", r, *events))
     assert code == 0, err
-    assert any(re.search(r"coordinator: online at k=\d+", line) for line in out), out[:10]
+    assert any(re.search(r"coordinator: online at k=\d+", line) for line in out), "\n".join(out)
     assert any("coordinator: transfer" in line and "operator" in line for line in out)
     assert any("simhost: progress" in line for line in out)  # live, every 0.5 s
     code, out, err = _done(spawn.hilmesh("ctl", "--rig", r, "events", "--log", str(tmp_path)))
