@@ -505,8 +505,12 @@ class CoordinatorNode(Node):
                 pub.put(payload)
 
     def _begin_run(self) -> None:
+        """The sim host's token appeared. Its token and its first steps travel apart, so the
+        steps may come first: a binding with steps in flight is already in this run and keeps
+        its k; any other may start the run at any k (a missed end of run leaves none behind)."""
         for b in self.bindings.values():
-            b.new_run()
+            if not b.pending:
+                b.new_run()
         self._run_active = True
         self.events.emit("run_start")
 
