@@ -82,10 +82,13 @@ def lab() -> Iterator[Lab]:
 
 
 def inverter(lab: Lab, spawn: Spawner) -> Proc:
+    # The device's own command timeout as generous as the station's (see `rig`): a 100 ms
+    # stall of a busy machine is a load problem here, not a test of the path.
     proc = lab.hilmesh(
         spawn,
         "instrument-sim", "--model", "motor", "--rating", "induction-35kw",
         "--can", "udp_multicast", "--bus-option", f"port={lab.port}", "--trace",
+        "--cmd-timeout", "0.5",
     )  # fmt: skip
     proc.wait_line(r"^hilmesh instrument-sim: can udp_multicast ", timeout=60)
     return proc
