@@ -61,13 +61,23 @@ class BindingConfig:
     from_model: tuple[str, ...] = ()  # outputs the hardware does not measure (the shadow's)
 
 
-def station_entry(name: str, data: Any, where: str) -> StationConfig:
-    at = f"stations.{name}"
+def _entry(section: str, name: str, data: Any, where: str, allowed: set[str]) -> str:
+    """Check one `[section.name]` table: a valid name, a table, only the allowed entries.
+    Returns where it stands (`section.name`) for the messages about its values."""
+    at = f"{section}.{name}"
     name_of(name, where, at)
     if not isinstance(data, Mapping):
         raise ConfigError(where, "must be a table", at)
-    only(
+    only(data, allowed, where, at)
+    return at
+
+
+def station_entry(name: str, data: Any, where: str) -> StationConfig:
+    at = _entry(
+        "stations",
+        name,
         data,
+        where,
         {
             "component",
             "driver",
@@ -78,8 +88,6 @@ def station_entry(name: str, data: Any, where: str) -> StationConfig:
             "cmd_timeout",
             "simulator",
         },
-        where,
-        at,
     )
     component = string(data.get("component"), where, f"{at}.component")
     driver = string(data.get("driver"), where, f"{at}.driver")
@@ -210,12 +218,11 @@ def processes_entry(
 
 
 def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
-    at = f"bindings.{name}"
-    name_of(name, where, at)
-    if not isinstance(data, Mapping):
-        raise ConfigError(where, "must be a table", at)
-    only(
+    at = _entry(
+        "bindings",
+        name,
         data,
+        where,
         {
             "component",
             "prototype",
@@ -228,8 +235,6 @@ def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
             "limits",
             "from_model",
         },
-        where,
-        at,
     )
     component = string(data.get("component"), where, f"{at}.component")
     prototype = string(data.get("prototype"), where, f"{at}.prototype")

@@ -134,7 +134,8 @@ class CoordinatorNode(Node):
         for name, b in self.bindings.items():
             cmd = d.publisher(k.cmd(b.config.station)) if b.config.station else None
             self._pubs[name] = (d.publisher(k.sim_out(name)), d.publisher(k.sim_model(name)), cmd)
-            self._state_pubs[name] = d.publisher(k.sim_state(name))
+            if b.spec.names("state"):  # engine and motor maps hold none
+                self._state_pubs[name] = d.publisher(k.sim_state(name))
         on = self._guarded
         if not self._host_is_local():
             d.subscriber(k.sim_in_all(), on("in", self._on_input))
@@ -437,9 +438,7 @@ class CoordinatorNode(Node):
                 if now >= next_state:
                     next_state = now + STATE_S
                     states = self._states()
-            for pub, payload in states:  # off the lock: a put may wait on a congested link
-                with contextlib.suppress(zenoh.ZError):
-                    pub.put(payload)
+            self._put_states(states)
             for what, name in todo:
                 if what == "return":
                     self._auto_return(self.bindings[name])
@@ -453,19 +452,25 @@ class CoordinatorNode(Node):
     def _states(self) -> list[tuple[Any, bytes]]:
         """The shadow state of every binding that stepped since its last state put."""
         out = []
-        for name, b in self.bindings.items():
+        for name, pub in self._state_pubs.items():
+            b = self.bindings[name]
             if b.last_k < 0 or self._state_k.get(name) == b.last_k:
                 continue
             self._state_k[name] = b.last_k
             state = b.model.observe(b.shadow)
-            if not state:  # a stateless model (engine, motor maps)
-                continue
             try:
                 payload = encode(Message(b.last_k, b.last_t, state, "model"))
             except CodecError:  # a non-finite state: the shadow's own envelope check reports it
                 continue
-            out.append((self._state_pubs[name], payload))
+            out.append((pub, payload))
         return out
+
+    @staticmethod
+    def _put_states(states: list[tuple[Any, bytes]]) -> None:
+        """Put what `_states` gave, off the bindings' lock (a put may wait on a busy link)."""
+        for pub, payload in states:
+            with contextlib.suppress(zenoh.ZError):
+                pub.put(payload)
 
     def _check_stale(self, now: float) -> None:
         for b in self.bindings.values():
@@ -500,9 +505,7 @@ class CoordinatorNode(Node):
             self.events.emit(
                 "run_end", bindings={n: b.state.value for n, b in self.bindings.items()}
             )
-        for pub, payload in states:
-            with contextlib.suppress(zenoh.ZError):
-                pub.put(payload)
+        self._put_states(states)
 
     def _begin_run(self) -> None:
         """The sim host's token appeared. Its token and its first steps travel apart, so the

@@ -243,7 +243,7 @@ class StationCore:
         again, then standby; else nothing."""
         if self.state != FAULT:
             return self._reply(True)
-        error = self._reopen(clear=True)
+        error = self._reopen()
         if error:
             self._event("reset_failed", None, error=error, fault=self.fault)
             return self._reply(False, f"re-open failed, fault stays latched: {error}")
@@ -364,15 +364,14 @@ class StationCore:
         except Exception as exc:  # a driver bug is a fault too, never a dead station
             self.latch(f"driver check: {type(exc).__name__}: {exc}", None, cause="check")
 
-    def _reopen(self, clear: bool = False) -> str | None:
-        """Close and open the driver again; `clear` (an operator's reset) first clears the
-        instrument's own latched protection, which `open()` would otherwise refuse."""
+    def _reopen(self) -> str | None:
+        """An operator's reset: close the driver, clear the instrument's own latched
+        protection (which `open()` would refuse), open it again."""
         self.counters["reopens"] += 1
         with contextlib.suppress(Exception):  # a dead link may not close; opening is what counts
             self.driver.close()
         try:
-            if clear:
-                self.driver.reset_fault()
+            self.driver.reset_fault()
             self.driver.open()
         except Exception as exc:  # reported to the operator; the fault stays latched
             what = str(exc) if isinstance(exc, DriverError) else f"{type(exc).__name__}: {exc}"

@@ -41,6 +41,15 @@ def _signals(component: str, which: str) -> tuple[tuple[str, str], ...]:
     return tuple((n, spec.variable(n).unit) for n in names)
 
 
+def _states(component: str) -> tuple[str, ...]:
+    from hilmesh.components import registry
+
+    try:
+        return tuple(registry.spec(component).names("state"))
+    except HilmeshError:
+        return ()
+
+
 def rig_keys(rig: Rig) -> list[KeyEntry]:
     """Every key of the rig's scheme, with its signals and units where it carries steps."""
     k = Keys(rig.name)
@@ -59,8 +68,17 @@ def rig_keys(rig: Rig) -> list[KeyEntry]:
                 f"{name} prototype model outputs",
                 outs,
             ),
-            KeyEntry(k.sim_state(name), "publication", "coordinator", f"{name} shadow model state"),
         ]
+        states = _states(b.component)
+        if states:
+            out.append(
+                KeyEntry(
+                    k.sim_state(name),
+                    "publication",
+                    "coordinator",
+                    f"{name} shadow model state ({', '.join(states)})",
+                )
+            )
     for name, s in rig.stations.items():
         ins, outs = _signals(s.component, "inputs"), _signals(s.component, "outputs")
         out += [
