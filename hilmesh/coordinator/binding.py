@@ -16,7 +16,7 @@ the vehicle is never fed a diverged value. Both entry points answer with one `Re
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 from hilmesh.components.base import Model
@@ -26,6 +26,7 @@ from hilmesh.coordinator.results import Counters, Hardware, Output, Pending, Res
 from hilmesh.coordinator.states import ATTACHED, State, check, source_of
 from hilmesh.coordinator.transfer import Source, Transfer
 from hilmesh.rig import BindingConfig
+from hilmesh.similitude.envelope import output_envelope, physical_windows
 from hilmesh.similitude.spec import Rating, Spec
 
 __all__ = [
@@ -434,21 +435,3 @@ class Binding:
                 "offset": dict(self.transfer.offset),
             },
         }
-
-
-def physical_windows(windows: Mapping[str, Window], widen: float = 0.5) -> dict[str, Window]:
-    """A rating's windows widened by `widen` of their span on each side: the envelope a model's
-    outputs leave only when it has diverged, not when it is loaded hard."""
-    out = {}
-    for name, (lo, hi) in windows.items():
-        span = hi - lo
-        out[name] = (lo - widen * span, hi + widen * span)
-    return out
-
-
-def output_envelope(prototype: Rating, outputs: Sequence[str]) -> dict[str, Window]:
-    """The prototype's physical envelope of its outputs: its rating's windows, widened."""
-    from hilmesh.stations.limits import rating_windows
-
-    windows = rating_windows(prototype.limits)
-    return physical_windows({n: w for n, w in windows.items() if n in outputs})

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hilmesh.errors import ConfigError
+from hilmesh.similitude.envelope import rating_windows as rating_windows
 
 Window = tuple[float, float]
 
@@ -48,33 +49,6 @@ class Envelope:
             "limits": {sig: [lo, hi] for sig, (lo, hi) in self.limits.items()},
             "rate_limits": dict(self.rate_limits),
         }
-
-
-def rating_windows(limits: Mapping[str, object]) -> dict[str, Window]:
-    """A rating's `limits` as windows.
-
-    Ratings store flat floats, `{"V.lo": 7.2, "V.hi": 14.7}`; `sig_min`/`sig_max` and pairs
-    `{sig: [lo, hi]}` are read too. A high bound alone gives a symmetric window (a bidirectional
-    signal such as a cycler current).
-    """
-    out: dict[str, Window] = {}
-    lows: dict[str, float] = {}
-    highs: dict[str, float] = {}
-    for key, value in limits.items():
-        if isinstance(value, list | tuple) and len(value) == 2:
-            out[key] = (float(value[0]), float(value[1]))
-        elif isinstance(value, int | float) and not isinstance(value, bool):
-            for lo_end, hi_end in ((".lo", ".hi"), ("_min", "_max")):
-                if key.endswith(lo_end) and len(key) > len(lo_end):
-                    lows[key[: -len(lo_end)]] = float(value)
-                elif key.endswith(hi_end) and len(key) > len(hi_end):
-                    highs[key[: -len(hi_end)]] = float(value)
-    for sig in lows.keys() | highs.keys():
-        hi = highs.get(sig, math.inf)
-        lo = lows.get(sig, -hi)
-        if math.isfinite(lo) and math.isfinite(hi) and lo < hi:
-            out.setdefault(sig, (lo, hi))
-    return out
 
 
 def merge(rig: Mapping[str, Window], rating: Mapping[str, Window]) -> dict[str, Window]:
