@@ -116,7 +116,7 @@ def one_run(delay_ms: int, compensate: bool, seconds: float, work: Path) -> dict
         "delay_ms": delay_ms,
         "compensate": compensate,
         "steps": summary["steps"],
-        "deadline_misses": summary["deadline_misses"],
+        "late": summary["late"],
         "rms_v": float(np.sqrt(np.mean(centred * centred))),
         "bias_v": float(diff.mean()),
     }
@@ -142,7 +142,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(
                 f"one-way delay {d:>3} ms, compensation {'on ' if compensate else 'off'}: "
                 f"bias-removed RMS {r['rms_v']:.3f} V (bias {r['bias_v']:+.3f} V), "
-                f"{r['deadline_misses']} deadline misses in {r['steps']} steps",
+                f"{r['late']} deadline misses in {r['steps']} steps",
                 flush=True,
             )
     print(json.dumps(results))

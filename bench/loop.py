@@ -339,11 +339,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     report.update(lockstep=one, lockstep_recorded=rec, lockstep_distributed=dist, three=three)
 
     rt = up(work, "rt", rig_text("rt", "realtime", 1.0 / args.rate, args.seconds))
-    share = rt["deadline_misses"] / max(1, rt["steps"])
+    share = rt["late"] / max(1, rt["steps"])
     allowed = max(0.001, peer_paced["over_1ms"])
     print(
         f"real time {args.rate:g} Hz for {args.seconds:g} s, composed, sim://: {rt['steps']} "
-        f"steps, {rt['deadline_misses']} deadline misses ({100 * share:.3f} %; allowed "
+        f"steps, {rt['late']} deadline misses ({100 * share:.3f} %; allowed "
         f"{100 * allowed:.3f} %: the raw paced peer ping-pong had "
         f"{100 * peer_paced['over_1ms']:.3f} % over 1 ms), step p50 {rt['rt_p50_us']:.0f} us "
         f"p99 {rt['rt_p99_us']:.0f} us"
@@ -356,7 +356,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print(
         f"real time {args.scpi_rate:g} Hz for {args.seconds:g} s through SCPI on a pty: "
-        f"{scpi['steps']} steps, {scpi['deadline_misses']} deadline misses, step p50 "
+        f"{scpi['steps']} steps, {scpi['late']} deadline misses, step p50 "
         f"{scpi['rt_p50_us']:.0f} us p99 {scpi['rt_p99_us']:.0f} us{verdict(scpi)}"
     )
     dist_rt = up(
@@ -366,7 +366,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print(
         f"real time 100 Hz for {args.seconds:g} s, distributed, client mode: {dist_rt['steps']} "
-        f"steps, {dist_rt['deadline_misses']} deadline misses, step p50 "
+        f"steps, {dist_rt['late']} deadline misses, step p50 "
         f"{dist_rt['rt_p50_us']:.0f} us{verdict(dist_rt)}"
     )
     report.update(realtime=rt, realtime_scpi=scpi, realtime_distributed=dist_rt)

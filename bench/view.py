@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                     args.rate,
                     "realtime",
                 )
-                print(f"  {text:<48} {r['deadline_misses']} of {r['steps']} steps")
+                print(f"  {text:<48} {r['late']} of {r['steps']} steps")
         return 0
     finally:
         router.terminate()

@@ -79,6 +79,14 @@ class Declarations:
     def liveliness_subscriber(self, key: str, handler: Any, history: bool = False) -> Any:
         return self.add(self.session.liveliness().declare_subscriber(key, handler, history=history))
 
+    def drop(self, entity: Any) -> None:
+        """Undeclare one entity now (e.g. a token whose time is over); `close` skips it."""
+        with self._lock:
+            if entity not in self._entities:
+                return
+            self._entities.remove(entity)
+        entity.undeclare()
+
     def close(self) -> list[str]:
         """Undeclare everything, newest first; returns what failed (it never raises)."""
         with self._lock:

@@ -1,8 +1,15 @@
 """Process: several nodes of one rig in one OS process, on one shared Zenoh session.
 
-Nodes are activated in dependency order (stations, recorder, coordinator, view, sim host) and
-each is handed the others as peers, so the sim host finds its coordinator and calls it. Each
-node's `run` gets its own thread. A node that raises is closed at once, as a crash would end it
+Nodes are activated in dependency order (stations, recorder, coordinator, view, sim host); a sim
+host and a coordinator of the same process are wired by the in-process step link
+(hilmesh.compose.steplink), so a step is a call. Each node's `run` gets its own thread.
+
+With the rig's `[realtime]` on, the process asks the OS for it before the session opens (so
+Zenoh's threads inherit the priority and affinity), freezes the collector once every node is
+active, runs the recorder's and the view's threads at normal priority, and a watchdog at normal
+priority stops the rig if a real-time thread stops yielding.
+
+A node that raises is closed at once, as a crash would end it
 (its liveliness token disappears, so the coordinator falls back to the model or the sim host to
 its local model), and its neighbours go on; the node whose end is the run's end (the sim host)
 stops the others when it returns. Stopping deactivates in reverse order: the sim host first, the
@@ -23,12 +30,17 @@ from hilmesh.errors import HilmeshError
 from hilmesh.mesh.config import session_config
 from hilmesh.mesh.session import open_session
 from hilmesh.node import Node
+from hilmesh.realtime import grant
+from hilmesh.realtime.config import RealtimeConfig
+from hilmesh.realtime.watchdog import SpinWatchdog
 from hilmesh.rig import Rig
 
 ORDER = {"station": 0, "recorder": 1, "coordinator": 2, "view": 3, "simhost": 4}
 """Activation order by node kind; deactivation runs in reverse."""
 JOIN_S = 10.0
 """How long a node's thread may take to return after the stop event."""
+BACKGROUND = frozenset({"recorder", "view"})
+"""Node kinds off the step path: their threads run at normal priority under real time."""
 
 Log = Callable[[str], None]
 
@@ -57,6 +69,7 @@ class Process:
         nodes: Sequence[Node],
         log: Log | None = None,
         err: Log = _stderr,
+        realtime: RealtimeConfig | None = None,
     ) -> None:
         names = [n.name for n in nodes]
         twice = sorted({n for n in names if names.count(n) > 1})
@@ -66,12 +79,28 @@ class Process:
         self.nodes = sorted(nodes, key=lambda n: ORDER.get(n.kind, 2))
         self.log = log
         self.err = err
+        self.realtime = realtime if realtime is not None else rig.realtime
+        self.name = process_name(rig, [n.name for n in self.nodes], [_spec(n) for n in self.nodes])
+        self.granted: grant.Granted | None = None
         for node in self.nodes:
             if log is not None:
                 node.log = log
+        if any(n.kind == "simhost" for n in self.nodes) and any(
+            n.kind == "coordinator" for n in self.nodes
+        ):
+            from hilmesh.compose.steplink import wire
+
+            wire(self.nodes)
 
     def run(self, stop: threading.Event) -> int:
         """Activate, run, deactivate and close every node; the worst exit status (0 = clean)."""
+        try:
+            self.granted = grant.apply(self.realtime, self.name)
+        except grant.RealtimeRefused as exc:
+            self.err(f"hilmesh {self.name}: error: {exc}")
+            return 2
+        for line in self.granted.lines:
+            self.err(line)
         conf = session_config(**self.rig.session_args())
         with open_session(conf) as session:
             active: list[Node] = []
@@ -90,6 +119,9 @@ class Process:
                     return 2
                 active.append(node)
                 self._say(node.ready_line())
+            grant.freeze_gc(self.realtime, self.granted)
+            if self.granted.fifo:
+                SpinWatchdog(stop, self.err).start()
             threads = [
                 threading.Thread(target=self._run, args=(n, stop), name=f"node-{n.name}")
                 for n in self.nodes
@@ -114,6 +146,8 @@ class Process:
         return max((n.exit_status for n in self.nodes), default=0)
 
     def _run(self, node: Node, stop: threading.Event) -> None:
+        if node.kind in BACKGROUND:
+            grant.background()
         try:
             node.run(stop)
         except Exception as exc:  # a crash of one node: closed as if its process had died
@@ -158,6 +192,21 @@ class Process:
             print(line, flush=True)
 
     def summaries(self) -> dict[str, dict[str, Any]]:
+        rt = self.granted.summary() if self.granted is not None and self.realtime.enabled else None
         return {
-            n.name: {"status": n.exit_status, "error": n.error, **n.summary()} for n in self.nodes
+            n.name: {"status": n.exit_status, "error": n.error, "realtime": rt, **n.summary()}
+            for n in self.nodes
         }
+
+
+def _spec(node: Node) -> str:
+    """How the rig's layout names a node: `station:NAME`, `coordinator`, `simhost`, ..."""
+    return f"station:{node.name}" if node.kind == "station" else node.kind
+
+
+def process_name(rig: Rig, names: Sequence[str], specs: Sequence[str]) -> str:
+    """The layout's name of the process running `specs` (`[realtime.cpus]` is keyed by it)."""
+    for name, group in rig.layout().items():
+        if set(group) == set(specs):
+            return name
+    return "-".join(s.replace(":", "-") for s in specs) or "-".join(names)

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from hilmesh.errors import ConfigError
+from hilmesh.realtime.config import RealtimeConfig, realtime_entry
 from hilmesh.rig_entries import (
     BindingConfig,
     StationConfig,
@@ -67,6 +68,7 @@ class Rig:
     record: bool = True
     out_dir: str = "hilmesh-out"
     processes: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     raw: Mapping[str, Any] = field(default_factory=dict)
 
     def nodes(self) -> tuple[str, ...]:
@@ -125,7 +127,8 @@ def load_rig(path: str | Path, connect: tuple[str, ...] | None = None) -> Rig:
 
 def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
     """Build a Rig from parsed TOML, checking every entry."""
-    only(data, {"rig", "mesh", "stations", "bindings", "record", "processes"}, where, "")
+    sections = {"rig", "mesh", "stations", "bindings", "record", "processes", "realtime"}
+    only(data, sections, where, "")
     head = table(data, "rig", where, required=True)
     only(
         head,
@@ -203,6 +206,7 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
     only(rec, {"enabled", "out_dir"}, where, "record")
     record = flag(rec.get("enabled", True), where, "record.enabled")
     processes = processes_entry(table(data, "processes", where), stations, record, where)
+    realtime = realtime_entry(table(data, "realtime", where), where)
     return Rig(
         name=name,
         path=where,
@@ -223,6 +227,7 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
         record=record,
         out_dir=string(rec.get("out_dir", "hilmesh-out"), where, "record.out_dir"),
         processes=processes,
+        realtime=realtime,
         raw=dict(data),
     )
 

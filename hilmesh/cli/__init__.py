@@ -42,6 +42,7 @@ COMMANDS: tuple[str, ...] = (
     "topic",
     "station_info",
     "rig",
+    "rt",
 )
 
 

@@ -7,6 +7,7 @@ The nodes share one Zenoh session; a sim host composed with its coordinator call
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
@@ -36,6 +37,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--wait", type=float, default=20.0, metavar="S", help="start-up wait (s)")
     p.add_argument("--view-port", type=int, metavar="N", help="the view's WebSocket port (8765)")
     p.add_argument("--json", action="store_true", help="print every node's summary as JSON last")
+    on = p.add_mutually_exclusive_group()
+    on.add_argument(
+        "--rt", dest="rt", action="store_true", default=None, help="real time on ([realtime])"
+    )
+    on.add_argument("--no-rt", dest="rt", action="store_false", help="real time off")
     p.set_defaults(func=run)
 
 
@@ -45,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
     from hilmesh.process import label
 
     rig = rig_from_args(args)
+    if args.rt is not None:
+        rig = dataclasses.replace(rig, realtime=rig.realtime.with_enabled(args.rt))
     drivers = {}
     for item in args.driver:
         name, sep, url = item.partition("=")

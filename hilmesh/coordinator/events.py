@@ -19,6 +19,7 @@ from typing import Any
 import zenoh
 
 from hilmesh.mesh.codec import CodecError, encode_obj, make_event
+from hilmesh.realtime.grant import background
 
 INTERVAL_S = 0.1
 """Repeated events of one kind go out at most this often, with a count."""
@@ -74,6 +75,7 @@ class EventStream:
             self._thread = None
 
     def _send(self) -> None:
+        background()  # off the step path: normal priority under real time
         while (payload := self._queue.get()) is not None:
             with contextlib.suppress(zenoh.ZError):
                 self._publisher.put(payload)

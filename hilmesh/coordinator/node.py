@@ -1,12 +1,13 @@
 """The coordinator node: the bindings in the data path between the sim host and the stations.
 
 The step path runs where the data arrives, under one lock, so the bindings are touched by one
-thread at a time and lockstep runs are deterministic. Distributed, that is the Zenoh callback
-of `sim/<b>/in` and of `station/<s>/meas`. Composed with the sim host in one process, the sim
-host calls `host_step` directly and receives its outputs through `attach_host`'s sink: the
-critical path is a call, not a publication, and every key is still published for the recorder
-and any other subscriber. The node's `run` is the watchdog: staleness, timeouts, runs starting
-and ending, automatic returns.
+thread at a time and lockstep runs are deterministic: `step` takes a step's inputs (from the
+Zenoh callback of `sim/<b>/in`, or called by the in-process step link of a composed rig), the
+callback of `station/<s>/meas` takes the measurements, and every output goes to `sim/<b>/out`
+and to the output listener, if one is set (the in-process step link: the critical path is a
+call, not a publication, and every key is still published for the recorder). A run begins and
+ends with the sim host's liveliness token, wherever the sim host runs. The node's `run` is the
+watchdog: staleness, timeouts, runs starting and ending, automatic returns.
 
 Faults come from five places: the station's liveliness token (killed process), staleness of its
 measurements (frozen process or link), its own fault events (driver errors, envelope, link
@@ -19,14 +20,14 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import zenoh
 
 from hilmesh import steptrace
 from hilmesh.components import registry
-from hilmesh.coordinator.binding import Binding, Hardware, Output, Result, output_envelope
+from hilmesh.coordinator.binding import Binding, Hardware, Output, Result
 from hilmesh.coordinator.events import EventStream
 from hilmesh.coordinator.links import LinkStats
 from hilmesh.coordinator.states import State
@@ -43,8 +44,8 @@ from hilmesh.mesh.codec import (
 from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
 from hilmesh.node import Node
 from hilmesh.rig import Rig
+from hilmesh.similitude.envelope import output_envelope, rating_windows
 from hilmesh.similitude.law import ScalingLaw
-from hilmesh.stations.limits import rating_windows
 
 NAME = "coordinator"
 WATCH_S = 0.002
@@ -53,10 +54,8 @@ STATE_S = 0.1
 """How often each binding's shadow state goes out on `sim/<binding>/state` (s)."""
 LOCKSTEP_STALE_S = 0.5
 """The least silence taken for a frozen station in lockstep (s)."""
-MEAS_QUEUE = 4096
-"""Composed: measurements the channel holds until the sim host takes them."""
 
-Sink = Callable[[str, Output], None]
+Listener = Callable[[str, Output], None]
 
 
 class CoordinatorNode(Node):
@@ -77,15 +76,14 @@ class CoordinatorNode(Node):
         self._pubs: dict[str, tuple[Any, Any, Any]] = {}  # binding -> (out, model, cmd|None)
         self._session: zenoh.Session | None = None
         self._timeouts: dict[str, float] = {}  # binding -> staleness limit (s)
-        self._sink: Sink | None = None
+        self._listener: Listener | None = None
         self._todo: list[tuple[str, str]] = []  # (what, binding) for the watchdog thread
         self._run_active = False
         self._stop: threading.Event | None = None
         self.events = EventStream(NAME)
+        self.host: dict[str, Any] = {}  # the sim host's late-step counts, from its events
         self._state_pubs: dict[str, Any] = {}
         self._state_k: dict[str, int] = {}  # the step of each binding's last state put
-        self._meas_chan: Any = None  # composed: measurements the sim host's thread pumps
-        self._meas_handler: Callable[[Any], None] | None = None
         self._trace = steptrace.TRACE
         self._points: dict[str, tuple[int, int, int]] = {}  # binding -> (cmd, meas, out)
         if self._trace is not None:
@@ -137,24 +135,15 @@ class CoordinatorNode(Node):
             if b.spec.names("state"):  # engine and motor maps hold none
                 self._state_pubs[name] = d.publisher(k.sim_state(name))
         on = self._guarded
-        if not self._host_is_local():
+        if self._listener is None:  # an in-process step link hands the inputs over itself
             d.subscriber(k.sim_in_all(), on("in", self._on_input))
-        if self._host_is_local():
-            # Composed: the sim host's thread takes the measurements off a channel itself
-            # (`pump`), so a step's answer needs no hand-off between threads.
-            self._meas_handler = on("meas", self._on_meas)
-            self._meas_chan = d.subscriber(k.meas_all(), zenoh.handlers.FifoChannel(MEAS_QUEUE))
-        else:
-            d.subscriber(k.meas_all(), on("meas", self._on_meas))
+        d.subscriber(k.meas_all(), on("meas", self._on_meas))
         d.subscriber(k.events(), on("event", self._on_event))
         d.liveliness_subscriber(k.alive_all(), on("alive", self._on_alive), history=True)
         d.queryable(k.ctl(), self._on_ctl)
         self._attach_stations(self.wait)
         self._arm_for_run(self.wait)
         d.token(k.alive(NAME))  # in the data path: the sim host waits for this
-
-    def _host_is_local(self) -> bool:
-        return any(p.kind == "simhost" for p in self.peers.values())
 
     def ready_line(self) -> str:
         modes = ", ".join(f"{n}={b.state.value}" for n, b in self.bindings.items())
@@ -246,18 +235,17 @@ class CoordinatorNode(Node):
                 self.events.emit("preconditioning", binding=b.name, station=b.hardware.station)
         return None
 
-    # -- the local link (sim host in the same process) ------------------------------------------
-    def attach_host(self, sink: Sink) -> None:
-        """The sim host of this process receives outputs through `sink` (called under the lock,
-        from the thread that produced them) instead of from the network."""
-        self._sink = sink
+    # -- the step path --------------------------------------------------------------------------
+    def listen(self, listener: Listener) -> None:
+        """Every output also goes to `listener` (called under the lock, from the thread that
+        produced it), before it is published; set before activation, and the inputs are then
+        handed to `step` rather than taken from `sim/<b>/in`."""
+        self._listener = listener
 
-    def host_step(
-        self, k: int, t: float, inputs: dict[str, dict[str, float]]
-    ) -> dict[str, str | None]:
-        """Step k of every binding at once: all commands go out first, so the stations work in
-        parallel, then the reference and immediate outputs are published. Returns, per binding,
-        why its input was refused (None if taken)."""
+    def step(self, k: int, t: float, inputs: Mapping[str, dict[str, float]]) -> dict[str, str]:
+        """Step k of the bindings named in `inputs`: every command goes out first, so the stations
+        work in parallel, then the reference and immediate outputs are published. Returns the
+        bindings whose input was refused, with why."""
         now = time.monotonic()
         with self._lock:
             results = []
@@ -266,33 +254,16 @@ class CoordinatorNode(Node):
                 r = b.on_input(k, t, signals, now)
                 self._command(b, k, r)
                 results.append((b, r))
-            refused: dict[str, str | None] = {}
+            refused: dict[str, str] = {}
             for b, r in results:
-                refused[b.name] = r.refused
                 if r.refused is not None:
+                    refused[b.name] = r.refused
                     self.events.limited("refused", binding=b.name, k=k, reason=r.refused)
                 if r.model_out is not None:
                     self._pubs[b.name][1].put(encode(Message(k, t, r.model_out, "model")))
                 self._publish(b, r)
             return refused
 
-    def pump(self) -> int:
-        """Composed: handle every measurement that has arrived, on the caller's thread (the sim
-        host's); their outputs reach its sink at once. Returns how many were handled."""
-        chan, handle = self._meas_chan, self._meas_handler
-        if chan is None or handle is None:
-            return 0
-        n = 0
-        while (sample := chan.try_recv()) is not None:
-            handle(sample)
-            n += 1
-        return n
-
-    def host_run(self, started: bool) -> None:
-        """The local sim host starts (True) or ends (False) a run."""
-        self._on_run(started)
-
-    # -- the step path --------------------------------------------------------------------------
     def _on_input(self, smp: Any) -> None:
         try:
             name = parse_key(smp.key_expr).name
@@ -309,7 +280,8 @@ class CoordinatorNode(Node):
             return
         self._step_input(b, msg.k, msg.t, msg.signals)
 
-    def _step_input(self, b: Binding, k: int, t: float, inputs: dict[str, float]) -> str | None:
+    def _step_input(self, b: Binding, k: int, t: float, inputs: dict[str, float]) -> None:
+        """One binding's input from the mesh (under the lock): as `step`, for one binding."""
         result = b.on_input(k, t, inputs, time.monotonic())
         if result.refused is not None:
             self.events.limited("refused", binding=b.name, k=k, reason=result.refused)
@@ -318,7 +290,6 @@ class CoordinatorNode(Node):
         if result.model_out is not None:
             self._pubs[b.name][1].put(encode(Message(k, t, result.model_out, "model")))
         self._publish(b, result)
-        return result.refused
 
     def _command(self, b: Binding, k: int, result: Result) -> None:
         cmd_pub = self._pubs[b.name][2]
@@ -364,13 +335,13 @@ class CoordinatorNode(Node):
                 offset=dict(tr.offset) if tr else {},
             )
         out_pub = self._pubs[b.name][0]
-        sink = self._sink
+        listener = self._listener
         if self._trace is not None:
             for out in result.outputs:
                 self._trace.mark(out.k, self._points[b.name][2])
         for out in result.outputs:
-            if sink is not None:
-                sink(b.name, out)  # the local sim host goes on while the output is published
+            if listener is not None:
+                listener(b.name, out)  # the local sim host goes on while the output is published
             out_pub.put(encode(Message(out.k, out.t, out.signals, out.source)))
         if result.fault is not None:
             self._after_trip(b)
@@ -389,6 +360,9 @@ class CoordinatorNode(Node):
             return
         # A run ends when the sim host's token goes, not on its `done` event: an event is a
         # put anyone on the mesh can make, a token only its owner can withdraw.
+        if source == "simhost":
+            self._on_host_event(kind, ev)
+            return
         b = self.by_station.get(source)
         if b is None or kind != "fault":
             return
@@ -396,13 +370,30 @@ class CoordinatorNode(Node):
             why = ev.get("reason", ev.get("error", "unknown"))
             self._publish(b, b.trip(f"station fault: {why}", b.last_t))
 
+    def _on_host_event(self, kind: Any, ev: dict[str, Any]) -> None:
+        """The sim host's counts of late steps (for `ctl status`), and its report of a binding
+        whose answers missed `[realtime] max_overruns` deadlines in a row: that binding falls
+        back to its model, latched, with the counts as the reason."""
+        if kind in ("progress", "done"):
+            self.host = {
+                k: ev[k] for k in ("steps", "late", "late_max_ms", "late_by_binding") if k in ev
+            }
+        elif kind == "overrun":
+            b = self.bindings.get(ev.get("binding"))  # type: ignore[arg-type]
+            if b is not None and b.in_use:
+                why = (
+                    f"overrun: {ev.get('consecutive')} deadlines missed in a row "
+                    f"({ev.get('late')} late in all, worst {ev.get('late_max_ms')} ms)"
+                )
+                self._publish(b, b.trip(why, b.last_t))
+
     def _on_alive(self, smp: Any) -> None:
         try:
             name = parse_key(smp.key_expr).name
         except InvalidKey:
             return
         put = smp.kind == zenoh.SampleKind.PUT
-        if name == "simhost" and not self._host_is_local():
+        if name == "simhost":
             if put:
                 self._begin_run()  # at once, so the run's first step is not taken as old
                 self._todo.append(("arm", ""))
@@ -573,6 +564,7 @@ class CoordinatorNode(Node):
             "sync": self.rig.sync,
             "step": self.rig.step,
             "malformed": self.malformed,
+            "run": dict(self.host),
             "bindings": {n: b.status() for n, b in self.bindings.items()},
             "links": {n: link.summary() for n, link in self.links.items()},
         }
@@ -598,7 +590,9 @@ class CoordinatorNode(Node):
         return []
 
     def on_deactivate(self) -> None:
-        """Answer every pending step from the model; stations in use go safe."""
+        """End a run still open (its last state and `run_end` recorded, stations safe), then
+        answer every pending step from the model; stations in use go safe."""
+        self._on_run(False)
         with self._lock:
             for b in self.bindings.values():
                 was = b.state

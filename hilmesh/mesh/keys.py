@@ -28,6 +28,7 @@ KINDS = (
     "alive",
     "ctl",
     "event",
+    "stats",
 )
 
 
@@ -120,6 +121,10 @@ class Keys:
         """Events (transfers, faults, deadline misses, limit hits) put by `source`."""
         return f"{self.prefix}/event/{check_name(source, 'event source')}"
 
+    def stats(self, source: str) -> str:
+        """Per-step execution statistics (TET, lateness) put by `source`, in blocks."""
+        return f"{self.prefix}/stats/{check_name(source, 'stats source')}"
+
     # -- wildcards -----------------------------------------------------------------------------
     def everything(self) -> str:
         """Every key of the rig (what the recorder subscribes to)."""
@@ -160,6 +165,7 @@ _SHAPES: dict[tuple[str | None, ...], str] = {
     ("alive", None): "alive",
     ("coordinator", "ctl"): "ctl",
     ("event", None): "event",
+    ("stats", None): "stats",
 }
 
 

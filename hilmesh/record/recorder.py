@@ -22,6 +22,7 @@ from typing import IO
 from mcap.writer import CompressionType, Writer
 
 from hilmesh import __version__
+from hilmesh.realtime.grant import background
 from hilmesh.record.common import Attachment, RecordError, RecorderStats, step_of, strings
 
 MESSAGE_ENCODING = "msgpack"
@@ -202,6 +203,7 @@ class McapLog:
 
     # -- writer thread -----------------------------------------------------------------------------
     def _run(self) -> None:
+        background()  # off the step path: normal priority under real time
         get = self._queue.get
         next_flush = time.monotonic() + self.flush_s
         running = True

@@ -22,7 +22,6 @@ class RunStats:
 
     steps: int = 0
     wall: float = 0.0
-    deadline_misses: int = 0
     malformed: int = 0
     local_steps: int = 0  # steps answered by the host's own model (mesh unreachable)
     outages: int = 0
@@ -39,7 +38,6 @@ class RunStats:
             "steps": self.steps,
             "wall_s": round(self.wall, 3),
             "steps_per_s": round(self.steps / self.wall, 1) if self.wall > 0 else None,
-            "deadline_misses": self.deadline_misses,
             "malformed": self.malformed,
             "local_steps": self.local_steps,
             "outages": self.outages,

@@ -1,12 +1,13 @@
 """The simulation host node: steps the vehicle model and trades component signals with the mesh.
 
-Each step k the host puts every bound component's prototype-domain inputs on `sim/<c>/in` and
-takes its outputs from the coordinator. Distributed, the outputs come back on `sim/<c>/out`;
-composed with the coordinator in one process, the host calls the coordinator's bindings directly
-and the outputs come back through a sink, without the network (the keys are still published,
-so a recording is the same either way). In lockstep the host waits for step k's outputs before
-step k+1; in real time it is paced by the wall clock and a step whose answer missed its
-deadline is counted.
+Each step k the host hands every bound component's prototype-domain inputs to its StepLink
+(hilmesh.simhost.link: over the mesh, or in process with a coordinator of the same process),
+then waits for the outputs by blocking on one queue until the step's deadline. In lockstep the
+deadline is a patience; in real time it is the step's slot on an absolute clock, and a step
+whose answer missed it is late: its task execution time (TET) and lateness are counted per step
+(hilmesh.realtime.stepstats), sent in blocks on `stats/simhost`, and a binding whose answers miss
+`[realtime] max_overruns` deadlines in a row is reported with an `overrun` event, on which the
+coordinator falls it back to its model.
 
 The host never waits on a coordinator that is gone: it watches `alive/coordinator` and, while
 that token is missing (or the mesh does not answer), answers every step from its own local
@@ -16,7 +17,6 @@ model, counts the outage and reports it as an event with its gap, again once a r
 from __future__ import annotations
 
 import contextlib
-import os
 import queue
 import threading
 import time
@@ -27,27 +27,25 @@ import zenoh
 
 from hilmesh import steptrace
 from hilmesh.components import registry
-from hilmesh.coordinator.binding import Output, output_envelope
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh import presence
-from hilmesh.mesh.codec import CodecError, Message, decode, encode, encode_obj, make_event
+from hilmesh.mesh.codec import CodecError, encode_obj, make_event
 from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
 from hilmesh.node import Node, NodeError
+from hilmesh.realtime.config import RealtimeConfig
+from hilmesh.realtime.pacing import collect_in_slack, wait_until
+from hilmesh.realtime.stepstats import StepStats
 from hilmesh.rig import Rig
 from hilmesh.simhost.host import RunStats, sized_by_bindings
+from hilmesh.simhost.link import GONE, MALFORMED, Answers, MeshLink, StepLink
+from hilmesh.similitude.envelope import output_envelope, outside
 from hilmesh.vehicle.cycles import load_cycle
 from hilmesh.vehicle.powertrain import VehicleSim
 from hilmesh.vehicle.presets import load_vehicle
 
 NAME = "simhost"
 PROGRESS_S = 0.5
-SPIN_S = 0.002
-"""Composed: how long a step waits for its answer awake before it naps (s)."""
-NAP_S = 0.0002
-"""Composed: a nap between looks at the measurements once the spin is over (s)."""
 SOURCES = frozenset({"hardware", "model", "predicted"})
-GONE = ("", None)
-"""Put on the outputs queue when the coordinator's token disappears."""
 
 Trace = list[tuple[int, dict[str, dict[str, float]]]]
 
@@ -65,6 +63,7 @@ class SimHostNode(Node):
         wait: float = 30.0,
         trace: Trace | None = None,
         progress: Callable[[int, int], None] | None = None,
+        realtime: RealtimeConfig | None = None,
     ) -> None:
         super().__init__(NAME)
         self.rig = rig
@@ -109,44 +108,48 @@ class SimHostNode(Node):
         for kind, name in self.bound.items():
             proto = registry.rating(rig.bindings[name].prototype, kind)
             self.windows[kind] = output_envelope(proto, registry.spec(kind).outputs)
+        self.realtime = realtime if realtime is not None else rig.realtime
         self.stats = RunStats()
+        self.step_stats = StepStats(
+            self.bound.values(),
+            realtime=rig.sync == "realtime",
+            max_overruns=self.realtime.max_overruns,
+            grace_steps=round(self.realtime.grace_s / rig.step),
+        )
+        self.link: StepLink = MeshLink(
+            {name: registry.spec(kind).outputs for kind, name in self.bound.items()}
+        )
         self.answers: dict[str, dict[str, int]] = {
             name: {"hardware": 0, "model": 0, "local": 0, "refused": 0}
             for name in self.bound.values()
         }
         self.outages: list[dict[str, Any]] = []
-        self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
-        self._coordinator: Any = None
+        self._answers: Answers = queue.SimpleQueue()
         self._coord_alive = threading.Event()
-        self._pubs: dict[str, Any] = {}
         self._event_pub: Any = None
+        self._stats_pub: Any = None
         self._result: dict[str, Any] = {}
         self.stopped_by_signal = False  # the run was cut short by a stop, not by a failure
+
+    def use_link(self, link: StepLink) -> None:
+        """Step through `link` instead of the mesh (before activation; see hilmesh.compose)."""
+        self.link = link
 
     # -- activation -----------------------------------------------------------------------------
     def on_activate(self, session: zenoh.Session) -> None:
         presence.claim(session, self.keys, NAME, "a sim host")
         d, k = self.decls, self.keys
-        self._pubs = {kind: d.publisher(k.sim_in(name)) for kind, name in self.bound.items()}
+        self.link.open(d, k, self._answers)
         self._event_pub = d.publisher(k.event(NAME))
-        local = [p for p in self.peers.values() if p.kind == "coordinator"]
-        if local:
-            self._coordinator = local[0]
-            self._coordinator.attach_host(self._sink)
-        else:
-            d.subscriber(k.sim_out_all(), self._q.put)
+        self._stats_pub = d.publisher(k.stats(NAME))
         d.liveliness_subscriber(k.alive_all(), self._on_alive, history=True)
 
     def ready_line(self) -> str:
         rig = self.rig
-        via = "in process" if self._coordinator is not None else "over the mesh"
         return (
             f"hilmesh simhost: ready (rig {rig.name}, vehicle {rig.vehicle}, cycle {rig.cycle}, "
-            f"{self.n_steps} steps of {rig.step * 1000:g} ms, coordinator {via})"
+            f"{self.n_steps} steps of {rig.step * 1000:g} ms, coordinator {self.link.via})"
         )
-
-    def _sink(self, name: str, out: Output) -> None:
-        self._q.put((name, out))
 
     def _on_alive(self, smp: Any) -> None:
         try:
@@ -159,7 +162,7 @@ class SimHostNode(Node):
                 self._coord_alive.set()
             else:
                 self._coord_alive.clear()
-                self._q.put(GONE)  # wakes a step waiting for outputs that will not come
+                self._answers.put(GONE)  # wakes a step waiting for outputs that will not come
         elif name == "recorder" and put and self.outages:
             for past in list(self.outages):  # a recorder back on the mesh: the gaps it missed
                 self._event("outage", None, **past)
@@ -167,6 +170,12 @@ class SimHostNode(Node):
     def _event(self, kind: str, k: int | None = None, **detail: Any) -> None:
         with contextlib.suppress(CodecError, zenoh.ZError):
             self._event_pub.put(encode_obj(make_event(kind, NAME, k=k, **detail)))
+
+    def _put_stats(self, final: bool = False) -> None:
+        block = self.step_stats.block(final)
+        if block is not None:
+            with contextlib.suppress(CodecError, zenoh.ZError):
+                self._stats_pub.put(encode_obj(block))
 
     # -- the run --------------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
@@ -179,23 +188,21 @@ class SimHostNode(Node):
                     f"no coordinator for rig {self.rig.name!r} within {self.wait:.0f} s: "
                     f"start `hilmesh coordinator --rig {self.rig.path}`"
                 )
-        self.decls.token(self.keys.alive(NAME))  # a run begins (the coordinator re-arms)
-        if self._coordinator is not None:
-            self._coordinator.host_run(True)
+        token = self.decls.token(self.keys.alive(NAME))  # a run begins (the coordinator re-arms)
         try:
             self._result = self._steps(stop)
         finally:
-            if self._coordinator is not None:
-                self._coordinator.host_run(False)
+            self.decls.drop(token)  # the run is over: the coordinator ends it at once
 
     def _steps(self, stop: threading.Event) -> dict[str, Any]:
-        pubs, by_name = self._pubs, {name: kind for kind, name in self.bound.items()}
-        names = {kind: name for kind, name in self.bound.items()}
-        outputs = {kind: registry.spec(kind).outputs for kind in self.bound}
+        kinds = tuple(self.bound)
+        names, by_name = self.bound, {name: kind for kind, name in self.bound.items()}
         lockstep = self.rig.sync == "lockstep"
         dt, n, first = self.rig.step, self.n_steps, self.first
-        stats, local, feedback, answers = self.stats, self.local, self.feedback, self.answers
-        coordinator, alive, q = self._coordinator, self._coord_alive, self._q
+        stats, step_stats, local = self.stats, self.step_stats, self.local
+        feedback, answers, windows = self.feedback, self.answers, self.windows
+        link, alive, get = self.link, self._coord_alive, self._answers.get
+        spin = self.realtime.spin_s if self.realtime.enabled else 0.0
         # Lockstep waits this long for a step's outputs before it answers from the local model;
         # once on the local model it waits only one step, until the mesh answers again.
         patience = max(1.0, 10 * dt)
@@ -203,16 +210,7 @@ class SimHostNode(Node):
         t_start = time.monotonic()
         degraded_t = t_start
         last_progress = t_start
-        received = dict.fromkeys(self.bound, -1)
-        # Composed, in lockstep: wait for a step's answer on the CPU, not asleep (a sleeping
-        # thread's wake-up costs more than the round trip), when a core is left for every
-        # station process; otherwise, and in real time, yield the CPU while waiting.
-        station_processes = sum(
-            1
-            for nodes in self.rig.layout().values()
-            if "simhost" not in nodes and any(n.startswith("station:") for n in nodes)
-        )
-        spin = lockstep and (os.cpu_count() or 1) > station_processes
+        received = dict.fromkeys(kinds, -1)
         trace = steptrace.TRACE
         if trace is not None:
             at_start, at_sent, at_answered = (
@@ -222,6 +220,7 @@ class SimHostNode(Node):
             if stop.is_set():
                 self.stopped_by_signal = True
                 break
+            started = time.monotonic()
             if trace is not None:
                 trace.mark(k, at_start)
             t = k * dt
@@ -236,21 +235,18 @@ class SimHostNode(Node):
             if trace is not None:
                 trace.mark(k, at_sent)
             up = alive.is_set()
-            refused = []
-            if coordinator is not None and up:
-                # Composed: every binding's command goes out first (all stations at once), then
-                # the inputs are published for the recorder while the stations work.
-                why = coordinator.host_step(k, t, {names[c]: demands[c] for c in pubs})
-                for kind in pubs:
-                    if why[names[kind]] is not None:
-                        # Refused (outside the prototype's envelope): never answered by the
-                        # mesh, so the local model answers at once rather than after a wait.
-                        refused.append(kind)
-                        answers[names[kind]]["refused"] += 1
-                        answers[names[kind]]["local"] += 1
-                        feedback[kind] = local_out[kind]
-            for kind, pub in pubs.items():
-                pub.put(encode(Message(k, t, demands[kind], NAME)))
+            waiting = set(kinds)
+            inputs = {names[c]: demands[c] for c in kinds}
+            refused = link.send(k, t, inputs, NAME) if up else link.publish(k, t, inputs, NAME)
+            for name in refused:
+                # Refused (outside the prototype's envelope): never answered by the mesh, so
+                # the local model answers at once rather than after a wait.
+                kind = by_name[name]
+                waiting.discard(kind)
+                answers[name]["refused"] += 1
+                answers[name]["local"] += 1
+                feedback[kind] = local_out[kind]
+            slot = t_start + (k - first + 1) * dt  # the step's deadline on the absolute clock
             if not up:
                 # No coordinator: do not wait for it; in lockstep keep the wall-clock pace of
                 # the step, so that it can come back (a router restart) before the run is over.
@@ -260,64 +256,38 @@ class SimHostNode(Node):
                 wait = patience if k > first else 5 * patience
                 deadline = sent + (dt if degraded_at is not None else wait)
             else:
-                deadline = t_start + (k - first + 1) * dt
-            waiting = set(pubs).difference(refused)
+                deadline = slot
             while waiting:
-                if coordinator is not None:
-                    # Composed: take the measurements ourselves, awake for the first SPIN_S
-                    # of the wait (a sleeping thread's wake-up costs more than the round
-                    # trip), then in short naps.
-                    coordinator.pump()
-                    try:
-                        item = q.get_nowait()
-                    except queue.Empty:
-                        now = time.monotonic()
-                        if now >= deadline:
-                            break
-                        if now - sent <= SPIN_S:
-                            if not spin:
-                                time.sleep(0)  # awake, but the CPU goes to whoever waits
-                            continue
-                        try:
-                            item = q.get(timeout=min(NAP_S, deadline - now))
-                        except queue.Empty:
-                            continue
-                else:
-                    left = deadline - time.monotonic()
-                    try:
-                        item = q.get(timeout=left) if left > 0 else q.get_nowait()
-                    except queue.Empty:
-                        break
-                if item is GONE:
+                left = deadline - time.monotonic()
+                try:
+                    a = get(timeout=left) if left > 0 else get(block=False)
+                except queue.Empty:
+                    break
+                if a is GONE:
                     up = False
                     break
-                if type(item) is tuple:
-                    name, out = item
-                    got, mk, signals, src = by_name.get(name), out.k, out.signals, out.source
-                else:
-                    try:
-                        got = by_name.get(parse_key(item.key_expr).name)
-                        if got is None:
-                            continue
-                        msg = decode(item.payload.to_bytes(), outputs[got], outputs[got])
-                    except (InvalidKey, CodecError):
-                        stats.malformed += 1
-                        continue
-                    mk, signals, src = msg.k, msg.signals, msg.source
-                if got is None or mk <= received[got] or mk > k:
-                    continue
-                if src not in SOURCES or _outside(signals, self.windows[got]):
+                if a is MALFORMED:
                     stats.malformed += 1
                     continue
-                received[got] = mk
-                feedback[got] = signals
-                if mk == k:
+                got = by_name.get(a.binding)
+                if got is None or a.k <= received[got] or a.k > k:
+                    continue
+                if a.source not in SOURCES or outside(a.signals, windows[got]) is not None:
+                    stats.malformed += 1
+                    continue
+                received[got] = a.k
+                feedback[got] = a.signals
+                if a.k == k:
                     waiting.discard(got)
-                    answers[names[got]][
-                        "hardware" if src in ("hardware", "predicted") else "model"
+                    answers[a.binding][
+                        "hardware" if a.source in ("hardware", "predicted") else "model"
                     ] += 1
+                elif not lockstep:  # the answer of a step that already missed its deadline
+                    late_by = time.monotonic() - (t_start + (a.k - first + 1) * dt)
+                    step_stats.answered_late(round(late_by * 1e9))
+            done = time.monotonic()
             if not waiting:
-                stats.round_trips.append(time.monotonic() - sent)
+                stats.round_trips.append(done - sent)
                 if trace is not None:
                     trace.mark(k, at_answered)
                 if degraded_at is not None:
@@ -325,7 +295,7 @@ class SimHostNode(Node):
                         "from_k": degraded_at,
                         "to_k": k - 1,
                         "gap_steps": k - degraded_at,
-                        "gap_s": round(time.monotonic() - degraded_t, 3),
+                        "gap_s": round(done - degraded_t, 3),
                     }
                     self.outages.append(gap)
                     self._event("mesh_back", k=k, **gap)
@@ -336,7 +306,7 @@ class SimHostNode(Node):
                     answers[names[kind]]["local"] += 1
                 stats.local_steps += 1
                 if degraded_at is None:
-                    degraded_at, degraded_t = k, time.monotonic()
+                    degraded_at, degraded_t = k, done
                     stats.outages += 1
                     why = (
                         "the coordinator is gone" if not up else f"no outputs within {patience:g} s"
@@ -346,20 +316,26 @@ class SimHostNode(Node):
                         "until the mesh is back"
                     )
                     self._event("mesh_lost", k=k, missing=sorted(waiting), why=why)
+            if lockstep:
+                step_stats.step(k, round((done - started) * 1e9), 0, ())
             else:
-                stats.deadline_misses += 1
+                late_ns = max(0, round((done - slot) * 1e9))
+                missed = [names[c] for c in waiting] if up else []
+                for name in step_stats.step(k, round((done - started) * 1e9), late_ns, missed):
+                    self._overrun(k, name)
+            self._put_stats()
             if not lockstep:
-                pause = deadline - time.monotonic()
-                if pause > 0:
-                    time.sleep(pause)
+                collect_in_slack(slot, dt, step_stats)
+                wait_until(slot, spin)
             stats.steps = k - first + 1
             now = time.monotonic()
             if now - last_progress >= PROGRESS_S:
                 last_progress = now
-                self._event("progress", k=k - first, n=n)
+                self._event("progress", k=k - first, n=n, **step_stats.counters())
                 if self.progress is not None:
                     self.progress(k - first + 1, n)
         stats.wall = time.monotonic() - t_start
+        self._put_stats(final=True)
         if degraded_at is not None:  # the run ended inside an outage
             last = first + stats.steps - 1
             self.outages.append(
@@ -379,9 +355,31 @@ class SimHostNode(Node):
             self.progress(stats.steps, n)
         return summary
 
+    def _overrun(self, k: int, binding: str) -> None:
+        """`binding` missed `max_overruns` deadlines in a row: the coordinator falls it back."""
+        st = self.step_stats
+        limit = self.realtime.max_overruns
+        self.log(
+            f"hilmesh simhost: step {k}: binding {binding} missed {limit} deadlines in a row "
+            f"({st.per_binding[binding]} in all, worst {st.late_max_ns / 1e6:.2f} ms late); "
+            "falling back to its model"
+        )
+        self._event(
+            "overrun",
+            k=k,
+            binding=binding,
+            consecutive=limit,
+            late=st.per_binding[binding],
+            late_max_ms=round(st.late_max_ns / 1e6, 3),
+        )
+
     def run_summary(self) -> dict[str, Any]:
-        summary = self.stats.summary()
+        summary = self.step_stats.summary()
+        summary.update(self.stats.summary())
+        summary["sync"] = self.rig.sync
         summary["bindings"] = {name: dict(c) for name, c in self.answers.items()}
+        for name, late in self.step_stats.per_binding.items():
+            summary["bindings"][name]["late"] = late
         summary["gaps"] = list(self.outages)
         # The sim host's own model answered: the mesh or the coordinator was gone for a while.
         summary["fell_back"] = any(c["local"] for c in self.answers.values())
@@ -393,11 +391,3 @@ class SimHostNode(Node):
     @property
     def completed(self) -> bool:
         return self.stats.steps == self.n_steps
-
-
-def _outside(signals: dict[str, float], windows: dict[str, tuple[float, float]]) -> bool:
-    for name, (lo, hi) in windows.items():
-        v = signals.get(name)
-        if v is not None and not lo <= v <= hi:
-            return True
-    return False

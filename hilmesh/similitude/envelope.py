@@ -42,7 +42,6 @@ def rating_windows(limits: Mapping[str, object]) -> dict[str, Window]:
     return out
 
 
-
 def physical_windows(windows: Mapping[str, Window], widen: float = 0.5) -> dict[str, Window]:
     """A rating's windows widened by `widen` of their span on each side: the envelope a model's
     outputs leave only when it has diverged, not when it is loaded hard."""

@@ -73,6 +73,7 @@ def test_unmatched_hardware_differs_and_status_reports_it(spawn, router, tmp_pat
         "model": 1,
         "local": 0,
         "refused": 0,
+        "late": 0,
     }
     assert math.isclose(b["inputs"]["I"], 0.00145 / 0.00404, rel_tol=1e-12)
     assert b["outputs"]["V"] == 30.0

@@ -206,4 +206,4 @@ def test_the_sim_host_answers_from_its_model_when_the_coordinator_dies(
     print(f"\n{sync}: sim host on its local model {1000 * (lost[0]['wall'] - t_kill):.1f} ms after")
     if sync == "realtime":
         # the host did not sit on stale outputs: local answers, not deadline misses
-        assert summary["deadline_misses"] < 50, summary
+        assert summary["late"] < 50, summary

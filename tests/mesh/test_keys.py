@@ -24,6 +24,7 @@ BUILT = {
     "station_ctl": (keys.station_ctl, "hil/demo/station/battery/ctl"),
     "alive": (keys.alive, "hil/demo/alive/battery"),
     "event": (keys.event, "hil/demo/event/battery"),
+    "stats": (keys.stats, "hil/demo/stats/simhost"),
 }
 
 

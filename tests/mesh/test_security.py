@@ -214,6 +214,7 @@ def test_roles() -> None:
     assert sorted(allowed(acl, "simhost", "ingress", "put")) == [
         f"{p}/event/simhost",
         f"{p}/sim/*/in",
+        f"{p}/stats/simhost",
     ]
     assert allowed(acl, "recorder", "ingress", "put") == [f"{p}/event/recorder"]
     assert allowed(acl, "recorder", "ingress", "declare_subscriber") == [f"{p}/**"]

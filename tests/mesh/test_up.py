@@ -98,6 +98,7 @@ def test_composed_and_distributed_layouts_record_the_same_run(spawn, tmp_path) -
             "model": 1,
             "local": 0,
             "refused": 0,
+            "late": 0,  # lockstep: no deadline to miss
         }
         assert all(n["status"] == 0 for n in result["nodes"].values()), result["nodes"]
         processes_seen = {n["process"] for n in result["nodes"].values()}

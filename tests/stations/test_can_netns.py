@@ -229,6 +229,6 @@ def test_rig_through_can_in_real_time(lab: Lab, spawn: Spawner, tmp_path: Path) 
     # A step the hardware answers late is a deadline miss, not a fallback (a busy machine may
     # cause a few; their count is the benchmark's business, not this test's).
     hardware = summary["bindings"]["motor"]["hardware"]
-    assert hardware + summary["deadline_misses"] >= steps - 1, summary
+    assert hardware + summary["late"] >= steps - 1, summary
     assert hardware >= 0.9 * steps, summary
     assert len(recorded(out, "meas")) >= steps - 1

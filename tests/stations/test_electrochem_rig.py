@@ -91,7 +91,13 @@ def test_a_lockstep_rig_runs_on_the_electrochemical_battery_through_scpi(
 ) -> None:
     result = run_rig(spawn, tmp_path, "ec-run", "odyssey-pc680")
     assert result["steps"] == 200, result
-    assert result["bindings"]["battery"] == {"hardware": 199, "model": 1, "local": 0, "refused": 0}
+    assert result["bindings"]["battery"] == {
+        "hardware": 199,
+        "model": 1,
+        "local": 0,
+        "refused": 0,
+        "late": 0,
+    }
     assert all(n["status"] == 0 for n in result["nodes"].values()), result["nodes"]
     (recording,) = result["recordings"]
     t = traces(recording)

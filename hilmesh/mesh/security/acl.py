@@ -89,7 +89,7 @@ def _grants_coordinator(k: Keys) -> list[Grant]:
 
 def _grants_simhost(k: Keys) -> list[Grant]:
     return [
-        Grant(IN, ("put",), (k.sim_in_all(), k.event("simhost"))),
+        Grant(IN, ("put",), (k.sim_in_all(), k.event("simhost"), k.stats("simhost"))),
         Grant(IN, ("declare_subscriber",), (k.sim_out_all(),)),
         Grant(OUT, ("put",), (k.sim_out_all(),)),
         Grant(

@@ -1,0 +1,1 @@
+"""Composition: nodes of one rig wired together inside one process."""

@@ -1,0 +1,138 @@
+"""Real time in real processes: a rig with [realtime] on and off, pinned to one CPU, overrunning,
+and `hilmesh rt check`. Every run is `hilmesh up` with its own router on a free port."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from hilmesh.record.reader import iter_messages
+from tests.conftest import Spawner
+
+RIG = """\
+[rig]
+name = "{name}"
+step = "{step}"
+sync = "realtime"
+cycle = "us06"
+vehicle = "ev1"
+
+[mesh]
+connect = ["tcp/127.0.0.1:7447"]
+mode = "peer"
+
+[stations.cycler]
+component = "battery"
+driver = "sim://battery?rating=deka-6tagm&SOC=0.6"
+rating = "deka-6tagm"
+miss_limit = 50
+
+[bindings.battery]
+component = "battery"
+prototype = "deka-6tagm-pack30"
+station = "cycler"
+initial = {{ SOC = 0.6 }}
+
+[processes]
+host = ["simhost", "coordinator", "recorder"]
+
+[realtime]
+{realtime}
+"""
+
+FIFO_OK = os.geteuid() == 0
+
+
+def run_rig(spawn: Spawner, tmp_path: Path, name: str, step: str, realtime: str, steps: int):  # type: ignore[no-untyped-def]
+    rig = tmp_path / f"{name}.toml"
+    rig.write_text(RIG.format(name=name, step=step, realtime=realtime))
+    out = tmp_path / name
+    proc = spawn.hilmesh(
+        "up", str(rig), "--router", "tcp/127.0.0.1:0", "--out", str(out), "--json",
+        "--steps", str(steps),
+    )  # fmt: skip
+    assert proc.wait(timeout=150) == 0, proc.stderr_text()
+    result = json.loads(proc.lines()[-1])
+    (recording,) = result["recordings"]
+    return result, recording, proc.stderr_text()
+
+
+def answered_steps(recording: str) -> list[int]:
+    return sorted(
+        m.data["k"] for m in iter_messages(recording) if m.topic.endswith("/sim/battery/out")
+    )
+
+
+def stats_blocks(recording: str) -> list[dict]:  # type: ignore[type-arg]
+    return [m.data for m in iter_messages(recording) if m.topic.endswith("/stats/simhost")]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(320)
+@pytest.mark.skipif(not FIFO_OK, reason="SCHED_FIFO needs root or CAP_SYS_NICE here")
+def test_a_rig_records_the_same_steps_with_real_time_on_and_off(spawn, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    runs = {}
+    for name, table in (("rt-on", "enabled = true"), ("rt-off", "enabled = false")):
+        result, recording, _ = run_rig(spawn, tmp_path, name, "5 ms", table, 400)
+        assert result["steps"] == 400, result
+        if name == "rt-on":
+            assert result["realtime"]["fifo"] is True, result
+            assert result["realtime"]["priority"] == 50 and not result["realtime"]["refused"]
+        else:
+            assert result["realtime"] is None, result
+        assert answered_steps(recording) == list(range(400)), name
+        blocks = stats_blocks(recording)
+        per_step = [v for b in blocks for v in b["tet_us"]]
+        assert len(per_step) == 400 and blocks[0]["k0"] == 0, blocks[:1]
+        assert blocks[-1]["late"] == result["late"], (blocks[-1], result)
+        runs[name] = result
+    for r in runs.values():
+        assert r["tet_p50_us"] is not None and r["tet_p50_us"] < r["tet_max_us"], r
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+@pytest.mark.skipif(not FIFO_OK, reason="SCHED_FIFO needs root or CAP_SYS_NICE here")
+def test_pinned_to_one_cpu_under_fifo_the_rig_answers_its_steps(spawn, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Sim host, coordinator, recorder and station on CPU 0 at SCHED_FIFO, 1 kHz: the thread that
+    carries each measurement must get the CPU before the deadline (a waiting step that polls
+    without yielding starves it, and not one step is answered in time)."""
+    table = "enabled = true\n[realtime.cpus]\nhost = [0]\nstation-cycler = [0]\n"
+    result, _, _ = run_rig(spawn, tmp_path, "pinned", "1 ms", table, 1000)
+    assert result["realtime"]["fifo"] and result["realtime"]["cpus"] == [0], result
+    counts = result["bindings"]["battery"]
+    assert counts["hardware"] >= 500, result  # at least half, in time, from the station
+    assert result["late"] < 500, result
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+def test_a_binding_that_keeps_missing_its_deadline_falls_back_to_its_model(spawn, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A 100 us step: no round trip through a station process fits, so every answer is late;
+    after max_overruns in a row the coordinator trips the binding, and the model answers."""
+    table = 'enabled = false\nmax_overruns = 20\ngrace = "0 s"'
+    result, recording, _ = run_rig(spawn, tmp_path, "overrun", "100 us", table, 3000)
+    counts = result["bindings"]["battery"]
+    assert counts["model"] > 0 and result["late"] >= 20, result
+    events = [m.data for m in iter_messages(recording) if "/event/" in m.topic]
+    overruns = [e for e in events if e.get("kind") == "overrun"]
+    faults = [e for e in events if e.get("kind") == "fault"]
+    assert overruns and overruns[0]["binding"] == "battery", events[-5:]
+    assert any("overrun: 20 deadlines missed in a row" in f["reason"] for f in faults), faults
+
+
+@pytest.mark.timeout(120)
+def test_rt_check_reports_the_floor_with_a_verdict(spawn) -> None:  # type: ignore[no-untyped-def]
+    proc = spawn.hilmesh("rt", "check", "--rate", "500", "--seconds", "1", "--json")
+    assert proc.wait(timeout=90) in (0, 1), proc.stderr_text()
+    report = json.loads(proc.lines()[-1])
+    assert report["budget_us"] == 2000.0 and report["machine"]["cpus"] == os.cpu_count()
+    whats = [f["what"] for f in report["floors"]]
+    assert whats[0].startswith("wake-up latency") and any("Zenoh" in w for w in whats), whats
+    for f in report["floors"]:
+        if f["p50_us"] is not None:
+            assert 0 <= f["p50_us"] <= f["p99_us"] <= f["max_us"], f
+    assert report["ok"] == (not report["advice"]), report
