@@ -2,7 +2,8 @@
 
 Foxglove decodes json (with jsonschema), protobuf, flatbuffer, ros1 and cdr, not msgpack, so
 every payload is re-encoded as JSON; the topics, messages and schemas are those of the live view
-(`hilmesh view`), so one Foxglove layout serves both. On the sim timeline (the default) every
+(`hilmesh view`), so one Foxglove layout serves both (a step's signals under `signals`, as the
+view shows them, not the mesh's one-letter `s`). On the sim timeline (the default) every
 stepped message is placed at its step's prototype time from the start of the recording, so a
 cycle spans its own length whatever the wall clock did (a lockstep run of a 600 s cycle may
 take 48 s); the wall timeline keeps the receive times.
@@ -83,7 +84,7 @@ def channel_schema(topic: str, metadata: dict[str, str]) -> tuple[str, dict[str,
         "properties": {
             "k": {"type": "integer", "description": "step index"},
             "t": {"type": "number", "description": "time, s"},
-            "s": {"type": "object", "properties": props, "additionalProperties": True},
+            schemas.SIGNALS: {"type": "object", "properties": props, "additionalProperties": True},
             "src": {"type": "string"},
         },
     }
@@ -192,6 +193,7 @@ def export_foxglove(
             when = clock(m) if clock is not None else m.log_time
             lo, hi = min(lo, when), max(hi, when)
             data = m.data if m.data is not None else {"unreadable_payload": m.payload.hex()}
+            data = data if _is_event(m.topic) else schemas.shown_form(data)  # `s` -> `signals`
             body = json.dumps(_jsonable(data), allow_nan=False).encode()
             writer.add_message(ids[m.channel_id], when, body, m.publish_time, m.sequence)
             n += 1

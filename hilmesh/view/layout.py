@@ -43,13 +43,13 @@ def build_layout(rig: Rig) -> Any:
                     config=fl.PlotConfig(
                         paths=[
                             fl.PlotSeries(
-                                value=f"{k}/sim/{name}/out.s.{out}",
+                                value=f"{k}/sim/{name}/out.{schemas.SIGNALS}.{out}",
                                 label="fed back (hardware, rescaled; model on a fault)",
                                 color=HARDWARE,
                                 line_size=1.5,
                             ),
                             fl.PlotSeries(
-                                value=f"{k}/sim/{name}/model.s.{out}",
+                                value=f"{k}/sim/{name}/model.{schemas.SIGNALS}.{out}",
                                 label="prototype model",
                                 color=MODEL,
                                 line_size=1.0,
@@ -66,7 +66,7 @@ def build_layout(rig: Rig) -> Any:
         for inp in spec.inputs:
             series = [
                 fl.PlotSeries(
-                    value=f"{k}/sim/{name}/in.s.{inp}",
+                    value=f"{k}/sim/{name}/in.{schemas.SIGNALS}.{inp}",
                     label="prototype (sim host)",
                     color=MODEL,
                 )
@@ -74,7 +74,7 @@ def build_layout(rig: Rig) -> Any:
             if b.station:
                 series.append(
                     fl.PlotSeries(
-                        value=f"{k}/station/{b.station}/cmd.s.{inp}",
+                        value=f"{k}/station/{b.station}/cmd.{schemas.SIGNALS}.{inp}",
                         label=f"hardware command ({b.station}, right axis)",
                         color=HARDWARE,
                         use_right_y_axis=True,
@@ -97,7 +97,7 @@ def build_layout(rig: Rig) -> Any:
         if states:
             series = [
                 fl.PlotSeries(
-                    value=f"{schemas.topic(Keys(rig.name).sim_state(name))}.s.{st}",
+                    value=f"{schemas.topic(Keys(rig.name).sim_state(name))}.{schemas.SIGNALS}.{st}",
                     label=f"prototype model {st}",
                     color=MODEL,
                 )
@@ -204,5 +204,5 @@ def topics_of(layout: Any) -> set[str]:
 
 
 def _topic(path: str) -> str:
-    """`/hil/demo/sim/battery/out.s.V` -> `/hil/demo/sim/battery/out`."""
+    """`/hil/demo/sim/battery/out.signals.V` -> `/hil/demo/sim/battery/out`."""
     return path.split(".", 1)[0]

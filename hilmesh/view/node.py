@@ -1,5 +1,10 @@
 """The Foxglove bridge of one rig as a node: a subscriber on the mesh, a WebSocket server.
 
+The SDK's server listens on a private loopback port behind `front.Front`, which takes both
+Foxglove subprotocol names on the view's port. Every message sits on Foxglove's timeline at
+its prototype time (`schemas.sim_ns`); what has no step (status, events without k) at the
+prototype time last seen, and carries its wall time in its own fields.
+
 A watched key is subscribed with a Zenoh ring channel that keeps its latest sample in Rust, so
 no Python runs per sample and the bridge cannot take the step path's time; the display thread
 takes the latest sample of each key once a tick (`--rate`). Events, rare, come through a
@@ -13,7 +18,6 @@ from __future__ import annotations
 
 import collections
 import json
-import logging
 import os
 import threading
 import time
@@ -21,16 +25,16 @@ from collections.abc import Callable
 from typing import Any
 
 import zenoh
-from foxglove.websocket import ServerListener
 
 from hilmesh.components import registry
-from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, decode, decode_obj
 from hilmesh.mesh.keys import Keys
 from hilmesh.node import Node
 from hilmesh.rig import Rig
 from hilmesh.view import schemas
 from hilmesh.view.ask import NoAnswer, ask, ask_many, elsewhere, rigs_seen
+from hilmesh.view.front import Front
+from hilmesh.view.sdk import SdkLog, ViewError, start_private_server
 from hilmesh.view.services import make_services
 from hilmesh.view.status import build_status
 from hilmesh.view.throttle import Shown
@@ -39,50 +43,11 @@ DEFAULT_PORT = 8765
 PORT_ENV = "HILMESH_VIEW_PORT"
 """Where the view listens when it is not told (`hilmesh up` runs it as one node of a rig)."""
 EVENT_BACKLOG = 2048
+"""Events waiting for the display beyond this are dropped (and counted)."""
 ALL_RING = 1024
 """Samples kept per key between two display ticks when --rate 0 asks for every one."""
-"""Events waiting for the display beyond this are dropped (and counted)."""
 
-
-class ViewError(HilmeshError):
-    """The view cannot start (port taken, server refused)."""
-
-
-class _FoxgloveLog(logging.Handler):
-    """The SDK's log lines (clients, refused messages) as one line each on the view's log."""
-
-    def __init__(self, note: Callable[[str], None], counters: dict[str, int]) -> None:
-        super().__init__(logging.INFO)
-        self.note = note
-        self.counters = counters
-
-    def emit(self, record: logging.LogRecord) -> None:
-        try:
-            text = record.getMessage()
-            if record.levelno >= logging.WARNING:
-                self.counters["refused"] += 1
-                self.note(f"refused: {text}")
-            elif "Registered client" in text or "Unregistered client" in text:
-                self.note(
-                    text.replace("Registered", "client connected:").replace(
-                        "Unregistered client", "client gone:"
-                    )
-                )
-        except Exception:  # logging must never raise into the SDK
-            pass
-
-
-class _Watchers(ServerListener):
-    """The SDK's listener: a Foxglove client (un)subscribing a channel."""
-
-    def __init__(self, watch: Callable[[str, int], None]) -> None:
-        self.watch = watch
-
-    def on_subscribe(self, client: Any, channel: Any) -> None:
-        self.watch(channel.topic, 1)
-
-    def on_unsubscribe(self, client: Any, channel: Any) -> None:
-        self.watch(channel.topic, -1)
+__all__ = ["DEFAULT_PORT", "PORT_ENV", "ViewError", "ViewNode"]
 
 
 class ViewNode(Node):
@@ -120,6 +85,8 @@ class ViewNode(Node):
         self._events_lock = threading.Lock()
         self._session: zenoh.Session | None = None
         self._server: Any = None
+        self._front: Front | None = None
+        self._sim_now = 0  # ns: the prototype time last seen, for what has no step
         self._ctx: Any = None
         self._channels: dict[str, Any] = {}  # topic -> foxglove Channel
         self._kinds: dict[str, tuple[str, str]] = {}  # key -> (key kind, binding or station)
@@ -129,18 +96,17 @@ class ViewNode(Node):
         self._watching: dict[str, int] = {}  # key -> subscriptions of clients
         self._subs: dict[str, Any] = {}  # key -> Zenoh subscriber
         self._subs_lock = threading.Lock()
-        self._fox_log: _FoxgloveLog | None = None
+        self._fox_log: SdkLog | None = None
         self.status: dict[str, Any] = {}
         self._told_absent = False
 
     # -- lifecycle ------------------------------------------------------------------------------
     def on_activate(self, session: zenoh.Session) -> None:
-        """Start the WebSocket server, advertise the channels and services, subscribe."""
+        """Start the WebSocket server and its front, advertise channels and services."""
         import foxglove
-        from foxglove.websocket import Capability
 
         self._session = session
-        self._attach_sdk_log()
+        self._fox_log = SdkLog(self._note, self.counters).attach()
         # The context must outlive activate(): when it is collected, its channels vanish
         # from the server (clients see no `advertise`).
         self._ctx = ctx = foxglove.Context()
@@ -149,28 +115,30 @@ class ViewNode(Node):
             self.rig.name, list(self.rig.bindings), self._call, self._note_operator
         )
         try:
-            self._server = foxglove.start_server(
-                name=f"hilmesh {self.rig.name}",
-                host=self.host,
-                port=self.port,
-                capabilities=[Capability.Services],
-                supported_encodings=["json"],
-                services=services,
-                server_listener=_Watchers(self._watch),
-                context=ctx,
+            self._server = start_private_server(
+                f"hilmesh {self.rig.name}", ctx, services, self._watch
             )
-        except (RuntimeError, OSError, ValueError) as exc:
+        except ViewError:
             self._detach_sdk_log()
-            text = str(exc)
-            if "in use" in text:
+            raise
+        self._start_front()
+        self.decls.subscriber(self.keys.events(), self._on_event)
+
+    def _start_front(self) -> None:
+        front = Front(self.host, self.port, int(self._server.port), self._note, self.counters)
+        try:
+            front.start()
+        except OSError as exc:
+            self._server.stop()
+            self._server = None
+            self._detach_sdk_log()
+            if "in use" in str(exc):
                 raise ViewError(
                     f"cannot listen on {self.host}:{self.port}: address already in use "
                     "(another `hilmesh view`? choose --port)"
                 ) from None
-            raise ViewError(
-                f"cannot start the Foxglove server on {self.host}:{self.port}: {text}"
-            ) from None
-        self.decls.subscriber(self.keys.events(), self._on_event)
+            raise ViewError(f"cannot listen on {self.host}:{self.port}: {exc}") from None
+        self._front = front
 
     def run(self, stop: threading.Event) -> None:
         """Display loop here, status loop on a thread, until `stop` is set."""
@@ -207,8 +175,14 @@ class ViewNode(Node):
         self.counters["watched"] = len(self._subs)
 
     def on_close(self) -> list[str]:
-        """Stop the WebSocket server, then the subscribers it asked for."""
+        """Stop the front (its clients), the WebSocket server, then the subscribers."""
         errors = []
+        if self._front is not None:
+            try:
+                self._front.stop()
+            except Exception as exc:  # exit path
+                errors.append(f"front.stop(): {exc}")
+            self._front = None
         if self._server is not None:
             try:
                 self._server.stop()
@@ -230,7 +204,7 @@ class ViewNode(Node):
 
     @property
     def bound_port(self) -> int:
-        return int(self._server.port) if self._server is not None else self.port
+        return self._front.bound_port if self._front is not None else self.port
 
     def ready_line(self) -> str:
         return (
@@ -269,18 +243,9 @@ class ViewNode(Node):
         status = schemas.status_topic(rig.name)
         channel(status, "hilmesh.status", schemas.status_schema(status))
 
-    def _attach_sdk_log(self) -> None:
-        logger = logging.getLogger("foxglove")
-        self._fox_log = _FoxgloveLog(self._note, self.counters)
-        logger.addHandler(self._fox_log)
-        logger.setLevel(logging.INFO)
-        logger.propagate = False
-
     def _detach_sdk_log(self) -> None:
         if self._fox_log is not None:
-            logger = logging.getLogger("foxglove")
-            logger.removeHandler(self._fox_log)
-            logger.propagate = True
+            self._fox_log.detach()
             self._fox_log = None
 
     # -- Zenoh: ring channels for steps (no Python per sample), a callback for events ----------
@@ -317,9 +282,12 @@ class ViewNode(Node):
                 except CodecError:
                     self.counters["malformed"] += 1
             topic = schemas.topic(key)
+            kind = self._kinds.get(key, ("", ""))[0]
             for msg in msgs:
                 self.shown.show(key, msg.k)
-                self._log(topic, schemas.step_message(msg.k, msg.t, msg.signals, msg.source))
+                ns = schemas.sim_ns(kind, msg.k, msg.t, self.rig.step, self.rig.time_scaling)
+                self._sim_now = ns
+                self._log(topic, schemas.step_message(msg.k, msg.t, msg.signals, msg.source), ns)
 
     def _show_events(self) -> None:
         with self._events_lock:
@@ -332,15 +300,19 @@ class ViewNode(Node):
                 self.counters["malformed"] += 1
                 continue
             self.counters["events"] += 1
-            self._log(topic, schemas.event_to_log(event, time.time_ns()))
+            k = event.get("k")
+            at = round(k * self.rig.step * 1e9) if type(k) is int and k >= 0 else self._sim_now
+            self._log(topic, schemas.placed(schemas.event_to_log(event, time.time_ns()), at), at)
 
-    def _log(self, topic: str, message: dict[str, Any]) -> None:
+    def _log(self, topic: str, message: dict[str, Any], sim_ns: int | None = None) -> None:
+        """Log `message` on `topic` at `sim_ns` on the timeline (the time last seen if None)."""
         ch = self._channels.get(topic)
         if ch is None or not ch.has_sinks():
             return
+        at = self._sim_now if sim_ns is None else sim_ns
         try:
-            ch.log(json.dumps(message, allow_nan=False, default=str).encode())
-        except (ValueError, TypeError):
+            ch.log(json.dumps(message, allow_nan=False, default=str).encode(), log_time=at)
+        except (ValueError, TypeError, OverflowError):
             self.counters["malformed"] += 1
 
     def _note(self, line: str) -> None:
@@ -348,13 +320,9 @@ class ViewNode(Node):
 
     def _note_operator(self, line: str) -> None:
         self._note(line)
-        self._log(
-            schemas.events_topic(self.rig.name),
-            schemas.event_to_log(
-                {"kind": "operator", "source": "view", "wall": time.time(), "action": line},
-                time.time_ns(),
-            ),
-        )
+        event = {"kind": "operator", "source": "view", "wall": time.time(), "action": line}
+        entry = schemas.placed(schemas.event_to_log(event, time.time_ns()), self._sim_now)
+        self._log(schemas.events_topic(self.rig.name), entry)
 
     # -- status and control ---------------------------------------------------------------------
     def _status_loop(self, stop: threading.Event) -> None:
@@ -377,7 +345,11 @@ class ViewNode(Node):
         replies = ask_many(session, requests, timeout)
         ctl = replies.pop("", None)
         view = {**self.shown.counters(), **self.counters}
-        self.status = build_status(self.rig, ctl if ctl and ctl.get("ok") else None, replies, view)
+        status = build_status(self.rig, ctl if ctl and ctl.get("ok") else None, replies, view)
+        self.status = {**status, "wall": time.time()}
+        ks = [b["k"] for b in status["bindings"].values() if b["k"] >= 0]
+        if ks:  # the run's step, also when no client watches a step key
+            self._sim_now = round(max(ks) * self.rig.step * 1e9)
         self._log(schemas.status_topic(self.rig.name), self.status)
         answered = bool(ctl) or any(replies.values())
         if not answered and not self._told_absent:  # once, until the rig answers again

@@ -1,16 +1,18 @@
 """JSON schemas and JSON messages for Foxglove, from the component specs (pure, no I/O).
 
-Foxglove decodes JSON with a jsonschema, not msgpack, so every step message is shown as the
-JSON form of the mesh message, `{"k", "t", "s": {signal: number}, "src"}`, and its schema lists
-each signal of the component with its unit in the description. Events become `foxglove.Log`
-messages, which Foxglove's Log panel understands. The topics are the rig's keys with a leading
-slash, live and in exported recordings alike, so one layout works for both.
+Foxglove decodes JSON with a jsonschema, not msgpack, so every step message is shown as JSON,
+`{"k", "t", "signals": {signal: number}, "src"}` (the mesh's one-letter `s` spelt out, so a
+plot path reads `/hil/demo/sim/battery/out.signals.V`), and its schema lists each signal of the
+component with its unit in the description. Events become `foxglove.Log` messages, which
+Foxglove's Log panel understands. The topics and fields are the same live and in exported
+recordings, so one layout works for both. On the timeline a step sits at its prototype time.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -19,6 +21,8 @@ from hilmesh.rig import Rig
 from hilmesh.similitude.spec import Spec
 
 LOG_SCHEMA_NAME = "foxglove.Log"
+SIGNALS = "signals"
+"""The field of a shown step message that holds its signals (`s` on the mesh)."""
 
 # Foxglove's LogLevel values.
 DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
@@ -94,8 +98,9 @@ def step_schema(spec: Spec, kind: str, title: str) -> dict[str, Any]:
                 "type": "number",
                 "description": "time, s (prototype time; hardware time on a time-scaled cmd)",
             },
-            "s": {
+            SIGNALS: {
                 "type": "object",
+                "description": "the signals, SI units",
                 "properties": props,
                 "additionalProperties": {"type": "number"},
             },
@@ -116,8 +121,9 @@ def state_schema(spec: Spec, title: str) -> dict[str, Any]:
         "properties": {
             "k": {"type": "integer", "description": "step index"},
             "t": {"type": "number", "description": "prototype time, s"},
-            "s": {
+            SIGNALS: {
                 "type": "object",
+                "description": "the states",
                 "properties": _signal_props(spec, spec.names("state"), "prototype"),
                 "additionalProperties": {"type": "number"},
             },
@@ -220,6 +226,7 @@ def status_schema(title: str) -> dict[str, Any]:
                 },
             },
             "view": counters,
+            "wall": {"type": "number", "description": "Unix time of this status, s"},
         },
     }
 
@@ -241,7 +248,29 @@ def request_schema(op: str) -> dict[str, Any]:
 
 # -- messages --------------------------------------------------------------------------------------
 def step_message(k: int, t: float, signals: Mapping[str, float], src: str) -> dict[str, Any]:
-    return {"k": k, "t": t, "s": dict(signals), "src": src}
+    return {"k": k, "t": t, SIGNALS: dict(signals), "src": src}
+
+
+def shown_form(data: Any) -> Any:
+    """A recorded step message (`{"k", "t", "s", "src"}`) in the form the view shows; anything
+    else (events, unreadable payloads) as it is."""
+    if isinstance(data, dict) and isinstance(data.get("s"), dict) and SIGNALS not in data:
+        return {(SIGNALS if name == "s" else name): value for name, value in data.items()}
+    return data
+
+
+def sim_ns(kind: str, k: int, t: float, step: float, time_scaled: bool) -> int:
+    """Where a step message sits on the timeline: its prototype time, ns. That is the `t` it
+    carries, except on a station's cmd and meas of a time-scaled rig, whose `t` is hardware
+    time: there it is the prototype time of its step, k x step (the sim host's t)."""
+    seconds = k * step if time_scaled and kind in ("cmd", "meas") else t
+    return max(0, round(seconds * 1e9)) if math.isfinite(seconds) else 0
+
+
+def placed(entry: dict[str, Any], ns: int) -> dict[str, Any]:
+    """A `foxglove.Log` entry moved to `ns` on the timeline (its text keeps the wall time)."""
+    ns = max(ns, 0)
+    return {**entry, "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}}
 
 
 def level_of(kind: str) -> int:
@@ -264,13 +293,21 @@ def _text(value: Any) -> str:
     return str(value)
 
 
+def wall_text(ns: int) -> str:
+    """A Unix time in ns as UTC ISO 8601 to the millisecond: `2023-11-14T22:13:20.250Z`."""
+    day = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(ns // 1_000_000_000))
+    return f"{day}.{ns % 1_000_000_000 // 1_000_000:03d}Z"
+
+
 def event_to_log(event: Mapping[str, Any], fallback_ns: int) -> dict[str, Any]:
-    """A recorded or live event as a `foxglove.Log` message (JSON form)."""
+    """A recorded or live event as a `foxglove.Log` message (JSON form), stamped with its wall
+    time, which its text also names (so it survives `placed` on the sim timeline)."""
     kind = str(event.get("kind", "event"))
     source = str(event.get("source", ""))
     k = event.get("k")
     wall = event.get("wall")
-    if isinstance(wall, int | float) and math.isfinite(wall) and wall >= 0:
+    walled = isinstance(wall, int | float) and math.isfinite(wall) and wall >= 0
+    if isinstance(wall, int | float) and walled:
         sec = math.floor(wall)  # split first: a float's ns of a 2020s date are off by ~100 ns
         ns = sec * 1_000_000_000 + min(999_999_999, round((wall - sec) * 1e9))
     else:
@@ -281,6 +318,8 @@ def event_to_log(event: Mapping[str, Any], fallback_ns: int) -> dict[str, Any]:
         if name not in ("kind", "source", "k", "wall") and value not in (None, "", {}, [])
     )
     at = f" at k={k}" if isinstance(k, int) else ""
+    if walled:
+        detail += ("; " if detail else "") + f"wall {wall_text(ns)}"
     return {
         "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
         "level": level_of(kind),

@@ -89,7 +89,7 @@ def test_foxglove_export_on_the_sim_timeline(tmp_path: Path) -> None:
     assert report.span_s == pytest.approx((N - 1) * 0.01, abs=0.011)
     # The schema comes from the battery spec: V a number, its unit in the description.
     _, schema = channels["/hil/demo/sim/battery/out"]
-    v = json.loads(schema.data)["properties"]["s"]["properties"]["V"]
+    v = json.loads(schema.data)["properties"]["signals"]["properties"]["V"]
     assert v["type"] == "number" and "V" in v["description"] and "terminal" in v["description"]
     # Events twice: as recorded, and as foxglove.Log on /hil/demo/events at their step.
     logs = [(lt, body) for topic, lt, body in rows if topic == "/hil/demo/events"]

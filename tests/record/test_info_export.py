@@ -14,6 +14,7 @@ from mcap.reader import make_reader
 from hilmesh.record.export import csv_name, export_csv, export_foxglove
 from hilmesh.record.info import format_info, log_info, sequence_gaps
 from hilmesh.record.reader import iter_messages
+from hilmesh.view import schemas
 from tests.record.synth import STEP_NS, T0, battery_run, step_payload, write_log
 
 
@@ -126,7 +127,7 @@ def test_foxglove_export_is_json_with_jsonschema(tmp_path: Path) -> None:
         meas_schema = json.loads(
             next(s for s in summary.schemas.values() if s.name.endswith("meas")).data
         )
-        assert meas_schema["properties"]["s"]["properties"]["V"] == {
+        assert meas_schema["properties"]["signals"]["properties"]["V"] == {
             "type": "number",
             "description": "V",
         }
@@ -136,7 +137,8 @@ def test_foxglove_export_is_json_with_jsonschema(tmp_path: Path) -> None:
             if c.topic != "/hil/demo/events"  # the events again, as foxglove.Log
         ]
     original = list(iter_messages(path))
-    assert [b for _, b, _ in bodies[:-1]] == [m.data for m in original[:-1]]
+    shown = [m.data if "event" in m.topic else schemas.shown_form(m.data) for m in original]
+    assert [b for _, b, _ in bodies[:-1]] == shown[:-1]  # the view's field names
     assert bodies[-1][1] == {"unreadable_payload": "c1"}
     assert [s for *_, s in bodies] == [m.sequence for m in original]
 

@@ -1,4 +1,5 @@
-"""A plain Foxglove WebSocket client for tests: subprotocol foxglove.sdk.v1, nothing from the SDK.
+"""A plain Foxglove WebSocket client for tests (`websockets`, nothing from the SDK): it offers
+foxglove.sdk.v1 unless told to offer other subprotocols (foxglove.websocket.v1, ...).
 
 Text frames are JSON with an `op`; binary frames start with an opcode: 0x01 message data
 (uint32 subscription id, uint64 timestamp ns, payload), 0x03 service call response (uint32
@@ -12,18 +13,23 @@ import json
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from websockets.sync.client import ClientConnection, connect
+from websockets.typing import Subprotocol
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 
 
 class FoxClient:
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, subprotocols: Sequence[str] = (SUBPROTOCOL,)) -> None:
         self._cm = connect(
-            url, subprotocols=[SUBPROTOCOL], proxy=None, open_timeout=10, max_size=None
+            url,
+            subprotocols=[Subprotocol(p) for p in subprotocols],
+            proxy=None,
+            open_timeout=10,
+            max_size=None,
         )
         self.ws: ClientConnection = self._cm.__enter__()
         self.cond = threading.Condition()
@@ -98,6 +104,11 @@ class FoxClient:
     def of(self, topic: str) -> list[Any]:
         with self.cond:
             return [m for _ns, m in self.messages.get(self._sub_ids[topic], [])]
+
+    def stamped(self, topic: str) -> list[tuple[int, Any]]:
+        """(timestamp ns of the data frame, message) of every message on `topic`."""
+        with self.cond:
+            return list(self.messages.get(self._sub_ids[topic], []))
 
     def send_text(self, body: dict[str, Any] | str) -> None:
         self.ws.send(body if isinstance(body, str) else json.dumps(body))

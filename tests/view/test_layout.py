@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -34,6 +35,33 @@ def test_layout_topics_are_served() -> None:
     kinds = json.dumps(text)
     for panel in ('"Plot"', '"Log"', '"ServiceCall"', '"RawMessages"'):
         assert panel in kinds
+
+
+def _field(schema: dict, path: list[str]) -> dict | None:
+    """The schema of `path` inside `schema` (properties, else additionalProperties), or None."""
+    for name in path:
+        props = schema.get("properties", {})
+        extra = schema.get("additionalProperties")
+        schema = props.get(name) or (extra if isinstance(extra, dict) else None)
+        if schema is None:
+            return None
+    return schema
+
+
+def test_every_plotted_field_is_in_its_channel_schema() -> None:
+    """A plot path names a field of the message, not just its topic (`out.signals.V`)."""
+    rig = load_rig(DEMO)
+    view = ViewNode(rig)
+    view._make_channels(foxglove, foxglove.Context())
+    schemas = {t: json.loads(ch.schema().data) for t, ch in view._channels.items()}
+    paths = re.findall(r'"value": "([^"]+)"', SHIPPED.read_text())
+    assert len(paths) >= 5
+    for path in paths:
+        topic, *fields = path.split(".")
+        found = _field(schemas[topic], fields)
+        assert found is not None and found.get("type") == "number", path
+        if "/view/status" not in topic:
+            assert fields[0] == "signals", path
 
 
 def test_layout_command(tmp_path: Path) -> None:

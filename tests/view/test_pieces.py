@@ -25,7 +25,7 @@ DEMO = REPO / "deploy" / "rigs" / "demo.toml"
 def test_every_signal_is_a_number_with_its_unit(component: str, kind: str) -> None:
     spec = registry.spec(component)
     schema = schemas.step_schema(spec, kind, "/x")
-    props = schema["properties"]["s"]["properties"]
+    props = schema["properties"]["signals"]["properties"]
     names = spec.inputs if kind in ("sim_in", "cmd") else spec.outputs
     assert set(names) <= set(props)
     for name in names:
@@ -39,7 +39,7 @@ def test_rig_keys_get_their_component_schema() -> None:
     rig = load_rig(DEMO)
     name, schema = schemas.schema_for_key(rig, "hil/demo/station/cycler/meas")
     assert name == "hilmesh.battery.meas"
-    assert "V" in schema["properties"]["s"]["properties"]
+    assert "V" in schema["properties"]["signals"]["properties"]
     name, _ = schemas.schema_for_key(rig, "hil/demo/sim/nosuch/out")
     assert name == "hilmesh.sim_out"  # a key of no binding: a loose schema, no crash
     assert schemas.schema_for_key(rig, "not/ours")[0] == "hilmesh.unknown"
@@ -61,8 +61,31 @@ def test_events_become_log_lines_with_levels() -> None:
     assert log["line"] == 120 and log["file"] == "fault"
     assert schemas.level_of("clamp") == schemas.WARNING
     assert schemas.level_of("attached") == schemas.INFO
+    assert log["message"].endswith("; wall 2023-11-14T22:13:20.250Z")  # kept on any timeline
     odd = schemas.event_to_log({"kind": "x", "wall": float("nan"), "k": None}, 5)
     assert odd["timestamp"] == {"sec": 0, "nsec": 5} and odd["line"] == 0
+    assert "wall" not in odd["message"]
+    moved = schemas.placed(log, 1_200_000_000)
+    assert moved["timestamp"] == {"sec": 1, "nsec": 200_000_000}
+    assert moved["message"] == log["message"] and log["timestamp"]["sec"] == 1700000000
+
+
+def test_steps_sit_at_their_prototype_time() -> None:
+    assert schemas.sim_ns("sim_out", 7, 3600.07, 0.01, False) == 3_600_070_000_000
+    assert schemas.sim_ns("meas", 7, 0.07, 0.01, False) == 70_000_000
+    # A time-scaled station's cmd and meas carry hardware time: placed at k x step instead.
+    assert schemas.sim_ns("cmd", 7, 0.35, 0.01, True) == 70_000_000
+    assert schemas.sim_ns("sim_in", 7, 0.07, 0.01, True) == 70_000_000
+    assert schemas.sim_ns("sim_out", 1, -0.5, 0.01, False) == 0  # no negative log time
+
+
+def test_recorded_steps_take_the_shown_field_names() -> None:
+    recorded = {"k": 3, "t": 0.03, "s": {"V": 12.5}, "src": "hardware"}
+    shown = schemas.shown_form(recorded)
+    assert shown == schemas.step_message(3, 0.03, {"V": 12.5}, "hardware")
+    assert list(shown) == ["k", "t", "signals", "src"]
+    event = {"kind": "fault", "s": "not a map"}
+    assert schemas.shown_form(event) is event and schemas.shown_form(None) is None
 
 
 def test_skipped_steps_are_counted_from_k() -> None:
@@ -80,7 +103,7 @@ def test_the_shadow_state_has_its_own_schema_and_a_stateless_kind_none() -> None
     rig = load_rig(DEMO)
     name, schema = schemas.schema_for_key(rig, Keys(rig.name).sim_state("battery"))
     assert name == "hilmesh.battery.state"
-    props = schema["properties"]["s"]["properties"]
+    props = schema["properties"]["signals"]["properties"]
     assert set(registry.spec("battery").names("state")) <= set(props)
     assert "SOC" in props and "shadow" in schema["description"]
     loose = schemas.schema_for("sim_state", "no-such-kind", "/x")[1]

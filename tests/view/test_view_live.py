@@ -66,7 +66,7 @@ def test_view_shows_the_rig_and_switches_a_binding(
         fox.wait(lambda: len(fox.services) == 5, 10, "five ctl services")
         out_ch = fox.channels[_topic("sim/battery/out")]
         schema = json.loads(out_ch["schema"])
-        v = schema["properties"]["s"]["properties"]["V"]
+        v = schema["properties"]["signals"]["properties"]["V"]
         assert v["type"] == "number" and "V" in v["description"]
         assert fox.channels[_topic("events")]["schemaName"] == "foxglove.Log"
 
@@ -124,7 +124,7 @@ def test_view_shows_the_rig_and_switches_a_binding(
             "the transfer event as a log line",
         )
         states = fox.of(_topic("sim/battery/state"))
-        assert states and 0.0 < states[-1]["s"]["SOC"] < 1.0
+        assert states and 0.0 < states[-1]["signals"]["SOC"] < 1.0
         assert view.alive()
     finally:
         fox.close()
@@ -147,7 +147,11 @@ def test_view_shows_the_rig_and_switches_a_binding(
     common = sorted(set(shown) & set(recorded))
     assert len(common) >= 30
     for k in common:
-        assert (shown[k]["s"]["V"], shown[k]["src"]) in recorded[k], (k, shown[k], recorded[k])
+        assert (shown[k]["signals"]["V"], shown[k]["src"]) in recorded[k], (
+            k,
+            shown[k],
+            recorded[k],
+        )
     print(
         f"\nview: {len(shown)} out frames shown, {len(common)} checked against the recording "
         f"({len(recorded)} steps recorded); view log tail: {view.lines()[-3:]}"
