@@ -16,6 +16,7 @@ from typing import Any, Literal
 from hilmesh.errors import ConfigError
 
 TransferMethod = Literal["offset", "crossfade"]
+Align = Literal["rest", "none"]
 _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -59,6 +60,7 @@ class BindingConfig:
     limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)  # prototype inputs
     units: Mapping[str, str] = field(default_factory=dict)
     from_model: tuple[str, ...] = ()  # outputs the hardware does not measure (the shadow's)
+    align: Align = "rest"  # on line: the shadow's state from the rest measurement, or kept
 
 
 def _entry(section: str, name: str, data: Any, where: str, allowed: set[str]) -> str:
@@ -234,6 +236,7 @@ def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
             "compensate",
             "limits",
             "from_model",
+            "align",
         },
     )
     component = string(data.get("component"), where, f"{at}.component")
@@ -264,9 +267,13 @@ def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
     from_model = data.get("from_model", [])
     if not isinstance(from_model, list) or not all(isinstance(n, str) for n in from_model):
         raise ConfigError(where, "must be a list of output names", f"{at}.from_model")
+    align = data.get("align", "rest")
+    if align not in ("rest", "none"):
+        raise ConfigError(where, f"must be 'rest' or 'none', got {align!r}", f"{at}.align")
     return BindingConfig(
         name=name,
         component=component,
+        align=align,
         prototype=prototype,
         limits=limits,
         units=units,

@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
                 shown[0] = time.monotonic()
                 k, n = int(ev.get("k") or 0), max(1, int(ev.get("n") or 1))
                 _say(f"hilmesh up: {rig.name}: step {k} of {n} ({100 * k / n:.0f} %)")
-            elif kind in ("fault", "mesh_lost", "mesh_back", "online", "run_end"):
+            elif kind in ("fault", "mesh_lost", "mesh_back", "shadow_aligned", "online", "run_end"):
                 detail = {k: v for k, v in ev.items() if k not in ("kind", "wall", "source")}
                 _say(f"hilmesh up: {rig.name}: {ev.get('source')}: {kind} {detail}")
 

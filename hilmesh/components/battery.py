@@ -109,11 +109,15 @@ class BatteryModel(ModelBase):
         return dataclasses.replace(state, SOC=soc)
 
     def align_to_rest(self, state: BatteryState, rest: Any) -> Any:
-        """SOC from the rest voltage through V_OC(SOC); the polarisation has relaxed."""
+        """SOC from the rest voltage less the polarisation the state carries, through
+        V_OC(SOC). One step at rest does not relax the polarisation (tau is tens of seconds):
+        a pack that just worked rests below (or above) its open-circuit voltage, and taking
+        that voltage as V_OC would move the SOC at every on-line sequence of a run."""
         v = rest.get("V")
         if v is None or not math.isfinite(v):
             return state
-        return dataclasses.replace(state, SOC=self.soc_at(v / self.n_cells), V_c=0.0)
+        soc = self.soc_at((v - state.V_c) / self.n_cells)
+        return dataclasses.replace(state, SOC=soc, clamped=False)
 
     def soc_at(self, v_cell: float) -> float:
         """Invert the (monotonic) V_OC(SOC) curve by bisection; held at the ends."""

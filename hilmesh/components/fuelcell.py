@@ -101,4 +101,7 @@ class FuelCellModel(ModelBase):
         return FuelCellState(t, p_new), {"P": p, "mdot_c": m_c, "mdot_h": m_h}
 
     def observe(self, state: FuelCellState) -> dict[str, float]:
-        return {"T": state.T, "P": state.P}
+        """The Spec's state: T, the temperature ratio (unit 1: 0 at ambient, 1 hot), not a
+        temperature; a stack starting cold reads 1e-6 after a few steps and ~0.02 idling for
+        minutes. P, an output in W, goes out with the outputs, not as a state."""
+        return {"T": state.T}

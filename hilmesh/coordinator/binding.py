@@ -16,13 +16,14 @@ the vehicle is never fed a diverged value. Both entry points answer with one `Re
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 from hilmesh.components.base import Model
 from hilmesh.coordinator import shadow
 from hilmesh.coordinator import transfer as xfer
 from hilmesh.coordinator.results import Counters, Hardware, Output, Pending, Result, Window
+from hilmesh.coordinator.shadow import output_envelope, physical_windows
 from hilmesh.coordinator.states import ATTACHED, State, check, source_of
 from hilmesh.coordinator.transfer import Source, Transfer
 from hilmesh.rig import BindingConfig
@@ -68,6 +69,7 @@ class Binding:
         self.dt = step
         self.time_scaling = time_scaling
         self.shadow: Any = model.initial(**dict(config.initial))
+        self._unit: tuple[float, Any] = (0.0, self.shadow)  # the hardware's last known state
         self.state = State.MODEL_ONLY if config.station is None else State.OFFLINE
         self.fault: str | None = None
         self.want_online = False  # go on line at the next step (station armed)
@@ -76,15 +78,16 @@ class Binding:
         self.counters = Counters()
         self.pending: dict[int, Pending] = {}
         self.transfer: Transfer | None = None
-        self.last_out: dict[str, float] = {}
+        self.last_out: dict[str, float] = {}  # the vehicle's last output
+        self.last_ref: dict[str, float] = {}  # the shadow's output of that step (its basis)
         self.last_hw: dict[str, float] = {}
-        self.last_model: dict[str, float] = {}
         self._join = False
         self._offset: dict[str, float] | None = None  # hardware - model, for compensation
         self.last_t = 0.0
         self.last_k = -1
         self._max_jump = max(1, round(MAX_JUMP_S / step))
         self._inputs = tuple(spec.inputs)
+        self._states = frozenset(spec.names("state"))
         self._input_windows = tuple(
             (n, lo, hi) for n, (lo, hi) in (input_windows or {}).items() if n in self._inputs
         )
@@ -136,8 +139,10 @@ class Binding:
         return self.state in ATTACHED
 
     def new_run(self) -> None:
-        """A new run of the sim host starts: its k may begin anywhere again."""
+        """A new run of the sim host starts: its k may begin anywhere again (and its time: the
+        hardware's last known state is dated at its start)."""
         self.last_k = -1
+        self._unit = (0.0, self._unit[1])
 
     # -- the step path --------------------------------------------------------------------------
     def refuse_input(self, k: Any, t: Any, inputs: Mapping[str, Any]) -> str | None:
@@ -181,7 +186,6 @@ class Binding:
             return fault
         self.shadow = after
         self.counters.steps += 1
-        self.last_model = model_out
         self.last_k, self.last_t = k, float(t)
         if self.state is State.STANDBY and self.want_online and self.hardware is not None:
             self.want_online = False
@@ -203,7 +207,7 @@ class Binding:
                 if v < lo or v > hi:
                     command[name] = lo if v < lo else hi
                     self.counters.clamped += 1
-            self.pending[k] = Pending(k, t, model_out, now, inputs)
+            pending = self.pending[k] = Pending(k, t, model_out, now, inputs)
             self.counters.commands += 1
             result = Result(command=command, t_hw=t * self._time_factor, model_out=model_out)
             if self.config.compensate and self._offset is not None:
@@ -211,11 +215,12 @@ class Binding:
                 # hardware - model offset, instead of waiting a link delay for the measurement.
                 predicted = {n: model_out[n] + d for n, d in self._offset.items()}
                 out = self._publishable(t, predicted, model_out)
+                pending.answered = True
                 self.counters.hardware_steps += 1
                 result.outputs.append(Output(k, t, out, "predicted"))
             return result
         self.counters.model_steps += 1
-        out = self._publishable(t, model_out, None)
+        out = self._publishable(t, model_out, model_out)
         return Result(model_out=model_out, outputs=[Output(k, t, out, "model")])
 
     def on_measurement(self, k: Any, meas: Mapping[str, float], now: float = 0.0) -> Result:
@@ -230,10 +235,10 @@ class Binding:
                 self.pending[k] = p  # answered by the flush below
                 return self.trip(f"rest measurement {bad}", p.t)
             self.counters.model_steps += 1
-            out = self._publishable(p.t, p.model_out, None)
+            out = self._publishable(p.t, p.model_out, p.model_out)
             result = Result(outputs=[Output(k, p.t, out, "model")])
             if self.state is State.PRECONDITIONING:
-                self.align(meas)
+                result.aligned = self.align(meas, p)
                 self._go_hardware()
                 result.online = True
             return result
@@ -252,12 +257,13 @@ class Binding:
         measured = {n: meas[n] / g for n, g in self._in_gains if n in meas and g != 0.0}
         if measured:
             self.shadow = shadow.correct(self.model, self.shadow, p.inputs, measured, self.dt)
+        self._unit = (p.t + self.dt, self.shadow)
         if self._join:
-            # Model -> hardware: the offset is taken at the first hardware measurement against
-            # the last output the vehicle saw (the shadow may just have been re-aligned to the
-            # hardware, so its own value can jump), and decays over T_b.
+            # Model -> hardware at the first hardware measurement: the offset is taken at this
+            # step, against the model carried on from the vehicle's last output, so the step's
+            # own response (a current step) reaches the vehicle and a re-alignment does not.
             self._join = False
-            old = self.last_out or p.model_out
+            old = xfer.continuation(self.last_out, self.last_ref, p.model_out)
             self.transfer = xfer.start(
                 "hardware", p.t, old, hw, self.config.transfer_method, self.config.T_b
             )
@@ -281,10 +287,36 @@ class Binding:
                 return f"{name} = {v:.6g} outside the envelope [{lo:.6g}, {hi:.6g}]"
         return None
 
-    def align(self, rest_hw: Mapping[str, float]) -> None:
-        """Re-initialise the shadow model from the hardware's rest measurement (on-line)."""
+    def align(self, rest_hw: Mapping[str, float], p: Pending) -> dict[str, Any] | None:
+        """Re-initialise the shadow from the hardware's rest measurement (on-line sequence,
+        unless the binding says `align = "none"`); what changed, for the operator, or None.
+
+        The vehicle never sees the move: the last output's reference and the steps still in
+        flight are moved into the new basis, and a transfer carries the vehicle's output on."""
+        if self.config.align == "none":
+            return None
         rest = {n: rest_hw[n] * g for n, g in self._out_gains if n in rest_hw}
-        self.shadow = shadow.align_to_rest(self.model, self.shadow, rest)
+        t_unit, unit = self._unit
+        rested = p.t + self.dt - t_unit
+        r = shadow.realign(self.model, self.shadow, rest, p.inputs, self.dt, unit, rested)
+        self.shadow = r.state
+        if any(r.shift.values()):
+            for ref in (self.last_ref, *(q.model_out for q in self.pending.values())):
+                for n, d in r.shift.items():
+                    if n in ref:
+                        ref[n] += d
+            self.transfer = Transfer(
+                "model", p.t + self.dt, self.config.transfer_method, self.config.T_b, self._carry()
+            )
+        return {
+            "old": r.before,
+            "new": r.after,
+            "rest": rest,
+            "shift": r.shift,
+            "units": {n: self.spec.variable(n).unit for n in r.after if n in self._states},
+            "why": "on-line sequence: the shadow's state from the hardware's rest measurement "
+            '(align = "rest"; "none" keeps it)',
+        }
 
     def expired(self, now: float, timeout: float) -> list[Pending]:
         """Pending steps whose measurement is overdue (oldest first)."""
@@ -313,8 +345,10 @@ class Binding:
         """Answer every pending step from the model (after a fault or an off-line switch)."""
         out = []
         for p in sorted(self.pending.values(), key=lambda p: p.k):
+            if p.answered:
+                continue  # a prediction answered it already
             self.counters.model_steps += 1
-            out.append(Output(p.k, p.t, self._publishable(p.t, p.model_out, None), "model"))
+            out.append(Output(p.k, p.t, self._publishable(p.t, p.model_out, p.model_out), "model"))
         self.pending.clear()
         return out
 
@@ -343,8 +377,8 @@ class Binding:
     def _go_hardware(self) -> None:
         """STANDBY or PRECONDITIONING -> ONLINE; the transfer starts at the first measurement."""
         self._set(State.ONLINE)
-        self.transfer = None
-        self._join = True
+        self._join = True  # a transfer running goes on until the join replaces it
+        self._offset = None  # a prediction waits for this period's first measurement
         self.counters.transfers += 1
 
     def switch(self, to: Source, t: float) -> None:
@@ -373,28 +407,33 @@ class Binding:
         return result
 
     def _begin_model(self, t: float) -> None:
-        # The transfer is taken against the first step the model will answer: the oldest
-        # pending one if any (a flush answers it next), so the vehicle sees no jump there and
-        # the offset never adds one step's model change to another's.
+        # The offset is the vehicle's last output less the model's output of that same step,
+        # applied in full to the first step the model answers (the oldest pending one not yet
+        # answered, else the next), so that step's own response passes: a fall-back on a
+        # current step carries the step, it does not hold the last value through it.
         self._join = False
-        first = min(self.pending.values(), key=lambda p: p.k) if self.pending else None
-        new = first.model_out if first is not None else self.last_model
-        t0 = first.t if first is not None else t
-        old = self.last_out or new
-        self.transfer = xfer.start(
-            "model", t0, old, new, self.config.transfer_method, self.config.T_b
+        open_ = [p for p in self.pending.values() if not p.answered]
+        t0 = min(p.t for p in open_) if open_ else max(t, self.last_t) + self.dt
+        self.transfer = Transfer(
+            "model", t0, self.config.transfer_method, self.config.T_b, self._carry()
         )
         self.counters.transfers += 1
 
+    def _carry(self) -> dict[str, float]:
+        """The vehicle's last output less the shadow's output of the same step."""
+        return {n: v - self.last_ref[n] for n, v in self.last_out.items() if n in self.last_ref}
+
     def _publishable(
-        self, t: float, new: dict[str, float], other: dict[str, float] | None
+        self, t: float, new: dict[str, float], ref: dict[str, float]
     ) -> dict[str, float]:
+        """`new` mixed by the transfer running and held to the envelope; `ref` is the shadow's
+        output of the same step, remembered with it for the next switch's offset."""
         tr = self.transfer
         if tr is not None:
             if tr.done(t):
                 self.transfer = None
             else:
-                new = xfer.mix(tr, t, new, other)
+                new = xfer.mix(tr, t, new)
         for name, (lo, hi) in self._output_windows.items():
             # The last guard before the vehicle: a transfer offset can carry a value that
             # each source kept inside the prototype's envelope past its edge.
@@ -404,51 +443,12 @@ class Binding:
                 new[name] = lo if v < lo else hi
                 self.counters.clamped_out += 1
         self.last_out = new
+        self.last_ref = dict(ref)
         return new
 
     # -- reporting ------------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
-        hw = self.hardware
-        return {
-            "source": self.source,
-            "fault": self.fault,
-            "state": self.state.value,
-            "want_online": self.want_online,
-            "station": self.config.station,
-            "prototype": self.prototype.name,
-            "hardware": hw.rating.name if hw else None,
-            "inputs": dict(self._in_gains),
-            "outputs": dict(self._out_gains),
-            "from_model": list(self._from_model),
-            "time_factor": self._time_factor,
-            "pending": len(self.pending),
-            "k": self.last_k,
-            "counters": vars(self.counters).copy(),
-            "transfer": None
-            if self.transfer is None
-            else {
-                "to": self.transfer.to,
-                "t0": self.transfer.t0,
-                "method": self.transfer.method,
-                "T_b": self.transfer.T_b,
-                "offset": dict(self.transfer.offset),
-            },
-        }
+        """What `hilmesh ctl status` shows of this binding."""
+        from hilmesh.coordinator.report import status
 
-
-def physical_windows(windows: Mapping[str, Window], widen: float = 0.5) -> dict[str, Window]:
-    """A rating's windows widened by `widen` of their span on each side: the envelope a model's
-    outputs leave only when it has diverged, not when it is loaded hard."""
-    out = {}
-    for name, (lo, hi) in windows.items():
-        span = hi - lo
-        out[name] = (lo - widen * span, hi + widen * span)
-    return out
-
-
-def output_envelope(prototype: Rating, outputs: Sequence[str]) -> dict[str, Window]:
-    """The prototype's physical envelope of its outputs: its rating's windows, widened."""
-    from hilmesh.stations.limits import rating_windows
-
-    windows = rating_windows(prototype.limits)
-    return physical_windows({n: w for n, w in windows.items() if n in outputs})
+        return status(self)

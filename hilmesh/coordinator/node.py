@@ -353,6 +353,8 @@ class CoordinatorNode(Node):
 
     def _publish(self, b: Binding, result: Result) -> None:
         """Outputs to the vehicle (network and local sink); a fault's events and safe command."""
+        if result.aligned is not None:
+            self.events.emit("shadow_aligned", binding=b.name, k=b.last_k, **result.aligned)
         if result.online:
             tr = b.transfer
             self.events.emit(

@@ -39,6 +39,7 @@ class Pending:
     sent: float  # wall time (s, monotonic) the command went out
     inputs: Mapping[str, float]  # the prototype-domain inputs of the step
     rest: bool = False  # the pre-conditioning command of the on-line sequence
+    answered: bool = False  # a prediction answered the step already (delay compensation)
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,8 @@ class Result:
     `command` goes to the station (hardware domain, time `t_hw`); `model_out` is the shadow's
     output of the step (published as the reference); `outputs` answer steps of the vehicle;
     `refused` says why an input was not taken; `fault` is a fault latched just now; `online`
-    marks the measurement that completed the on-line sequence.
+    marks the measurement that completed the on-line sequence; `aligned` what its re-alignment
+    of the shadow changed (old and new state, the rest measurement, why).
     """
 
     command: dict[str, float] | None = None
@@ -97,3 +99,4 @@ class Result:
     refused: str | None = None
     fault: str | None = None
     online: bool = False
+    aligned: dict[str, Any] | None = None

@@ -9,7 +9,9 @@ knows no kind:
   what was commanded (storage: counting the rescaled *measured* current, which differs from the
   command by clamps and by the instrument's response);
 - `align_to_rest`: when hardware comes on line, the state is re-initialised from the measured
-  rest output (battery: SOC from the rest voltage through V_OC(SOC); ultracapacitor: V_OC).
+  rest output (battery: SOC from the rest voltage less the shadow's polarisation, through
+  V_OC(SOC); ultracapacitor: V_OC). `realign` does it and says by how much the shadow's
+  outputs moved, so the binding keeps that move away from the vehicle and reports it.
 
 Kinds without a state the hardware can reveal (motor, engine, fuel cell) pass through.
 """
@@ -17,8 +19,13 @@ Kinds without a state the hardware can reveal (motor, engine, fuel cell) pass th
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
+
+from hilmesh.similitude.spec import Rating
+
+Window = tuple[float, float]
 
 
 def correct(
@@ -37,6 +44,50 @@ def align_to_rest(model: Any, state: Any, rest: Mapping[str, float]) -> Any:
     return model.align_to_rest(state, rest)
 
 
+@dataclass(frozen=True)
+class Realignment:
+    """A re-alignment of the shadow to a rest measurement: the states before and after, the
+    rest outputs it came from (prototype domain) and the move of the shadow's outputs."""
+
+    state: Any
+    before: dict[str, float]
+    after: dict[str, float]
+    rest: dict[str, float]
+    shift: dict[str, float]
+
+    @property
+    def changed(self) -> bool:
+        return self.before != self.after
+
+
+def realign(
+    model: Any,
+    state: Any,
+    rest: Mapping[str, float],
+    inputs: Mapping[str, float],
+    dt: float,
+    unit: Any,
+    rested: float,
+) -> Realignment:
+    """Align `state` to a rest measurement; `shift` is what the aligned shadow answers for
+    `inputs` less what the old one does (the jump the alignment would put on the outputs).
+
+    `unit` is the hardware's last known state (the shadow's while it ran on the hardware, or
+    the initial one) and `rested` how long (s) the hardware has been at rest since: the shadow
+    ran the vehicle's inputs meanwhile, the hardware did not, so the alignment starts from
+    `unit` stepped at rest over that time (a polarisation relaxed as the hardware's did)."""
+    base = model.step(unit, dict.fromkeys(inputs, 0.0), max(0.0, rested))[0]
+    new = align_to_rest(model, base, rest)
+    if new is base:
+        new = state  # nothing to align (a kind without a state the hardware reveals)
+    shift: dict[str, float] = {}
+    if new is not state:
+        _, old_out = model.step(state, inputs, dt)
+        _, new_out = model.step(new, inputs, dt)
+        shift = {n: new_out[n] - old_out[n] for n in new_out if n in old_out}
+    return Realignment(new, model.observe(state), model.observe(new), dict(rest), shift)
+
+
 def plausible(
     outputs: Mapping[str, float], windows: Mapping[str, tuple[float, float]]
 ) -> str | None:
@@ -52,3 +103,21 @@ def plausible(
         if w is not None and not w[0] <= v <= w[1]:
             return f"{name} = {v:.6g} outside [{w[0]:.6g}, {w[1]:.6g}]"
     return None
+
+
+def physical_windows(windows: Mapping[str, Window], widen: float = 0.5) -> dict[str, Window]:
+    """A rating's windows widened by `widen` of their span on each side: the envelope a model's
+    outputs leave only when it has diverged, not when it is loaded hard."""
+    out = {}
+    for name, (lo, hi) in windows.items():
+        span = hi - lo
+        out[name] = (lo - widen * span, hi + widen * span)
+    return out
+
+
+def output_envelope(prototype: Rating, outputs: Sequence[str]) -> dict[str, Window]:
+    """The prototype's physical envelope of its outputs: its rating's windows, widened."""
+    from hilmesh.stations.limits import rating_windows
+
+    windows = rating_windows(prototype.limits)
+    return physical_windows({n: w for n, w in windows.items() if n in outputs})

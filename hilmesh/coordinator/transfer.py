@@ -1,12 +1,17 @@
 """Bumpless transfer between a binding's two sources (hardware and model).
 
-At a switch the output must not jump. Two methods, both pure functions of prototype time, so a
-lockstep run is deterministic:
+At a switch the output must not jump, and it must not stand still either: the step the switch
+happens in may be a current step, and the vehicle must see that step's response. So the offset
+is taken between the two sources at one step, the old source's value being its continuation:
+the vehicle's last output plus the new source's change since that output (`continuation`), the
+old source's dynamics being unknown once it is gone. Two methods, both pure functions of
+prototype time, so a lockstep run is deterministic:
 
 - offset decay: the offset (old - new) at the switch is added to the new source and decays
   with time constant T_b; the new source's dynamics pass through at once.
-- crossfade: a linear blend from the old source to the new over T_b. Where the old source is
-  gone (a faulted station) its last value is held for the blend.
+- crossfade: the offset falls linearly to zero over T_b (a blend from the old source to the
+  new, where the old one is followed through the new one's changes); a live old source passed
+  to `mix` is blended as is.
 
 T_b = 0 is a hard switch (the jump shows), which is what tests compare against.
 """
@@ -31,7 +36,6 @@ class Transfer:
     method: Method
     T_b: float
     offset: Mapping[str, float]  # old - new at the switch, per signal
-    held: Mapping[str, float]  # the old source's last values (crossfade)
 
     def done(self, t: float) -> bool:
         if self.T_b <= 0.0:
@@ -50,7 +54,20 @@ def start(
 ) -> Transfer:
     """Begin a transfer at prototype time t0 from the `old` outputs to the `new` ones."""
     offset = {name: old[name] - new[name] for name in new if name in old}
-    return Transfer(to=to, t0=t0, method=method, T_b=T_b, offset=offset, held=dict(old))
+    return Transfer(to=to, t0=t0, method=method, T_b=T_b, offset=offset)
+
+
+def continuation(
+    last_out: Mapping[str, float], last_ref: Mapping[str, float], ref: Mapping[str, float]
+) -> dict[str, float]:
+    """The old source carried on to a step: the vehicle's last output plus the change of the
+    reference (the shadow model, in one basis) from that output's step to this one. Signals
+    never published carry no history and take the reference's value."""
+    out = dict(ref)
+    for name, v in ref.items():
+        if name in last_out and name in last_ref:
+            out[name] = v + (last_out[name] - last_ref[name])
+    return out
 
 
 def mix(
@@ -67,8 +84,11 @@ def mix(
             out[name] = new[name] + d * decay
         return out
     w = min(1.0, elapsed / transfer.T_b)
-    source = old if old is not None else transfer.held
+    if old is None:
+        for name, d in transfer.offset.items():
+            out[name] = new[name] + (1.0 - w) * d
+        return out
     for name in new:
-        if name in source:
-            out[name] = (1.0 - w) * source[name] + w * new[name]
+        if name in old:
+            out[name] = (1.0 - w) * old[name] + w * new[name]
     return out

@@ -176,7 +176,9 @@ def test_online_sequence_preconditions_aligns_and_joins_without_a_jump() -> None
     r = b.on_input(1, 0.01, {"I": 10.0}, now=0.0)
     hw_v = 1.02 * r.model_out["V"]  # type: ignore[index]
     got = b.on_measurement(1, {"V": hw_v / 30.0, "I": r.command["I"]})  # type: ignore[index]
-    assert out(got) == {"V": pytest.approx(answered)}, "continues from the last output"
+    # Continues from the last output by the model's own change over the step (the current is
+    # held, so a few mV of polarisation), not by the re-alignment's jump of the shadow.
+    assert out(got) == {"V": pytest.approx(answered, abs=0.01)}, "continues from the last output"
     for k in range(2, 1200):
         r = b.on_input(k, k * 0.01, {"I": 10.0}, now=0.0)
         v = 1.02 * r.model_out["V"]  # type: ignore[index]
@@ -281,22 +283,23 @@ def test_a_new_run_may_start_at_any_step() -> None:
     assert b.on_input(0, 0.0, {"I": 1.0}, now=0.0).refused is None
 
 
-def test_a_fall_back_with_steps_in_flight_continues_from_the_last_output() -> None:
-    """Two steps in flight when the station drops out: the first answered by the model is the
-    one the offset is taken against, so it carries the last output on (no jump), and the
-    transfer never adds the second step's model change to the first."""
+def test_a_fall_back_with_steps_in_flight_carries_each_steps_response() -> None:
+    """Two steps in flight when the station drops out, a current step in each: the offset is
+    the last output less the model's output of that same step, so the first step answered by
+    the model carries its own response (it does not hold the last value), and the second
+    step's change is the model's."""
     b = make(t_b=0.2)
     b.switch("hardware", 0.0)
     r = b.on_input(0, 0.0, {"I": 10.0}, now=0.0)
     got = out(b.on_measurement(0, {"V": r.model_out["V"] * 0.98 / 30.0}))  # type: ignore[index]
-    assert got is not None
+    assert got is not None and r.model_out is not None
     heavy = b.on_input(1, 0.01, {"I": 290.0}, now=0.0).model_out
     light = b.on_input(2, 0.02, {"I": 0.0}, now=0.0).model_out
     assert heavy is not None and light is not None and light["V"] - heavy["V"] > 50.0
     flushed = b.trip("station fault: test", b.last_t).outputs
     assert [o.k for o in flushed] == [1, 2]
-    assert flushed[0].signals["V"] == pytest.approx(got["V"])
-    offset = got["V"] - heavy["V"]
+    offset = got["V"] - r.model_out["V"]
+    assert flushed[0].signals["V"] == pytest.approx(heavy["V"] + offset)
     assert flushed[1].signals["V"] == pytest.approx(light["V"] + offset * math.exp(-0.01 / 0.2))
 
 

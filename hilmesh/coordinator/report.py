@@ -1,0 +1,35 @@
+"""A Binding's status as `hilmesh ctl status` and the view show it: plain values."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def status(b: Any) -> dict[str, Any]:
+    """Source, state, gains, counters and the transfer in progress of Binding `b`."""
+    hw = b.hardware
+    return {
+        "source": b.source,
+        "fault": b.fault,
+        "state": b.state.value,
+        "want_online": b.want_online,
+        "station": b.config.station,
+        "prototype": b.prototype.name,
+        "hardware": hw.rating.name if hw else None,
+        "inputs": dict(b._in_gains),
+        "outputs": dict(b._out_gains),
+        "from_model": list(b._from_model),
+        "time_factor": b._time_factor,
+        "pending": len(b.pending),
+        "k": b.last_k,
+        "counters": vars(b.counters).copy(),
+        "transfer": None
+        if b.transfer is None
+        else {
+            "to": b.transfer.to,
+            "t0": b.transfer.t0,
+            "method": b.transfer.method,
+            "T_b": b.transfer.T_b,
+            "offset": dict(b.transfer.offset),
+        },
+    }
