@@ -178,3 +178,14 @@ def test_predicted_steps_in_flight_are_answered_once_at_a_fall_back() -> None:
     run.step(53, HIGH)
     assert sorted(run.out) == list(range(54))
     assert [run.source[k] for k in (50, 53)] == ["predicted", "model"]
+
+
+def test_the_align_entry_is_read_and_checked() -> None:
+    from hilmesh.errors import ConfigError
+    from hilmesh.rig_entries import binding_entry
+
+    base = {"component": "battery", "prototype": PROTO, "station": "cycler"}
+    assert binding_entry("battery", base, "rig.toml").align == "rest"
+    assert binding_entry("battery", {**base, "align": "none"}, "rig.toml").align == "none"
+    with pytest.raises(ConfigError, match="'rest' or 'none'"):
+        binding_entry("battery", {**base, "align": "sideways"}, "rig.toml")
