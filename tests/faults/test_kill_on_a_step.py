@@ -69,6 +69,10 @@ def test_station_killed_on_a_current_step_falls_back_with_the_steps_response(
     k_s = next(k for k in sorted(out) if k > k0 + 1 and out[k][1] == "model")
     assert all(out[k][1] == "hardware" for k in range(k0 + 1, k_s))
     assert k_s == k0 + K_FREEZE, "the fall-back at the frozen step"
+    aligned = next(e for e in events if e.get("kind") == "shadow_aligned")
+    assert aligned["old"]["SOC"] == pytest.approx(0.5, abs=1e-4), aligned
+    assert aligned["rest"]["V"] > 300.0, aligned
+    assert aligned["units"] == {"SOC": "1", "V_c": "V"} and "rest" in aligned["why"]
     fault = next(e for e in events if e.get("kind") == "fault")
     assert "liveliness" in fault["reason"], fault
     d_i = current[k_s][0] - current[k_s - 1][0]
