@@ -324,6 +324,8 @@ class CoordinatorNode(Node):
 
     def _publish(self, b: Binding, result: Result) -> None:
         """Outputs to the vehicle (network and local sink); a fault's events and safe command."""
+        if result.aligned is not None:
+            self.events.emit("shadow_aligned", binding=b.name, k=b.last_k, **result.aligned)
         if result.online:
             tr = b.transfer
             self.events.emit(
@@ -565,7 +567,10 @@ class CoordinatorNode(Node):
             "step": self.rig.step,
             "malformed": self.malformed,
             "run": dict(self.host),
-            "bindings": {n: b.status() for n, b in self.bindings.items()},
+            "bindings": {
+                n: {**b.status(), "late": self.host.get("late_by_binding", {}).get(n, 0)}
+                for n, b in self.bindings.items()
+            },
             "links": {n: link.summary() for n, link in self.links.items()},
         }
 

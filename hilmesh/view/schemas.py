@@ -38,6 +38,7 @@ _WARNING_KINDS = frozenset(
         "late",
         "deadline",
         "deadline_miss",
+        "overrun",
         "offline",
         "standby",
         "stale",

@@ -63,7 +63,8 @@ def build_status(
             "hardware": _dash(b.get("hardware")),
             "k": int(b.get("k", -1)) if isinstance(b.get("k"), int) else -1,
             "pending": int(b.get("pending", 0)) if isinstance(b.get("pending"), int) else 0,
-            "counters": _ints(b.get("counters")),
+            # late: the binding's late steps, as the sim host counts them
+            "counters": {**_ints(b.get("counters")), **_ints({"late": b.get("late")})},
         }
     links = (ctl or {}).get("links", {}) if ctl else {}
     stations: dict[str, Any] = {}
