@@ -7,6 +7,7 @@ k=41 to k=44 lost two messages somewhere between sender and disk.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,6 +53,7 @@ class LogInfo:
     metadata: list[str]
     attachments: list[str]
     recorder: dict[str, str]
+    run: dict[str, Any] = field(default_factory=dict)  # the sim host's step statistics
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -80,7 +82,8 @@ def log_info(path: str | Path) -> LogInfo:
     log = Log(path)
     channels = log.channels()
     event_topics = [c.topic for c in channels.values() if _kind(c.topic, c.metadata) == "event"]
-    columns = read_columns(path, decode=False, payloads=event_topics)
+    stats_topics = [c.topic for c in channels.values() if _kind(c.topic, c.metadata) == "stats"]
+    columns = read_columns(path, decode=False, payloads=event_topics + stats_topics)
     header = log.header()
     starts = [int(c.log_time.min()) for c in columns.values() if len(c)]
     ends = [int(c.log_time.max()) for c in columns.values() if len(c)]
@@ -108,6 +111,11 @@ def log_info(path: str | Path) -> LogInfo:
                 events[what if isinstance(what, str) else "(unreadable)"] += 1
                 by_source[c.topic.rsplit("/", 1)[-1]] += 1
         summaries.append(s)
+    run: dict[str, Any] = {}
+    for topic in stats_topics:
+        col = columns.get(topic)
+        if col is not None and col.payloads is not None:
+            run = step_stats(decode_payload(p) for p in col.payloads)
     meta = log.metadata()
     recorder: dict[str, str] = {}
     for name, data in meta:
@@ -130,7 +138,39 @@ def log_info(path: str | Path) -> LogInfo:
         [name for name, _ in meta],
         [a.name for a in log.attachments()],
         recorder,
+        run,
     )
+
+
+def step_stats(blocks: Iterable[Any]) -> dict[str, Any]:
+    """The run's step statistics from the sim host's blocks on `stats/simhost` (TET and
+    lateness per step, counters so far): the same names as the run's summary and `ctl status`."""
+    tet: list[float] = []
+    last: dict[str, Any] = {}
+    for b in blocks:
+        if isinstance(b, dict) and isinstance(b.get("tet_us"), list):
+            tet += [float(v) for v in b["tet_us"] if isinstance(v, int | float)]
+            last = b
+    if not last:
+        return {}
+    tet.sort()
+
+    def pct(q: float) -> float | None:
+        return tet[min(len(tet) - 1, int(len(tet) * q))] if tet else None
+
+    steps = int(last.get("steps", len(tet)))
+    late = int(last.get("late", 0))
+    return {
+        "steps": steps,
+        "late": late,
+        "late_share": round(late / steps, 6) if steps else 0.0,
+        "late_max_ms": last.get("late_max_ms"),
+        "late_by_binding": last.get("late_by_binding", {}),
+        "tet_p50_us": pct(0.5),
+        "tet_p99_us": pct(0.99),
+        "tet_max_us": tet[-1] if tet else None,
+        "recorded_steps": len(tet),
+    }
 
 
 def _kind(topic: str, metadata: dict[str, str]) -> str:
@@ -172,6 +212,14 @@ def format_info(info: LogInfo) -> str:
                 more = " ..." if len(c.gaps) > 5 else ""
                 text += f"  gaps {shown}{more}"
         lines.append(text)
+    if info.run:
+        run = info.run
+        by = ", ".join(f"{n} {v}" for n, v in sorted(run["late_by_binding"].items()))
+        lines.append(
+            f"  run: {run['steps']} steps, late {run['late']} ({100 * run['late_share']:.3f} %), worst "
+            f"{run['late_max_ms']} ms late, TET p50 {run['tet_p50_us']} us p99 {run['tet_p99_us']} us"
+            + (f"; late by binding: {by}" if by else "")
+        )
     if info.events:
         kinds = ", ".join(f"{k} {n}" for k, n in sorted(info.events.items()))
         lines.append(f"  events: {kinds}")

@@ -234,6 +234,7 @@ class ViewNode(Node):
                 keys.append((k.sim_state(b), "sim_state", b))
         for s in rig.stations:
             keys += [(k.cmd(s), "cmd", s), (k.meas(s), "meas", s)]
+        keys.append((k.stats("simhost"), "stats", "simhost"))
         for key, kind, name in keys:
             self._kinds[key] = (kind, name)
             self._key_of[schemas.topic(key)] = key
@@ -275,19 +276,36 @@ class ViewNode(Node):
                         break  # a ring of one: the latest
             except Exception:  # undeclared meanwhile (the client went away)
                 continue
+            topic = schemas.topic(key)
+            kind = self._kinds.get(key, ("", ""))[0]
+            if kind == "stats":
+                self._show_stats(topic, samples)
+                continue
             msgs = []
             for sample in samples:
                 try:
                     msgs.append(decode(sample.payload.to_bytes()))
                 except CodecError:
                     self.counters["malformed"] += 1
-            topic = schemas.topic(key)
-            kind = self._kinds.get(key, ("", ""))[0]
             for msg in msgs:
                 self.shown.show(key, msg.k)
                 ns = schemas.sim_ns(kind, msg.k, msg.t, self.rig.step, self.rig.time_scaling)
                 self._sim_now = ns
                 self._log(topic, schemas.step_message(msg.k, msg.t, msg.signals, msg.source), ns)
+
+    def _show_stats(self, topic: str, samples: list[Any]) -> None:
+        """The sim host's blocks of step statistics, one message per step at its sim time, so
+        TET and lateness plot against the run like any signal."""
+        for sample in samples:
+            try:
+                block = decode_obj(sample.payload.to_bytes())
+                rows = schemas.stats_rows(block)
+            except (CodecError, ValueError, TypeError):
+                self.counters["malformed"] += 1
+                continue
+            for row in rows:
+                t = row["k"] * self.rig.step
+                self._log(topic, row, schemas.sim_ns("stats", row["k"], t, self.rig.step, False))
 
     def _show_events(self) -> None:
         with self._events_lock:

@@ -331,10 +331,41 @@ def event_to_log(event: Mapping[str, Any], fallback_ns: int) -> dict[str, Any]:
     }
 
 
+def stats_schema(title: str) -> dict[str, Any]:
+    """One step's execution statistics, as the view shows the sim host's `stats/simhost`."""
+    return {
+        "title": title,
+        "type": "object",
+        "properties": {
+            "k": {"type": "integer", "description": "step"},
+            "tet_us": {"type": "number", "description": "task execution time of the step (us)"},
+            "late_us": {"type": "number", "description": "how far past its deadline (us)"},
+            "late": {"type": "integer", "description": "late steps of the run so far"},
+        },
+    }
+
+
+def stats_rows(block: Any) -> list[dict[str, Any]]:
+    """The per-step rows of one stats block; ValueError for a block of the wrong shape."""
+    if not isinstance(block, dict):
+        raise ValueError("a stats block is a map")
+    k0, tet, late = block.get("k0"), block.get("tet_us"), block.get("late_us")
+    if type(k0) is not int or not isinstance(tet, list) or not isinstance(late, list):
+        raise ValueError("a stats block has k0, tet_us and late_us")
+    total = block.get("late") if type(block.get("late")) is int else 0
+    return [
+        {"k": k0 + i, "tet_us": float(a), "late_us": float(b), "late": total}
+        for i, (a, b) in enumerate(zip(tet, late, strict=False))
+        if isinstance(a, int | float) and isinstance(b, int | float)
+    ]
+
+
 def schema_for(kind: str, component: str, title: str) -> tuple[str, dict[str, Any]]:
     """(schema name, jsonschema) of a key of `kind` carrying a `component` ("" if unknown)."""
     if kind == "event":
         return "hilmesh.event", event_schema(title)
+    if kind == "stats":
+        return "hilmesh.stats", stats_schema(title)
     if kind == "sim_state" and component:
         from hilmesh.components import registry
 

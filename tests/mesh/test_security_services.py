@@ -166,3 +166,17 @@ def test_systemd_analyze_verify_accepts_every_unit(tmp_path: Path) -> None:
         timeout=60,
     )
     assert "Failed to parse" in done.stderr
+
+
+@pytest.mark.parametrize("unit", UNITS, ids=lambda p: p.name)
+def test_step_path_units_may_run_at_real_time_priority_and_the_others_may_not(unit: Path) -> None:
+    service = sections(unit)["Service"]
+    if unit.name in (
+        "hilmesh-station@.service",
+        "hilmesh-coordinator.service",
+        "hilmesh-simhost.service",
+    ):
+        assert service["RestrictRealtime"] == ["no"], unit.name
+        assert int(service["LimitRTPRIO"][0]) >= 50 and service["LimitMEMLOCK"] == ["infinity"]
+    else:
+        assert service["RestrictRealtime"] == ["yes"], unit.name

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from hilmesh.record.info import log_info
 from hilmesh.record.reader import iter_messages
 from tests.conftest import Spawner
 
@@ -88,6 +89,9 @@ def test_a_rig_records_the_same_steps_with_real_time_on_and_off(spawn, tmp_path)
         per_step = [v for b in blocks for v in b["tet_us"]]
         assert len(per_step) == 400 and blocks[0]["k0"] == 0, blocks[:1]
         assert blocks[-1]["late"] == result["late"], (blocks[-1], result)
+        run = log_info(recording).run  # `hilmesh log info`: the same counters, same names
+        assert run["steps"] == 400 and run["late"] == result["late"], run
+        assert run["late_by_binding"] == {"battery": result["bindings"]["battery"]["late"]}
         runs[name] = result
     for r in runs.values():
         assert r["tet_p50_us"] is not None and r["tet_p50_us"] < r["tet_max_us"], r

@@ -159,3 +159,17 @@ def test_service_requests_are_checked() -> None:
     for op, payload, enc, words in bad:
         with pytest.raises(RequestError, match=words):
             parse_request(op, payload, enc, bindings)
+
+
+def test_a_stats_block_becomes_one_row_per_step() -> None:
+    from hilmesh.view.schemas import schema_for, stats_rows
+
+    rows = stats_rows({"k0": 10, "tet_us": [100.0, 250.5], "late_us": [0.0, 12.0], "late": 1})
+    assert rows == [
+        {"k": 10, "tet_us": 100.0, "late_us": 0.0, "late": 1},
+        {"k": 11, "tet_us": 250.5, "late_us": 12.0, "late": 1},
+    ]
+    assert schema_for("stats", "", "/hil/r/stats/simhost")[0] == "hilmesh.stats"
+    for bad in (None, [], {"k0": "x", "tet_us": [], "late_us": []}, {"k0": 1}):
+        with pytest.raises(ValueError):
+            stats_rows(bad)
