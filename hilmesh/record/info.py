@@ -216,8 +216,9 @@ def format_info(info: LogInfo) -> str:
         run = info.run
         by = ", ".join(f"{n} {v}" for n, v in sorted(run["late_by_binding"].items()))
         lines.append(
-            f"  run: {run['steps']} steps, late {run['late']} ({100 * run['late_share']:.3f} %), worst "
-            f"{run['late_max_ms']} ms late, TET p50 {run['tet_p50_us']} us p99 {run['tet_p99_us']} us"
+            f"  run: {run['steps']} steps, late {run['late']} "
+            f"({100 * run['late_share']:.3f} %), worst {run['late_max_ms']} ms late, "
+            f"TET p50 {run['tet_p50_us']} us p99 {run['tet_p99_us']} us"
             + (f"; late by binding: {by}" if by else "")
         )
     if info.events:
