@@ -17,7 +17,14 @@ Prints, each with its baseline and the ratio:
   decode, thread hand-off; the rest is the network and the wake-ups).
 Every run must be answered by the hardware: a run whose sim host fell back is reported failed.
 
+Real-time runs use the rig's `[realtime]` (SCHED_FIFO 50, memory locked; `--no-rt` for normal
+priority), and print the machine's floor under the same settings first (`hilmesh rt check`: the
+wake-up latency at the rate and a raw paced Zenoh round trip between two processes). `--hog`
+puts a CPU hog at normal priority on every core for the whole run, to see what real time holds
+on a busy machine; the real-time runs are then repeated pinned (each process on its own core).
+
     python -m bench.loop [--steps 5000] [--seconds 60] [--rate 1000] [--scpi-rate 500] [--quick]
+                         [--no-rt] [--hog]
 """
 
 from __future__ import annotations
@@ -106,6 +113,7 @@ def rig_text(
     scpi: bool = False,
     three: bool = False,
     record: bool = False,
+    rt: str = "",
 ) -> str:
     text = HEAD.format(
         name=name,
@@ -133,7 +141,53 @@ def rig_text(
     if composed:
         host = '["simhost", "coordinator"' + (', "recorder"]' if record else "]")
         text += f"\n[processes]\nhost = {host}\n"
+    if rt:
+        text += f"\n[realtime]\n{rt}\n"
     return text
+
+
+RT_ON = "enabled = true"
+PINNED = "enabled = true\n[realtime.cpus]\nhost = [1]\nstation-cycler = [0]"
+
+
+def floor(rate: float, seconds: float, rt: bool) -> dict[str, Any]:
+    """`hilmesh rt check` at `rate`: the machine's floor under the same real-time settings."""
+    args = [sys.executable, "-m", "hilmesh", "rt", "check", "--rate", f"{rate:g}"]
+    args += ["--seconds", f"{seconds:g}", "--json", "--rt" if rt else "--no-rt"]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=seconds * 3 + 60)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+    if not lines:
+        raise SystemExit(f"bench.loop: rt check failed: {proc.stderr.strip()[-400:]}")
+    report: dict[str, Any] = json.loads(lines[-1])
+    for f in report["floors"]:
+        over = f["over_budget"] or 0.0
+        print(
+            f"floor at {rate:g} Hz ({'SCHED_FIFO' if rt else 'normal priority'}): {f['what']}: "
+            f"p50 {f['p50_us']} us p99 {f['p99_us']} us p99.9 {f['p999_us']} us max "
+            f"{f['max_us']} us, {100 * over:.3f} % over the {report['budget_us']:g} us budget"
+        )
+    return report
+
+
+def raw_late_share(report: dict[str, Any]) -> float:
+    """The raw paced Zenoh round trip's share over budget, from a `floor` report."""
+    for f in report["floors"]:
+        if "Zenoh" in f["what"]:
+            return float(f["over_budget"] or 0.0)
+    return 0.0
+
+
+class Hogs:
+    """A busy loop at normal priority on every core, for as long as the bench runs."""
+
+    def __init__(self, n: int) -> None:
+        hog = "import os, signal, ctypes; ctypes.CDLL(None).prctl(1, signal.SIGKILL)\nwhile 1: pass"
+        self.procs = [subprocess.Popen([sys.executable, "-c", hog]) for _ in range(n)]
+
+    def close(self) -> None:
+        for p in self.procs:
+            p.kill()
+            p.wait()
 
 
 def up(
@@ -281,11 +335,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=1000.0, help="real-time rate (default 1 kHz)")
     p.add_argument("--scpi-rate", type=float, default=500.0, help="SCPI real-time rate")
     p.add_argument("--quick", action="store_true", help="10 s real-time runs, 2000 steps")
+    p.add_argument("--no-rt", dest="rt", action="store_false", help="real time off")
+    p.add_argument("--hog", action="store_true", help="a CPU hog on every core meanwhile")
     args = p.parse_args(argv)
     if args.quick:
         args.seconds, args.steps = 10.0, 2000
+    hogs = Hogs(os.cpu_count() or 1) if args.hog else None
+    try:
+        return run(args)
+    finally:
+        if hogs is not None:
+            hogs.close()
+
+
+def run(args: argparse.Namespace) -> int:
     work = Path(tempfile.mkdtemp(prefix="hilmesh-bench-loop-"))
-    report: dict[str, Any] = {}
+    report: dict[str, Any] = {"rt": args.rt, "hog": args.hog}
+    print(f"load {os.getloadavg()[0]:.1f}, {'with' if args.hog else 'no'} CPU hogs")
+    rt_table = RT_ON if args.rt else ""
+    fl = floor(args.rate, min(args.seconds, 10.0), args.rt)
+    fl_scpi = floor(args.scpi_rate, min(args.seconds, 10.0), args.rt)
+    report.update(floor=fl, floor_scpi=fl_scpi)
 
     peer = zenoh_pingpong(3000, via_router=False)
     peer_paced = zenoh_pingpong(
@@ -338,27 +408,50 @@ def main(argv: Sequence[str] | None = None) -> int:
     report["three_one_station_process"] = three1
     report.update(lockstep=one, lockstep_recorded=rec, lockstep_distributed=dist, three=three)
 
-    rt = up(work, "rt", rig_text("rt", "realtime", 1.0 / args.rate, args.seconds))
-    share = rt["late"] / max(1, rt["steps"])
-    allowed = max(0.001, peer_paced["over_1ms"])
-    print(
-        f"real time {args.rate:g} Hz for {args.seconds:g} s, composed, sim://: {rt['steps']} "
-        f"steps, {rt['late']} deadline misses ({100 * share:.3f} %; allowed "
-        f"{100 * allowed:.3f} %: the raw paced peer ping-pong had "
-        f"{100 * peer_paced['over_1ms']:.3f} % over 1 ms), step p50 {rt['rt_p50_us']:.0f} us "
-        f"p99 {rt['rt_p99_us']:.0f} us"
-        f"{verdict(rt)}"
-    )
+    raw = raw_late_share(fl)
+    allowed = max(0.001, raw)
+    for name, table in (("rt", rt_table), ("rtpin", PINNED if args.rt else "")):
+        if name == "rtpin" and not args.rt:
+            continue
+        rt = up(work, name, rig_text(name, "realtime", 1.0 / args.rate, args.seconds, rt=table))
+        share = rt["late"] / max(1, rt["steps"])
+        print(
+            f"real time {args.rate:g} Hz for {args.seconds:g} s, composed, sim://"
+            f"{', pinned' if name == 'rtpin' else ''}: {rt['steps']} steps, {rt['late']} late "
+            f"({100 * share:.3f} %; allowed {100 * allowed:.3f} %: the raw paced round trip "
+            f"had {100 * raw:.3f} % over budget), worst {rt['late_max_ms']} ms late, TET p50 "
+            f"{rt['tet_p50_us']} us p99 {rt['tet_p99_us']} us; x{share / max(raw, 1e-9):.2f} "
+            f"the raw share{verdict(rt)}"
+        )
+        report["realtime" if name == "rt" else "realtime_pinned"] = rt
+    raw_scpi = raw_late_share(fl_scpi)
     scpi = up(
         work,
         "rtscpi",
-        rig_text("rtscpi", "realtime", 1.0 / args.scpi_rate, args.seconds, scpi=True),
+        rig_text("rtscpi", "realtime", 1.0 / args.scpi_rate, args.seconds, scpi=True, rt=rt_table),
     )
+    share = scpi["late"] / max(1, scpi["steps"])
     print(
         f"real time {args.scpi_rate:g} Hz for {args.seconds:g} s through SCPI on a pty: "
-        f"{scpi['steps']} steps, {scpi['late']} deadline misses, step p50 "
-        f"{scpi['rt_p50_us']:.0f} us p99 {scpi['rt_p99_us']:.0f} us{verdict(scpi)}"
+        f"{scpi['steps']} steps, {scpi['late']} late ({100 * share:.3f} %; the raw paced Zenoh "
+        f"round trip at that rate: {100 * raw_scpi:.3f} %), TET p50 {scpi['tet_p50_us']} us "
+        f"p99 {scpi['tet_p99_us']} us{verdict(scpi)}"
     )
+    one5 = up(
+        work, "rt1", rig_text("rt1", "realtime", 1.0 / args.scpi_rate, args.seconds, rt=rt_table)
+    )
+    three5 = up(
+        work,
+        "rt3",
+        rig_text("rt3", "realtime", 1.0 / args.scpi_rate, args.seconds, three=True, rt=rt_table),
+    )
+    print(
+        f"real time {args.scpi_rate:g} Hz, 3 bindings: TET p50 {three5['tet_p50_us']} us, "
+        f"{three5['late']} late = x{three5['tet_p50_us'] / one5['tet_p50_us']:.2f} the "
+        f"one-binding step's TET p50 ({one5['tet_p50_us']} us, {one5['late']} late)"
+        f"{verdict(three5)}"
+    )
+    report.update(realtime_one_500=one5, realtime_three_500=three5)
     dist_rt = up(
         work,
         "rtd",
