@@ -14,8 +14,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "analyze",
         help="compare hardware responses with a reference (bias, RMS, max error)",
         description="Line up each binding's output with a reference by step k and report the "
-        "bias (mean difference), RMS, RMS with the bias removed, max |difference| and that RMS "
-        "as %% of the reference's initial value (thesis 5.2).",
+        "bias (mean difference), RMS, RMS with the bias removed, max |difference|, and that RMS "
+        "as %% of the signal's scale (the prototype rating's range, else its nominal value) and "
+        "of the reference's initial value where that is not near zero (thesis 5.2).",
         epilog="examples:\n"
         "  hilmesh analyze run.mcap\n"
         "  hilmesh analyze run.mcap --binding battery --signal V --plot run.png\n"
@@ -145,16 +146,20 @@ def _check_names(args: argparse.Namespace) -> None:
 
 
 def _stats_line(r: Any) -> str:
-    """One result with units: `battery.V (pack terminal voltage, V): n=..., bias 0.65 V, ...`."""
-    from hilmesh.record.plots import quantity, run_info
+    """One result with units: `battery.V (pack terminal voltage, V): n=..., bias 0.65 V, ...`;
+    a percentage only of a scale that means something, saying what it is of."""
+    from hilmesh.record.runinfo import describe, run_info
+    from hilmesh.record.scales import percent_words
 
     info = run_info(r.test.file, r.binding) if r.binding != "custom" else None
-    words, unit = quantity(info.component if info else "", r.signal)
+    _short, unit, words = describe(info.component if info else "", r.signal)
     u = f" {unit}" if unit else ""
     c = r.comparison
     what = f" ({words}, {unit})" if unit else ""
+    pct = percent_words(c.pct_of_initial, c.initial, c.pct_of_scale, c.scale_of, unit)
+    source = " [from the shadow model: not measured by the hardware]" if r.from_model else ""
     return (
-        f"{r.binding}.{r.signal}{what}: n={c.n} bias {c.bias:.6g}{u}, RMS {c.rms:.6g}{u}, "
-        f"RMS bias removed {c.rms_unbiased:.6g}{u} ({c.pct_of_initial:.4g} % of the initial "
-        f"{c.initial:.6g}{u}), max |difference| {c.max_abs:.6g}{u}"
+        f"{r.binding}.{r.signal}{what}{source}: n={c.n} bias {c.bias:.6g}{u}, RMS {c.rms:.6g}{u}, "
+        f"RMS bias removed {c.rms_unbiased:.6g}{u}{f' ({pct})' if pct else ''}, "
+        f"max |difference| {c.max_abs:.6g}{u}"
     )

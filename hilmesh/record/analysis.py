@@ -3,9 +3,11 @@
 The thesis compares the pack voltage of the hardware run with a reference run and reports, e.g.,
 "with a 2.21 V bias in pack V_OC removed, the root mean square error for the cycle is 1.063 V,
 which is 0.3% of initial V_OC of 372.5 V" (errata: values to reproduce). Here `bias` is the mean
-difference, `rms_unbiased` the RMS of the difference minus that mean, and `pct_of_initial` that
-RMS as a percentage of the reference's value at the first compared step. Traces are lined up by
-step k, never by time, so a late or re-timed message cannot shift the comparison.
+difference, `rms_unbiased` the RMS of the difference minus that mean, `pct_of_scale` that RMS as
+a percentage of the signal's scale (the prototype rating's range or nominal value, see
+`hilmesh.record.scales`) and `pct_of_initial` as one of the reference's value at the first
+compared step, only where that value is not near zero. Traces are lined up by step k, never by
+time, so a late or re-timed message cannot shift the comparison.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ import zenoh
 from hilmesh.errors import HilmeshError
 from hilmesh.record.columns import Column, read_columns
 from hilmesh.record.reader import open_log
+from hilmesh.record.runinfo import from_model_outputs
+from hilmesh.record.scales import Scale, initial_is_near_zero, log_scale
 
 
 class AnalysisError(HilmeshError):
@@ -39,9 +43,16 @@ class Comparison:
     pct_of_initial: float
     n: int
     initial: float = math.nan
+    scale: float = math.nan  # the signal's scale, in its unit (NaN: unknown)
+    scale_of: str = ""  # what the scale is, in words
+    pct_of_scale: float = math.nan
 
-    def to_dict(self) -> dict[str, float | int]:
-        return asdict(self)
+    def to_dict(self) -> dict[str, float | int | str | None]:
+        """JSON-ready: a value that does not exist (NaN) is null."""
+        return {
+            k: None if isinstance(v, float) and not math.isfinite(v) else v
+            for k, v in asdict(self).items()
+        }
 
 
 def align(
@@ -112,8 +123,11 @@ def compare(
     y_test: Sequence[float] | np.ndarray,
     k_ref: Sequence[int] | np.ndarray,
     y_ref: Sequence[float] | np.ndarray,
+    scale: Scale | None = None,
 ) -> Comparison:
-    """Bias, RMS, bias-removed RMS, max |difference| and % of the reference's initial value."""
+    """Bias, RMS, bias-removed RMS, max |difference|, and that RMS as % of the signal's `scale`
+    and of the reference's initial value (NaN when the initial value is near zero against the
+    scale, or without a scale against the reference's largest |value|)."""
     _k, yt, yr = align(k_test, y_test, k_ref, y_ref)
     if len(yt) == 0:
         raise AnalysisError("the test and reference traces have no step k in common")
@@ -123,8 +137,21 @@ def compare(
     centred = diff - bias
     rms_unbiased = float(np.sqrt(np.mean(centred * centred)))
     initial = float(yr[0])
-    pct = 100.0 * rms_unbiased / abs(initial) if initial != 0 else math.nan
-    return Comparison(bias, rms, rms_unbiased, float(np.max(np.abs(diff))), pct, len(diff), initial)
+    size = scale.value if scale is not None else float(np.max(np.abs(yr)))
+    near_zero = initial_is_near_zero(initial, size)
+    pct = math.nan if near_zero else 100.0 * rms_unbiased / abs(initial)
+    return Comparison(
+        bias,
+        rms,
+        rms_unbiased,
+        float(np.max(np.abs(diff))),
+        pct,
+        len(diff),
+        initial,
+        scale.value if scale is not None else math.nan,
+        scale.words if scale is not None else "",
+        100.0 * rms_unbiased / scale.value if scale is not None else math.nan,
+    )
 
 
 # -- traces out of logs ----------------------------------------------------------------------------
@@ -222,6 +249,7 @@ class BindingResult:
     test: Trace
     reference: Trace
     comparison: Comparison
+    from_model: bool = False  # an output the hardware does not measure: the shadow model's
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -229,6 +257,7 @@ class BindingResult:
             "signal": self.signal,
             "test": self.test.label,
             "reference": self.reference.label,
+            "from_model": self.from_model,
             **self.comparison.to_dict(),
         }
 
@@ -313,10 +342,12 @@ def analyze(
     if not plan:
         raise AnalysisError(f"{path}: no output signal to compare for {', '.join(names)}")
     traces = load_traces(path, [spec for _b, _s, test, ref in plan for spec in (test, ref)])
+    from_model = {b: from_model_outputs(path, b) for b in names}
     results = []
     for i, (binding, signal, _test, _ref) in enumerate(plan):
         test, ref = traces[2 * i], traces[2 * i + 1]
-        results.append(_result(binding, signal, test, ref))
+        scale = log_scale(path, binding, signal)
+        results.append(_result(binding, signal, test, ref, scale, signal in from_model[binding]))
     return results
 
 
@@ -328,9 +359,16 @@ def compare_specs(
     return _result(binding, signal, test, ref)
 
 
-def _result(binding: str, signal: str, test: Trace, ref: Trace) -> BindingResult:
+def _result(
+    binding: str,
+    signal: str,
+    test: Trace,
+    ref: Trace,
+    scale: Scale | None = None,
+    from_model: bool = False,
+) -> BindingResult:
     try:
-        comparison = compare(test.k, test.y, ref.k, ref.y)
+        comparison = compare(test.k, test.y, ref.k, ref.y, scale)
     except AnalysisError as exc:
         raise AnalysisError(f"{binding}.{signal}: {test.label} vs {ref.label}: {exc}") from None
-    return BindingResult(binding, signal, test, ref, comparison)
+    return BindingResult(binding, signal, test, ref, comparison, from_model)

@@ -129,6 +129,7 @@ def binding_metadata(rig: Rig, name: str) -> dict[str, str]:
         "T_b_s": repr(b.T_b),
         "auto_return": str(b.auto_return),
         "online": str(b.online),
+        "from_model": _json(list(b.from_model)),
     }
     out.update({f"prototype.{k}": v for k, v in _rating_values(b.prototype, b.component).items()})
     st = rig.stations.get(b.station) if b.station else None

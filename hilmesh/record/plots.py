@@ -1,31 +1,56 @@
 """Figures of a comparison, as the thesis draws them (Figs. 5-11 to 5-16): the load applied, the
 response of the hardware (rescaled) against the prototype model, and their difference.
 
-The title names the rig, vehicle, cycle and hardware (read from the log's metadata); legends
-and axes are in words with units, from the component's spec; the statistics carry units. Both
-traces stay visible where they coincide (a wide light reference under a thin dark test trace),
-and a difference at the level of float rounding is drawn as the zero it is. PNG at 150 dpi by
-default; PDF and SVG by the target's extension.
+The title names the rig, vehicle, cycle and hardware (read from the log's metadata); each
+binding's inputs are drawn once, each output gets its own response and difference panels, every
+panel's title names its signal with its unit; the statistics carry units and say what a
+percentage is of. Both traces stay visible where they coincide (a wide light reference under a
+thin dark test trace), and a difference at the level of float rounding is drawn as the zero it
+is. Where the binding was on the model or in fault the panels are shaded and the hardware trace
+is broken (hilmesh.record.modes); an output the hardware does not measure (`from_model`) is
+labelled as the shadow model's. PNG at 150 dpi by default; PDF and SVG by the target's extension.
 
 An hour at 1 kHz is 3.6 million points, far more than a figure has pixels; traces are reduced to
-the minimum and maximum of each of a few thousand time buckets, which keeps every peak visible.
+the minimum and maximum of each of a few thousand time buckets, which keeps every peak visible
+(a bucket that holds a gap is a gap).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
 from hilmesh.errors import HilmeshError
-from hilmesh.record.analysis import BindingResult, Trace, align_index
+from hilmesh.record.analysis import BindingResult, Trace
+from hilmesh.record.modes import Span, binding_spans
+from hilmesh.record.runinfo import (
+    RunInfo,
+    axis_label,
+    describe,
+    figure_title,
+    quantity,
+    run_info,
+)
+from hilmesh.record.scales import percent_words
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
+
+__all__ = [
+    "DPI",
+    "FORMATS",
+    "RunInfo",
+    "comparison_figure",
+    "envelope",
+    "figure_title",
+    "legend_words",
+    "plot_comparisons",
+    "quantity",
+    "run_info",
+]
 
 MAX_POINTS = 4000
 DPI = 150
@@ -33,12 +58,17 @@ FORMATS = ("png", "pdf", "svg")
 ROUNDING = 1e-9
 """Differences below this fraction of the signal's scale are float rounding, drawn as zero."""
 TEST_COLOR, REF_COLOR, DIFF_COLOR, LOAD_COLOR = "#1f4e9c", "#f0a030", "#b22222", "#2e7d32"
+SPAN_STYLE = {
+    "model": ("#9e9e9e", 0.22, "on the model"),
+    "fault": ("#e53935", 0.18, "fault (on the model)"),
+}
 
 
 def envelope(
     x: np.ndarray, y: np.ndarray, buckets: int = MAX_POINTS // 2
 ) -> tuple[np.ndarray, np.ndarray]:
-    """At most 2*buckets points: the min and max of y in each of `buckets` runs of x."""
+    """At most 2*buckets points: the min and max of y in each of `buckets` runs of x (NaN in a
+    bucket, a gap in the trace, stays NaN)."""
     n = len(x)
     if n <= 2 * buckets:
         return x, y
@@ -51,116 +81,9 @@ def envelope(
     return xs, ys
 
 
-# -- what the log says about the run ---------------------------------------------------------------
-@dataclass(frozen=True)
-class RunInfo:
-    """Names for a figure, from a log's metadata ("" where the log does not say)."""
-
-    rig: str = ""
-    vehicle: str = ""
-    cycle: str = ""
-    component: str = ""
-    prototype: str = ""
-    hardware: str = ""
-
-
-def run_info(file: Path | None, binding: str) -> RunInfo:
-    """The rig, vehicle, cycle, prototype and hardware of one binding of a log."""
-    if file is None:
-        return RunInfo()
-    from hilmesh.record.reader import open_log
-
-    try:
-        log = open_log(file)
-        meta = log.metadata_dict()
-    except HilmeshError:
-        return RunInfo()
-    rig = meta.get("hilmesh.rig", {})
-    b = meta.get(f"hilmesh.binding.{binding}", {})
-    st = meta.get(f"hilmesh.station.{b.get('station', '')}", {}) if b.get("station") else {}
-    hardware = st.get("rating", "") or _url_rating(st.get("driver", ""))
-    if not hardware and b.get("station"):
-        hardware = _attached(file, binding)
-    return RunInfo(
-        rig=rig.get("name", ""),
-        vehicle=_vehicle_words(rig.get("vehicle", "")),
-        cycle=rig.get("cycle", "").upper(),
-        component=b.get("component", ""),
-        prototype=b.get("prototype", ""),
-        hardware=hardware,
-    )
-
-
-def _url_rating(url: str) -> str:
-    values = parse_qs(urlsplit(url).query).get("rating") if url else None
-    return values[0] if values else ""
-
-
-def _attached(file: Path, binding: str) -> str:
-    """The hardware rating the coordinator's `attached` event names."""
-    from hilmesh.record.columns import read_columns
-    from hilmesh.record.reader import decode_payload, open_log
-
-    topics = [c.topic for c in open_log(file).channels().values() if "/event/" in c.topic]
-    for col in read_columns(file, topics, payloads=topics).values():
-        for payload in col.payloads or []:
-            ev = decode_payload(payload)
-            if (
-                isinstance(ev, dict)
-                and ev.get("kind") == "attached"
-                and ev.get("binding") == binding
-                and isinstance(ev.get("hardware"), str)
-            ):
-                return str(ev["hardware"])
-    return ""
-
-
-def _vehicle_words(name: str) -> str:
-    if not name:
-        return ""
-    try:
-        from hilmesh.vehicle.presets import load_vehicle
-
-        v = load_vehicle(name)
-    except HilmeshError:
-        return name
-    head = v.description.split(",")[0].strip() or name
-    arch = getattr(v, "architecture", "")
-    return f"{head} ({arch})" if arch else head
-
-
-def figure_title(info: RunInfo, binding: str) -> str:
-    """`rig R: VEHICLE on CYCLE` / `BINDING: hardware H for prototype P`."""
-    first = f"rig {info.rig}" if info.rig else "run"
-    if info.vehicle or info.cycle:
-        first += ": " + " on ".join(x for x in (info.vehicle, info.cycle) if x)
-    second = binding
-    if info.hardware and info.prototype:
-        second += f": hardware {info.hardware} for the prototype {info.prototype}"
-    elif info.hardware or info.prototype:
-        second += f": {'hardware ' + info.hardware if info.hardware else 'prototype '}"
-        second += info.prototype if not info.hardware else ""
-    return f"{first}\n{second}"
-
-
-def quantity(component: str, signal: str) -> tuple[str, str]:
-    """(words, unit) of a signal from its component's spec: ("pack terminal voltage", "V")."""
-    if component:
-        from hilmesh.components import registry
-
-        try:
-            v = registry.spec(component).variable(signal)
-        except (HilmeshError, KeyError):
-            return signal, ""
-        return (v.description.split(",")[0] or signal), ("" if v.unit == "1" else v.unit)
-    return signal, ""
-
-
-def axis_label(words: str, unit: str) -> str:
-    return f"{words} ({unit})" if unit else words
-
-
-def legend_words(trace: Trace, role: str, ref_info: RunInfo | None = None) -> str:
+def legend_words(
+    trace: Trace, role: str, ref_info: RunInfo | None = None, from_model: bool = False
+) -> str:
     """The trace in words: "hardware, rescaled", "prototype model", "reference run (...)"."""
     parts = trace.topic.split("/")
     kind = parts[4] if len(parts) == 5 and parts[2] == "sim" else ""
@@ -169,6 +92,8 @@ def legend_words(trace: Trace, role: str, ref_info: RunInfo | None = None) -> st
         return f"reference run, {what}, rescaled"
     if kind == "model" or (kind == "out" and trace.source == "model"):
         return "prototype model"
+    if kind == "out" and from_model:
+        return "published: shadow model (not measured)"
     if kind == "out" and trace.source == "hardware":
         return "hardware, rescaled"
     if kind == "out":
@@ -181,8 +106,14 @@ def _fmt(x: float, unit: str, tiny: float) -> str:
     return f"{text} {unit}".rstrip()
 
 
-# -- the figure ------------------------------------------------------------------------------------
-def _load(result: BindingResult) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
+def _signal_title(binding: str, role: str, signal: str, component: str) -> str:
+    """`battery output V: pack terminal voltage (V)`: the signal, its words and its unit."""
+    _words, unit, full = describe(component, signal)
+    return f"{binding} {role} {signal}: {full} ({unit or 'dimensionless'})"
+
+
+# -- what is drawn ---------------------------------------------------------------------------------
+def _inputs(result: BindingResult) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
     """(t, inputs) of the binding's prototype-domain inputs from the test log, if recorded."""
     file = result.test.file
     if file is None:
@@ -201,6 +132,41 @@ def _load(result: BindingResult) -> tuple[np.ndarray, dict[str, np.ndarray]] | N
     return col.t, dict(col.signals)
 
 
+def _panels(results: Sequence[BindingResult]) -> list[tuple[BindingResult, str, Any]]:
+    """Per binding, in order: each input once, then each output's response and difference."""
+    panels: list[tuple[BindingResult, str, Any]] = []
+    bindings = list(dict.fromkeys(r.binding for r in results))
+    for binding in bindings:
+        mine = [r for r in results if r.binding == binding]
+        load = _inputs(mine[0])
+        if load is not None:
+            panels += [(mine[0], "load", (load[0], name, y)) for name, y in load[1].items()]
+        for r in mine:
+            panels += [(r, "response", None), (r, "difference", None)]
+    return panels
+
+
+def _on_steps(ks: np.ndarray, k: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """y at each step of `ks` (its first finite value there), NaN where it has none."""
+    valid = np.flatnonzero((k >= 0) & np.isfinite(y))
+    out = np.full(len(ks), np.nan)
+    if len(valid):
+        uk, first = np.unique(k[valid], return_index=True)
+        out[np.searchsorted(ks, uk)] = y[valid[first]]
+    return out
+
+
+def _steps(r: BindingResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, test, reference) on every step either trace has: NaN where one has no value, so a
+    line drawn through them breaks there instead of joining across."""
+    kt, kr = r.test.k, r.reference.k
+    ks = np.union1d(kt[kt >= 0], kr[kr >= 0])
+    t = _on_steps(ks, kt, r.test.t)
+    t = np.where(np.isfinite(t), t, _on_steps(ks, kr, r.reference.t))
+    t = np.where(np.isfinite(t), t, ks.astype(np.float64))
+    return t, _on_steps(ks, kt, r.test.y), _on_steps(ks, kr, r.reference.y)
+
+
 def _pyplot() -> Any:
     """pyplot on the Agg backend, imported when a figure is made (it takes half a second)."""
     import matplotlib
@@ -211,47 +177,64 @@ def _pyplot() -> Any:
     return plt
 
 
+def _title(results: Sequence[BindingResult], infos: dict[str, RunInfo]) -> str:
+    bindings = list(dict.fromkeys(r.binding for r in results))
+    lines = figure_title(infos[bindings[0]], bindings[0]).split("\n")
+    lines += [figure_title(infos[b], b).split("\n")[1] for b in bindings[1:]]
+    return "\n".join(lines)
+
+
 def comparison_figure(results: Sequence[BindingResult], title: str | None = None) -> Figure:
-    """The figure (not saved): per result the load, both responses, and their difference."""
+    """The figure (not saved): per binding its inputs, per output both responses and their
+    difference; spans on the model or in fault shaded in every panel."""
     plt = _pyplot()
     if not results:
         raise HilmeshError("nothing to plot")
-    panels: list[tuple[BindingResult, str, Any]] = []
-    for r in results:
-        load = _load(r)
-        if load is not None:
-            panels += [(r, "load", (load[0], name, y)) for name, y in load[1].items()]
-        panels += [(r, "response", None), (r, "difference", None)]
+    panels = _panels(results)
     fig, axes = plt.subplots(
-        len(panels), 1, figsize=(8.0, 2.4 * len(panels) + 0.8), squeeze=False, sharex=True
+        len(panels),
+        1,
+        figsize=(8.0, 2.4 * len(panels) + 0.8),
+        squeeze=False,
+        sharex=True,
+        layout="constrained",  # the title, panel titles and labels never overlap
     )
     infos = {r.binding: run_info(r.test.file, r.binding) for r in results}
-    first = results[0]
-    fig.suptitle(title or figure_title(infos[first.binding], first.binding), fontsize="medium")
+    spans = {
+        r.binding: binding_spans(r.test.file, r.binding) if r.test.file is not None else []
+        for r in results
+    }
+    fig.suptitle(title or _title(results, infos), fontsize="medium")
     for ax, (r, what, extra) in zip(axes[:, 0], panels, strict=True):
         info = infos[r.binding]
         if what == "load":
             _load_panel(ax, r, info, *extra)
         elif what == "response":
-            _response_panel(ax, r, info, len(results) > 1)
+            _response_panel(ax, r, info)
         else:
             _difference_panel(ax, r, info)
+        _shade(ax, spans[r.binding], legend=what == "response")
         # Absolute values on the axes (no "+3.7e2" offsets); a small difference in powers of ten.
         ax.ticklabel_format(
             axis="y", useOffset=False, style="sci" if what == "difference" else "plain"
         )
         ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
     axes[-1, 0].set_xlabel("time (s)")
-    fig.tight_layout()
     return fig
 
 
-def _aligned(r: BindingResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    k, it, ir = align_index(
-        r.test.k, np.isfinite(r.test.y), r.reference.k, np.isfinite(r.reference.y)
-    )
-    t = r.test.t[it]
-    return np.where(np.isfinite(t), t, k.astype(np.float64)), r.test.y[it], r.reference.y[ir]
+def _shade(ax: Any, spans: Sequence[Span], legend: bool) -> None:
+    """The spans on the model (grey) and in fault (red), under the traces; named once each in
+    the legend of a response panel."""
+    named: set[str] = set()
+    for s in spans:
+        color, alpha, words = SPAN_STYLE[s.mode]
+        label = words if legend and s.mode not in named else "_nolegend_"
+        named.add(s.mode)
+        ax.axvspan(
+            s.t0, s.t1, color=color, alpha=alpha, lw=0, zorder=0, label=label, gid=f"span:{s.mode}"
+        )
 
 
 def _load_panel(
@@ -263,15 +246,19 @@ def _load_panel(
         *envelope(t[ok], y[ok]), color=LOAD_COLOR, linewidth=0.8, label="applied (prototype domain)"
     )
     ax.set_ylabel(axis_label(words, unit))
-    ax.set_title(f"{r.binding}: {words} applied", fontsize="small")
-    ax.legend(loc="best", fontsize="small")
+    ax.set_title(
+        _signal_title(r.binding, "input", name, info.component) + ", applied", fontsize="small"
+    )
 
 
-def _response_panel(ax: Any, r: BindingResult, info: RunInfo, several: bool) -> None:
-    t, yt, yr = _aligned(r)
-    words, unit = quantity(info.component, r.signal)
+def _ref_info(r: BindingResult) -> RunInfo | None:
     ref_file = r.reference.file if r.reference.file != r.test.file else None
-    ref_info = run_info(ref_file, r.binding) if ref_file is not None else None
+    return run_info(ref_file, r.binding) if ref_file is not None else None
+
+
+def _response_panel(ax: Any, r: BindingResult, info: RunInfo) -> None:
+    t, yt, yr = _steps(r)
+    words, unit = quantity(info.component, r.signal)
     # The reference wide and light underneath, the test thin and dark on top: where the two
     # coincide both are still seen.
     ax.plot(
@@ -280,51 +267,59 @@ def _response_panel(ax: Any, r: BindingResult, info: RunInfo, several: bool) -> 
         linewidth=2.4,
         alpha=0.85,
         zorder=2,
-        label=legend_words(r.reference, "reference", ref_info),
+        label=legend_words(r.reference, "reference", _ref_info(r)),
+        gid="reference",
     )
     ax.plot(
         *envelope(t, yt),
         color=TEST_COLOR,
         linewidth=0.9,
         zorder=3,
-        label=legend_words(r.test, "test"),
+        label=legend_words(r.test, "test", None, r.from_model),
+        gid="test",
     )
     ax.set_ylabel(axis_label(words, unit))
-    where = f"{r.binding}: " if several else ""
-    ax.set_title(f"{where}{words} response, rescaled to the prototype", fontsize="small")
-    ax.legend(loc="best", fontsize="small")
+    how = (
+        "from the shadow model: the hardware does not measure it"
+        if r.from_model
+        else "rescaled to the prototype"
+    )
+    ax.set_title(
+        f"{_signal_title(r.binding, 'output', r.signal, info.component)}, {how}", fontsize="small"
+    )
 
 
 def _difference_panel(ax: Any, r: BindingResult, info: RunInfo) -> None:
-    t, yt, yr = _aligned(r)
+    t, yt, yr = _steps(r)
     _words, unit = quantity(info.component, r.signal)
-    scale = float(np.max(np.abs(yr))) if len(yr) else 1.0
+    finite = yr[np.isfinite(yr)]
+    scale = float(np.max(np.abs(finite))) if len(finite) else 1.0
     tiny = max(scale, 1.0) * ROUNDING
     diff = yt - yr
-    shown = np.where(np.abs(diff) < tiny, 0.0, diff)
+    shown = np.where(np.abs(diff) < tiny, 0.0, diff)  # NaN (no hardware step) stays a gap
     c = r.comparison
-    ref_file = r.reference.file if r.reference.file != r.test.file else None
-    ref_info = run_info(ref_file, r.binding) if ref_file is not None else None
-    label = f"{legend_words(r.test, 'test')} − {legend_words(r.reference, 'reference', ref_info)}"
-    ax.plot(*envelope(t, shown), color=DIFF_COLOR, linewidth=0.8, label=label)
+    label = (
+        f"{legend_words(r.test, 'test', None, r.from_model)} − "
+        f"{legend_words(r.reference, 'reference', _ref_info(r))}"
+    )
+    ax.plot(*envelope(t, shown), color=DIFF_COLOR, linewidth=0.8, label=label, gid="difference")
     bias = c.bias if abs(c.bias) >= tiny else 0.0
     ax.axhline(
         bias, color="k", linewidth=0.8, linestyle="--", label=f"bias {_fmt(bias, unit, tiny)}"
     )
-    if not np.any(shown):
+    drawn = shown[np.isfinite(shown)]
+    if not np.any(drawn):
         half = max(scale, 1.0) * 1e-3
         ax.set_ylim(-half, half)  # no autoscaled zoom onto rounding noise
     ax.set_ylabel(axis_label("difference", unit))
-    pct = "" if not np.isfinite(c.pct_of_initial) else f" ({c.pct_of_initial:.3g} % of "
-    pct += f"the initial {_fmt(c.initial, unit, 0.0)})" if pct else ""
-    if abs(c.rms_unbiased) < tiny:
-        pct = ""
+    pct = percent_words(c.pct_of_initial, c.initial, c.pct_of_scale, c.scale_of, unit)
+    pct = f"\n(that RMS is {pct})" if pct and abs(c.rms_unbiased) >= tiny else ""
     stats = (
         f"bias {_fmt(c.bias, unit, tiny)};  RMS, bias removed {_fmt(c.rms_unbiased, unit, tiny)}"
         f"{pct}\nmax |difference| {_fmt(c.max_abs, unit, tiny)};  {c.n} steps"
     )
-    ax.set_title(f"{r.binding}: difference\n{stats}", fontsize="small")
-    ax.legend(loc="best", fontsize="small")
+    head = _signal_title(r.binding, "output", r.signal, info.component)
+    ax.set_title(f"{head}: difference\n{stats}", fontsize="small")
 
 
 def plot_comparisons(

@@ -20,6 +20,7 @@ from hilmesh.record.analysis import (
     compare,
     load_trace,
 )
+from hilmesh.record.scales import Scale, signal_scale
 from tests.record.synth import battery_run, write_log
 
 
@@ -148,3 +149,83 @@ def test_analyze_command_json_and_plot(tmp_path: Path) -> None:
         timeout=60,
     )
     assert bad.returncode == 2 and "no binding 'nope'" in bad.stderr
+
+
+# -- what a percentage is of -----------------------------------------------------------------------
+def test_no_percentage_of_an_initial_value_near_zero() -> None:
+    k = np.arange(100)
+    ref = 0.5 + 10.0 * k  # starts near zero: a motor's current at rest, a fuel cell at idle
+    test = ref + np.where(k % 2 == 0, 1.0, -1.0)
+    c = compare(k, test, k, ref, Scale(260.0, "the range -130..130 A of the prototype x"))
+    assert math.isnan(c.pct_of_initial)
+    assert c.pct_of_scale == pytest.approx(100 * 1.0 / 260.0)
+    assert c.scale == 260.0 and "range -130..130 A" in c.scale_of
+    assert math.isnan(compare(k, test, k, ref).pct_of_initial)  # against its own largest value
+    assert c.to_dict()["pct_of_initial"] is None  # JSON has no NaN
+    # Far from zero against its scale, the initial value stays a reference (thesis 5.2).
+    far = compare(k, test + 372.5, k, ref + 372.5, Scale(154.5, "w"))
+    assert far.pct_of_initial == pytest.approx(100 / 373.0)
+
+
+def test_signal_scales_from_the_prototype_rating() -> None:
+    from hilmesh.components import registry
+
+    def of(kind: str, rating: str, signal: str) -> Scale | None:
+        r = registry.rating(rating, kind)
+        return signal_scale(kind, r.values, r.limits, signal, rating)
+
+    motor = of("motor", "prius-pm-30kw", "I")
+    assert motor is not None and motor.value == 260.0
+    assert motor.words == "the range -130..130 A of prius-pm-30kw"
+    flow = of("fuelcell", "anl-pem-50kw", "mdot_c")  # no window: its pi-group's nominal value
+    assert flow is not None and flow.value == pytest.approx(0.000821)
+    assert flow.words == "the nominal mdot_max = 0.000821 kg/s of anl-pem-50kw"
+    assert signal_scale("nosuchkind", {}, {}, "x") is None
+
+
+def _motor_at_rest(tmp_path: Path) -> Path:
+    from hilmesh.record.meta import channel_metadata, rig_metadata
+    from hilmesh.rig import rig_from_dict
+    from tests.record.synth import STEP_NS, T0, step_payload
+
+    rig = rig_from_dict(
+        {
+            "rig": {"name": "motor", "step": "10 ms"},
+            "stations": {"dyno": {"component": "motor", "driver": "sim://motor"}},
+            "bindings": {
+                "motor": {"component": "motor", "prototype": "prius-pm-30kw", "station": "dyno"}
+            },
+        },
+        "motor.toml",
+    )
+    msgs = []
+    for k in range(300):
+        t = T0 + k * STEP_NS
+        model = {"I": 0.0 if k < 100 else 0.1 * (k - 100), "T": 0.0 if k < 100 else 0.3 * k}
+        out = {s: v + (0.05 if k % 2 else -0.05) for s, v in model.items()}
+        msgs.append(("hil/motor/sim/motor/out", step_payload(k, out, "hardware"), t, t))
+        msgs.append(("hil/motor/sim/motor/model", step_payload(k, model, "model"), t, t))
+    return write_log(
+        tmp_path,
+        msgs,
+        prefix="motor",
+        metadata=rig_metadata(rig),
+        describe=lambda topic: channel_metadata(rig, topic),
+    )
+
+
+def test_analyze_command_says_what_the_percentage_is_of(tmp_path: Path) -> None:
+    path = _motor_at_rest(tmp_path)
+    run = [sys.executable, "-m", "hilmesh", "analyze", str(path)]
+    proc = subprocess.run(run, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "nan" not in proc.stdout.lower() and "of the initial" not in proc.stdout
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("motor.")]
+    assert len(lines) == 2, proc.stdout
+    assert "(0.0192 % of the range -130..130 A of the prototype prius-pm-30kw)" in lines[0]
+    assert "% of the range -305..305 N*m of the prototype prius-pm-30kw)" in lines[1]
+    js = subprocess.run([*run, "--json"], capture_output=True, text=True, timeout=60)
+    assert "NaN" not in js.stdout
+    rows = json.loads(js.stdout)
+    assert rows[0]["pct_of_initial"] is None and rows[0]["scale"] == 260.0
+    assert rows[0]["pct_of_scale"] == pytest.approx(100 * 0.05 / 260)
