@@ -7,12 +7,14 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hilmesh.errors import HilmeshError
 from hilmesh.record.columns import Column, read_columns
 from hilmesh.record.reader import Log, decode_payload
 
@@ -106,10 +108,34 @@ def export_foxglove(path: str | Path, output: str | Path, timeline: str = "sim")
 
 
 # -- one table per run -----------------------------------------------------------------------------
-def _units(metadata: dict[str, str]) -> dict[str, str]:
+EXTRA_UNITS = {"T_stack": "degC"}
+"""Units of what a driver measures beside its spec's signals (hilmesh.stations.fuelcell)."""
+
+
+def _units(
+    metadata: dict[str, str], signals: Iterable[str] = (), component: str = ""
+) -> dict[str, str]:
+    """The unit of each signal of a channel: its metadata's, else its component spec's (a
+    station also measures its inputs, which the metadata of `meas` does not list)."""
+    component = metadata.get("component") or component
     names = [s for s in metadata.get("signals", "").split(",") if s]
     units = metadata.get("units", "").split(",")
-    return {n: units[i] for i, n in enumerate(names) if i < len(units)}
+    out = {n: units[i] for i, n in enumerate(names) if i < len(units) and units[i]}
+    missing = [n for n in signals if n not in out]
+    if missing and component:
+        try:
+            from hilmesh.components import registry
+
+            spec = registry.spec(component)
+        except HilmeshError:
+            spec = None
+        for n in missing:
+            if spec is not None and n in {v.name for v in spec.variables}:
+                out[n] = spec.variable(n).unit
+    for n in missing:
+        if n not in out and n in EXTRA_UNITS:
+            out[n] = EXTRA_UNITS[n]
+    return out
 
 
 def _short(topic: str) -> str:
@@ -120,17 +146,19 @@ def _short(topic: str) -> str:
 
 @dataclass
 class Table:
-    """Every stepped channel of a log on one row per step k: `columns` name -> values."""
+    """Every stepped channel of a log on one row per step k: `columns` name -> values, and one
+    time `t` per row (k x step; without a step, the first time a channel gives the step)."""
 
     k: np.ndarray
+    t: np.ndarray
     columns: dict[str, np.ndarray]
     units: dict[str, str]
     sources: dict[str, np.ndarray]  # channel -> src per row ("" where none)
     step: float | None
 
     def header(self, name: str) -> str:
-        unit = self.units.get(name, "")
-        return f"{name} ({unit})" if unit and unit != "1" else name
+        """`name (unit)`; a dimensionless signal says `(1)`; an unknown unit `(unit unknown)`."""
+        return f"{name} ({self.units.get(name) or 'unit unknown'})"
 
 
 def step_table(path: str | Path) -> Table:
@@ -138,30 +166,36 @@ def step_table(path: str | Path) -> Table:
     log = Log(path)
     infos = {c.topic: c for c in log.channels().values() if not _is_event(c.topic)}
     cols = read_columns(path, list(infos))
-    meta = log.metadata_dict().get("hilmesh.rig", {})
+    records = log.metadata_dict()
+    meta = records.get("hilmesh.rig", {})
     try:
         step = float(meta["step_s"]) if meta.get("step_s") else None
     except ValueError:
         step = None
     stepped = {t: c for t, c in cols.items() if len(c) and (c.k >= 0).any()}
     if not stepped:
-        return Table(np.zeros(0, np.int64), {}, {}, {}, step)
+        empty = np.zeros(0)
+        return Table(empty.astype(np.int64), empty, {}, {}, {}, step)
     ks = np.unique(np.concatenate([c.k[c.k >= 0] for c in stepped.values()]))
+    t_all = ks * step if step else np.full(len(ks), np.nan)
     columns: dict[str, np.ndarray] = {}
     units: dict[str, str] = {}
     sources: dict[str, np.ndarray] = {}
-    for topic in sorted(stepped):
+    # The sim host's channels first: without a step, their times are the run's.
+    for topic in sorted(stepped, key=lambda t: (_short(t).split(".")[0] != "sim", t)):
         c = stepped[topic]
         valid = np.flatnonzero(c.k >= 0)
         uk, first = np.unique(c.k[valid], return_index=True)
         rows = np.searchsorted(ks, uk)
         at = valid[first]
         short = _short(topic)
-        t = np.full(len(ks), np.nan)
-        t[rows] = c.t[at]
-        columns[f"{short}.t"] = t
-        units[f"{short}.t"] = "s"
-        unit_of = _units(infos[topic].metadata)
+        if not step:
+            unset = np.isnan(t_all[rows])
+            t_all[rows[unset]] = c.t[at][unset]
+        # A channel of a binding without a component of its own (the shadow's state): the
+        # binding's.
+        binding = records.get(f"hilmesh.binding.{infos[topic].metadata.get('name', '')}", {})
+        unit_of = _units(infos[topic].metadata, c.signals, binding.get("component", ""))
         for name in sorted(c.signals):
             y = np.full(len(ks), np.nan)
             y[rows] = c.signals[name][at]
@@ -171,22 +205,23 @@ def step_table(path: str | Path) -> Table:
         src = np.full(len(ks), "", dtype=object)
         src[rows] = names[c.src[at]]
         sources[short] = src
-    return Table(ks, columns, units, sources, step)
+    columns = dict(sorted(columns.items()))
+    return Table(ks, t_all, columns, units, dict(sorted(sources.items())), step)
 
 
 def export_wide_csv(path: str | Path, target: str | Path) -> int:
-    """One row per step k: `k, t_sim (s), <channel>.<signal> (unit), ..., <channel>.src`."""
+    """One row per step k: `k, t (s), <channel>.<signal> (unit), ..., <channel>.src`."""
     table = step_table(path)
     names = list(table.columns)
     with open(target, "w", newline="") as f:
         w = csv.writer(f)
-        head = ["k"] + (["t_sim (s)"] if table.step else [])
-        w.writerow(head + [table.header(n) for n in names] + [f"{s}.src" for s in table.sources])
+        head = ["k", "t (s)", *(table.header(n) for n in names)]
+        w.writerow(head + [f"{s}.src" for s in table.sources])
         values = [table.columns[n].tolist() for n in names]
         srcs = [v.tolist() for v in table.sources.values()]
+        times = table.t.tolist()
         for i, k in enumerate(table.k.tolist()):
-            row: list[Any] = [k] + ([repr(k * table.step)] if table.step else [])
-            row += [_num(v[i]) for v in values]
+            row: list[Any] = [k, _num(times[i]), *(_num(v[i]) for v in values)]
             row += [s[i] for s in srcs]
             w.writerow(row)
     return len(table.k)
@@ -223,7 +258,7 @@ def export_mat(path: str | Path, target: str | Path) -> int:
             "src": src.reshape(-1, 1),
             "log_time_ns": c.log_time.astype(np.float64).reshape(-1, 1),
         }
-        unit_of = _units(infos[topic].metadata)
+        unit_of = _units(infos[topic].metadata, c.signals)
         for sig, y in c.signals.items():
             body[_mat_name(sig)] = y.reshape(-1, 1)
         out[name] = body

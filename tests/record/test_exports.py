@@ -121,15 +121,49 @@ def test_wide_csv_has_a_row_per_step_and_units(tmp_path: Path) -> None:
     with open(target, newline="") as f:
         rows = list(csv.reader(f))
     head = rows[0]
-    assert head[:2] == ["k", "t_sim (s)"]
+    assert head[:2] == ["k", "t (s)"]
     assert "sim.battery.in.I (A)" in head and "sim.battery.out.V (V)" in head
-    assert "sim.battery.out.src" in head and "sim.battery.in.t (s)" in head
+    assert "sim.battery.out.src" in head
     assert len(rows) == N + 1
     r = dict(zip(head, rows[1 + 42], strict=True))
-    assert r["k"] == "42" and float(r["t_sim (s)"]) == pytest.approx(0.42)
+    assert r["k"] == "42" and float(r["t (s)"]) == pytest.approx(0.42)
     assert float(r["sim.battery.out.V (V)"]) == 370.0 - 42
     assert float(r["sim.battery.in.I (A)"]) == 52.0
     assert r["sim.battery.out.src"] == "hardware"
+
+
+def test_wide_csv_has_one_k_one_t_and_a_unit_on_every_signal(tmp_path: Path) -> None:
+    """A station measures its inputs too (a cycler its current): their units come from the
+    component's spec; the run's time is one column, not one per channel."""
+    msgs = []
+    for k in range(20):
+        t = T0 + k * WALL_NS
+        msgs.append(("hil/demo/sim/battery/in", step_payload(k, {"I": 10.0}, "simhost"), t, t))
+        meas = step_payload(k, {"V": 12.5, "I": 10.0 / 30}, "cycler")
+        msgs.append(("hil/demo/station/cycler/meas", meas, t + 5, t))
+        state = step_payload(k, {"V_c": 0.1, "SOC": 0.7}, "coordinator")
+        msgs.append(("hil/demo/sim/battery/state", state, t + 6, t))
+    path = write_log(
+        tmp_path,
+        msgs,
+        metadata={
+            "hilmesh.rig": {"name": "demo"},  # no step: the time is the channels' own
+            "hilmesh.binding.battery": {"component": "battery"},
+        },
+        describe=lambda topic: channel_metadata(RIG, topic),
+    )
+    target = tmp_path / "wide.csv"
+    export_wide_csv(path, target)
+    with open(target, newline="") as f:
+        rows = list(csv.reader(f))
+    head = rows[0]
+    assert [h for h in head if h.split(" ")[0] in ("k", "t") or ".t " in h] == ["k", "t (s)"]
+    assert "station.cycler.meas.I (A)" in head and "station.cycler.meas.V (V)" in head
+    assert "sim.battery.state.V_c (V)" in head and "sim.battery.state.SOC (1)" in head
+    signals = [h for h in head[2:] if not h.endswith(".src")]
+    assert signals and all(h.endswith(")") and "unknown" not in h for h in signals), head
+    r = dict(zip(head, rows[1 + 7], strict=True))
+    assert float(r["t (s)"]) == pytest.approx(0.07)
 
 
 def test_mat_file_holds_every_channel(tmp_path: Path) -> None:
