@@ -1,4 +1,6 @@
-"""`hilmesh scale`: the gains between a prototype and a hardware rating, and their similarity.
+"""`hilmesh scale COMPONENT --prototype P --hardware H` or `hilmesh scale RIG [BINDING]`: the
+gains between a prototype and a hardware rating, and their similarity (a rig gives the binding's
+prototype, its station's hardware rating and whether the run maps time).
 
 Prints the equivalency table the way the thesis does (Tables 2-3, 3-3, 4-3, 4-6, 4-9): the
 HIL component on the left, the prototype model on the right, each gain as a formula and as a
@@ -36,15 +38,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "scale",
         help="scale/rescale gains and similarity between a prototype and a hardware rating",
         description="Derive the input (P->H) and output (H->P) gains, the time factor and the "
-        "similarity of the characteristic pi-groups for one component.",
+        "similarity of the characteristic pi-groups for one component. Given a rig file and "
+        "one of its bindings: the binding's prototype, its station's hardware rating, and real "
+        "time unless the rig maps time (time_scaling).",
         epilog=ratings_epilog(
-            "hilmesh scale battery --prototype deka-6tagm-pack30 --hardware odyssey-pc680"
+            "hilmesh scale battery --prototype deka-6tagm-pack30 --hardware odyssey-pc680\n"
+            "  hilmesh scale deploy/rigs/fuelcell.toml fuelcell"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("component", metavar="COMPONENT", help="built-in kind or spec TOML path")
-    parser.add_argument("--prototype", required=True, metavar="RATING", help="name or TOML path")
-    parser.add_argument("--hardware", required=True, metavar="RATING", help="name or TOML path")
+    parser.add_argument(
+        "component",
+        metavar="COMPONENT|RIG",
+        help="built-in kind or spec TOML path; or a rig file",
+    )
+    parser.add_argument(
+        "binding",
+        metavar="BINDING",
+        nargs="?",
+        help="after a rig: its binding (may be left out when only one binding has a station)",
+    )
+    parser.add_argument(
+        "--prototype", metavar="RATING", help="name or TOML path (after a rig: its binding's)"
+    )
+    parser.add_argument(
+        "--hardware", metavar="RATING", help="name or TOML path (after a rig: its station's)"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument(
         "--tolerance",
@@ -124,20 +143,44 @@ def rating_arg(text: str, spec: Spec) -> Rating:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hilmesh.cli.rigargs import is_rig_file, rig_binding
     from hilmesh.similitude.law import ScalingLaw
 
-    spec = spec_arg(args.component)
+    rb = rig_binding(args.component, args.binding) if is_rig_file(args.component) else None
+    time_scaling = not args.real_time
+    if rb is not None:
+        spec = spec_arg(rb.binding.component)
+        prototype = args.prototype or rb.binding.prototype
+        hardware = args.hardware or rb.hardware
+        time_scaling = time_scaling and rb.rig.time_scaling
+    else:
+        if args.binding is not None:
+            raise ConfigError(
+                "BINDING", f"{args.binding!r}: a binding follows a rig file, not a component"
+            )
+        for option in ("prototype", "hardware"):
+            if getattr(args, option) is None:
+                raise ConfigError(f"--{option}", "required with a COMPONENT (or give RIG BINDING)")
+        spec = spec_arg(args.component)
+        prototype, hardware = args.prototype, args.hardware
     law = ScalingLaw(
         spec,
-        rating_arg(args.prototype, spec),
-        rating_arg(args.hardware, spec),
+        rating_arg(prototype, spec),
+        rating_arg(hardware, spec),
         repeating=repeating_arg(args.repeating),
         tolerance=args.tolerance,
-        time_scaling=not args.real_time,
+        time_scaling=time_scaling,
     )
     if args.json:
-        print(json.dumps(law_json(law), indent=2))
+        out = law_json(law)
+        if rb is not None:
+            out["rig"] = {"path": rb.rig.path, "name": rb.rig.name, "binding": rb.binding.name}
+            out["rig"] |= {"station": rb.station.name, "time_scaling": rb.rig.time_scaling}
+        print(json.dumps(out, indent=2))
     else:
+        if rb is not None:
+            clock = "maps time (time_scaling)" if rb.rig.time_scaling else "keeps real time"
+            print(f"from {rb.words()}; the rig {clock}")
         print(render(law))
     for entry in law.similarity.unmatched:
         ratio = "undefined (prototype value 0)" if entry.ratio is None else f"{entry.ratio:.4g}"
