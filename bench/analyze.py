@@ -568,10 +568,12 @@ def main(argv: list[str] | None = None) -> int:
                 err = abs(row[key] - want[key]) / scale
                 worst = max(worst, err)
                 assert err < 1e-6, (row["binding"], row["signal"], key, row[key], want[key])
+            pct = row["pct_of_initial"]  # null where the initial value is near zero
+            of = f"{pct:.3g}% of {row['initial']:.4g}" if pct is not None else "no % of initial"
             print(
                 f"  {row['binding']}.{row['signal']}: n={row['n']:,} bias={row['bias']:.4g} "
                 f"rms={row['rms']:.4g} rms_unbiased={row['rms_unbiased']:.4g} "
-                f"max={row['max_abs']:.4g} ({row['pct_of_initial']:.3g}% of {row['initial']:.4g})"
+                f"max={row['max_abs']:.4g} ({of})"
             )
         print(f"results match the generator's own sums (worst relative difference {worst:.1e})")
         print(

@@ -135,6 +135,8 @@ def _units(
     for n in missing:
         if n not in out and n in EXTRA_UNITS:
             out[n] = EXTRA_UNITS[n]
+        elif n not in out and n.endswith("_clamped"):
+            out[n] = "1"  # a model's flag: its state held at a bound (0 or 1)
     return out
 
 

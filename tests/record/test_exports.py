@@ -141,7 +141,7 @@ def test_wide_csv_has_one_k_one_t_and_a_unit_on_every_signal(tmp_path: Path) -> 
         msgs.append(("hil/demo/sim/battery/in", step_payload(k, {"I": 10.0}, "simhost"), t, t))
         meas = step_payload(k, {"V": 12.5, "I": 10.0 / 30}, "cycler")
         msgs.append(("hil/demo/station/cycler/meas", meas, t + 5, t))
-        state = step_payload(k, {"V_c": 0.1, "SOC": 0.7}, "coordinator")
+        state = step_payload(k, {"V_c": 0.1, "SOC": 0.7, "SOC_clamped": 0.0}, "coordinator")
         msgs.append(("hil/demo/sim/battery/state", state, t + 6, t))
     path = write_log(
         tmp_path,
@@ -160,6 +160,7 @@ def test_wide_csv_has_one_k_one_t_and_a_unit_on_every_signal(tmp_path: Path) -> 
     assert [h for h in head if h.split(" ")[0] in ("k", "t") or ".t " in h] == ["k", "t (s)"]
     assert "station.cycler.meas.I (A)" in head and "station.cycler.meas.V (V)" in head
     assert "sim.battery.state.V_c (V)" in head and "sim.battery.state.SOC (1)" in head
+    assert "sim.battery.state.SOC_clamped (1)" in head
     signals = [h for h in head[2:] if not h.endswith(".src")]
     assert signals and all(h.endswith(")") and "unknown" not in h for h in signals), head
     r = dict(zip(head, rows[1 + 7], strict=True))

@@ -298,3 +298,19 @@ def test_outputs_from_the_model_are_labelled_so(tmp_path: Path) -> None:
         legend = _texts(fig.axes[i])
         assert "hardware, rescaled" not in legend and any("shadow model" in t for t in legend)
         assert not any("hardware, rescaled" in t for t in _texts(fig.axes[i + 1]))
+
+
+def test_from_model_read_from_the_attached_rig_of_an_older_log(tmp_path: Path) -> None:
+    """A log whose binding metadata predates `from_model` still has the rig file attached."""
+    from hilmesh.record.common import Attachment
+    from hilmesh.record.runinfo import from_model_outputs
+
+    text = b'[rig]\nname = "fc"\n[bindings.fuelcell]\nfrom_model = ["mdot_c", "mdot_h"]\n'
+    path = write_log(
+        tmp_path,
+        [("hil/fc/sim/fuelcell/out", step_payload(0, {"P": 1.0}, "hardware"), T0, T0)],
+        metadata={"hilmesh.binding.fuelcell": {"component": "fuelcell"}},
+        attachments=[Attachment("fc.toml", text, "application/toml")],
+    )
+    assert from_model_outputs(path, "fuelcell") == {"mdot_c", "mdot_h"}
+    assert from_model_outputs(path, "battery") == frozenset()
