@@ -48,8 +48,10 @@ from hilmesh.similitude.envelope import output_envelope, rating_windows
 from hilmesh.similitude.law import ScalingLaw
 
 NAME = "coordinator"
-WATCH_S = 0.002
-"""How often the watchdog looks at pending steps (s)."""
+WATCH_S = 0.01
+"""How often the watchdog thread looks at pending steps (s). Every step also looks, under the
+lock it already holds, so a frozen station is seen at the next step; the thread covers the
+silence when no step comes, without taking the lock every few milliseconds."""
 STATE_S = 0.1
 """How often each binding's shadow state goes out on `sim/<binding>/state` (s)."""
 LOCKSTEP_STALE_S = 0.5
@@ -262,6 +264,7 @@ class CoordinatorNode(Node):
                 if r.model_out is not None:
                     self._pubs[b.name][1].put(encode(Message(k, t, r.model_out, "model")))
                 self._publish(b, r)
+            self._check_stale(now)
             return refused
 
     def _on_input(self, smp: Any) -> None:
@@ -290,6 +293,7 @@ class CoordinatorNode(Node):
         if result.model_out is not None:
             self._pubs[b.name][1].put(encode(Message(k, t, result.model_out, "model")))
         self._publish(b, result)
+        self._check_stale(time.monotonic())
 
     def _command(self, b: Binding, k: int, result: Result) -> None:
         cmd_pub = self._pubs[b.name][2]
@@ -472,6 +476,8 @@ class CoordinatorNode(Node):
             limit = self._timeouts[b.name]
             if b.counters.measurements < 3:
                 limit = max(limit, 1.0)  # the first commands also pay the station's warm-up
+            if all(now - p.sent <= limit for p in b.pending.values()):
+                continue  # the common case, on every step: nothing overdue
             if b.expired(now, limit):
                 self._publish(
                     b, b.trip(f"stale: no measurement for {limit * 1000:.0f} ms", b.last_t)
