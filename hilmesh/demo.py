@@ -20,7 +20,7 @@ import json
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -94,9 +94,13 @@ def soc_for_ocv(rating_name: str, pack_ocv: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def rig_text(run: RunSpec, endpoint: str, driver_url: str, simulator: str = "") -> str:
+def rig_text(
+    run: RunSpec, endpoint: str, driver_url: str, simulator: str = "", out_dir: str = ""
+) -> str:
     """The rig file of one run (written next to its outputs, so the run can be repeated with
-    `hilmesh up FILE`). `simulator` is the instrument simulator line `hilmesh up` starts."""
+    `hilmesh up FILE`, which records into `out_dir` when given). `simulator` is the instrument
+    simulator line `hilmesh up` starts."""
+    record = f'[record]\nout_dir = "{out_dir}"\n\n' if out_dir else ""
     return f"""\
 # hilmesh demo: thesis chapter 5, {run.config} on {run.hardware} as hardware
 [rig]
@@ -126,7 +130,7 @@ prototype = "{PROTOTYPE}"
 station = "cycler"
 initial = {{ SOC = {run.soc:.6f} }}
 
-[processes]
+{record}[processes]
 # The sim host calls the coordinator's bindings directly; the recorder shares the session.
 host = ["simhost", "coordinator", "recorder"]
 """
@@ -198,9 +202,11 @@ def run_demo(
     driver: str = "scpi",
     log: Callable[[str], None] = lambda s: print(s, file=sys.stderr),
     plant: str = "pybamm",
+    stop: threading.Event | None = None,
 ) -> dict[str, Any]:
     """Run the four experiments, each brought up like `hilmesh up`, on one router; return
-    {"runs": [...]} with the error statistics."""
+    {"runs": [...]} with the error statistics. `stop` (set by a signal) brings every rig down
+    in order, instruments safe, and raises `Stopped`."""
     from hilmesh.rig import check, load_rig
     from hilmesh.up import Up
 
@@ -224,9 +230,14 @@ def run_demo(
 
     t0 = time.monotonic()
     quiet: Callable[[str], None] = lambda line: None  # noqa: E731 - the demo shows progress only
+    stop = stop if stop is not None else threading.Event()
+
+    def stopped() -> str | None:
+        return "stopped by a signal" if stop.is_set() else None
+
     with Launcher(out / "logs") as launcher:
         router = launcher.hilmesh("router", "router", "--listen", "tcp/127.0.0.1:0")
-        endpoint = router.wait_line(r"listening on (\S+)", 60).group(1)
+        endpoint = router.wait_line(r"listening on (\S+)", 60, stopped).group(1)
         conf = session_config("client", connect=[endpoint])
         with open_session(conf) as session:
             for i in range(0, len(runs), parallel):
@@ -239,16 +250,24 @@ def run_demo(
                     for r in batch:
                         url, simulator = _instrument(r)
                         rig_path = out / f"{r.rig_name}.toml"
-                        rig_path.write_text(rig_text(r, endpoint, url, simulator), "utf-8")
+                        text = rig_text(r, endpoint, url, simulator, str(out / r.rig_name))
+                        rig_path.write_text(text, "utf-8")
                         rig = load_rig(rig_path)
                         check(rig)
-                        ups[r] = Up(rig, endpoint, launcher, out / r.rig_name, log=quiet)
-                        ups[r].start()
-                    never = threading.Event()
+                        ups[r] = Up(rig, endpoint, launcher, out / r.rig_name, quiet, stop=stop)
+                        try:
+                            ups[r].start()
+                        except HilmeshError:
+                            _stop_all(ups.values(), stop)
+                            if stop.is_set():
+                                raise Stopped(out) from None
+                            raise
                     for r in batch:
-                        ups[r].wait(never)
+                        ups[r].wait(stop)
+                    _stop_all(ups.values(), stop)
+                    if stop.is_set():
+                        raise Stopped(out)
                     for r in batch:
-                        ups[r].stop()
                         result = ups[r].result()
                         if not ups[r].clean or result.get("steps") is None:
                             bad = {n: v for n, v in result["nodes"].items() if v["status"]}
@@ -260,6 +279,19 @@ def run_demo(
     wall = round(time.monotonic() - t0, 1)
     against = run_against_run(results, HARDWARE[0], HARDWARE[1])
     return {"runs": results, "against": against, "wall_s": wall, "out": str(out), "plant": plant}
+
+
+class Stopped(HilmeshError):
+    """The demo was stopped by a signal; every rig is down, its instruments safe."""
+
+    def __init__(self, out: Path) -> None:
+        super().__init__(f"stopped by a signal before the runs ended; logs in {out / 'logs'}")
+
+
+def _stop_all(ups: Iterable[Any], stop: threading.Event) -> None:
+    """Each rig down in order (sim host first, stations last), at once after a second signal."""
+    for up in ups:
+        up.stop(getattr(stop, "urgent", None))
 
 
 def _result(run: RunSpec, up: dict[str, Any], done: dict[str, Any], out: Path) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from hilmesh.rig_entries import (
     only,
     processes_entry,
     quantity,
+    share,
     station_entry,
     string,
     table,
@@ -58,6 +59,8 @@ class Rig:
     vehicle: str = "insight"
     duration: float | None = None
     start: float = 0.0
+    max_late: float | None = None  # the share of late steps a run may have (None: no bound)
+    require_hardware: bool = False  # every bound binding on the hardware, from on line to end
     connect: tuple[str, ...] = DEFAULT_CONNECT
     lease_ms: int | None = None
     mode: str = "client"  # "peer": daemons also talk directly (one trusted lab, fewer hops)
@@ -129,7 +132,18 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
     head = table(data, "rig", where, required=True)
     only(
         head,
-        {"name", "step", "sync", "time_scaling", "cycle", "vehicle", "duration", "start"},
+        {
+            "name",
+            "step",
+            "sync",
+            "time_scaling",
+            "cycle",
+            "vehicle",
+            "duration",
+            "start",
+            "max_late",
+            "require_hardware",
+        },
         where,
         "rig",
     )
@@ -152,6 +166,9 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
     start = quantity(head.get("start", 0.0), "s", where, "rig.start")
     if start < 0:
         raise ConfigError(where, "must not be negative", "rig.start")
+
+    max_late = share(head["max_late"], where, "rig.max_late") if "max_late" in head else None
+    require_hardware = flag(head.get("require_hardware", False), where, "rig.require_hardware")
 
     mesh = table(data, "mesh", where)
     only(mesh, {"connect", "lease", "mode", "listen"}, where, "mesh")
@@ -214,6 +231,8 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
         vehicle=vehicle,
         duration=duration,
         start=start,
+        max_late=max_late,
+        require_hardware=require_hardware,
         connect=tuple(connect_raw),
         lease_ms=lease_ms,
         mode=mode,

@@ -321,6 +321,14 @@ def flag(value: Any, where: str, at: str) -> bool:
     return value
 
 
+def share(value: Any, where: str, at: str) -> float:
+    """A share between 0 and 1: a number (0.001) or a percentage string ("0.1 %")."""
+    number = quantity(value, "dimensionless", where, at)
+    if not 0.0 <= number <= 1.0:
+        raise ConfigError(where, f"must be a share from 0 to 1 (0 % to 100 %), got {value!r}", at)
+    return number
+
+
 def quantity(value: Any, unit: str | None, where: str, at: str) -> float:
     """A number (already SI) or a string with units, converted to SI base units."""
     if isinstance(value, bool):

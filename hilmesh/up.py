@@ -3,25 +3,29 @@ recorder, then the sim host; and down again in order.
 
 Each process of the rig's layout (`Rig.layout()`, from `[processes]`) is one
 `hilmesh node --rig RIG NODE...` child. The children that do not run the sim host start first
-and must all report ready; the sim host's process starts last. When its run ends (or on
-Ctrl-C) the others stop in order: sim host, view, coordinator, recorder, stations last with
-their instruments safe. A child that dies before it is ready stops the others, and the error
-names it. Like `ros2 launch` with component containers, but for one rig file.
+and must all report ready; the sim host's process starts last. When its run ends (or on a
+signal) the others stop in order: sim host, view, coordinator, recorder, stations last with
+their instruments safe. A child that dies while the rig starts stops the others at once, and
+the error names it. A node lost mid-run is reported and the run goes on when the rig can: a
+station's binding is on its model until the operator restarts it (`--only station:NAME`);
+only the loss of what the run cannot do without (the coordinator, apart from its sim host)
+ends it. Like `ros2 launch` with component containers, but for one rig file.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import os
 import re
 import signal
 import socket
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from hilmesh.errors import HilmeshError
 from hilmesh.launch import Child, Launcher
@@ -34,6 +38,12 @@ STOP_GRACE_S = 30.0
 """How long a process may take to stop after SIGTERM (the recorder finishes its file)."""
 
 Log = Callable[[str], None]
+
+
+class Waits(Protocol):
+    """What `Up.wait` waits on: a stop event (or anything that waits like one)."""
+
+    def wait(self, timeout: float) -> bool: ...
 
 
 def _stderr(line: str) -> None:
@@ -55,6 +65,16 @@ def _kind(node: str) -> str:
     return node.split(":", 1)[0]
 
 
+def exit_text(code: int | None) -> str:
+    """An exit status in words: `exit status 2`, `signal SIGKILL`."""
+    if code is None:
+        return "no exit status"
+    if code < 0:
+        with contextlib.suppress(ValueError):
+            return f"signal {signal.Signals(-code).name}"
+    return f"exit status {code}"
+
+
 @dataclass
 class Group:
     """One process of the layout and what it reported."""
@@ -64,6 +84,7 @@ class Group:
     child: Child | None = None
     status: int | None = None
     report: dict[str, Any] = field(default_factory=dict)
+    lost: bool = False
 
     @property
     def rank(self) -> int:
@@ -75,7 +96,11 @@ class Group:
 
 
 class Up:
-    """One rig's processes on `endpoint`, started by `launcher` (which always stops them)."""
+    """One rig's processes on `endpoint`, started by `launcher` (which always stops them).
+
+    `only` starts just those nodes (each in its own process) to join a rig already up;
+    `drivers` are station driver URLs already filled in (the running rig's simulators).
+    `stop` (a signal's event) ends a start under way at once."""
 
     def __init__(
         self,
@@ -86,6 +111,9 @@ class Up:
         log: Log = _stderr,
         steps: int | None = None,
         view_port: int | None = None,
+        stop: threading.Event | None = None,
+        only: Sequence[str] = (),
+        drivers: dict[str, str] | None = None,
     ) -> None:
         self.rig = rig
         self.endpoint = endpoint
@@ -94,14 +122,28 @@ class Up:
         self.log = log
         self.steps = steps
         self.view_port = view_port
-        self.groups = [Group(name, nodes) for name, nodes in rig.layout().items()]
+        self.stop_event = stop
+        self.only = tuple(only)
+        if self.only:
+            self.groups = [Group(n.replace(":", "-"), (n,)) for n in self.only]
+        else:
+            self.groups = [Group(name, nodes) for name, nodes in rig.layout().items()]
         self.simulators: dict[str, Child] = {}
-        self.drivers: dict[str, str] = {}
+        self.drivers: dict[str, str] = dict(drivers or {})
+        self.n_steps: int | None = None
+        self._gone: set[str] = set()
 
     # -- start ----------------------------------------------------------------------------------
+    def _stations(self) -> list[str]:
+        nodes = {n for g in self.groups for n in g.nodes}
+        return [s for s in self.rig.stations if f"station:{s}" in nodes]
+
     def start_simulators(self) -> None:
         """Start the instrument simulators the rig names; fill their pty/port into the URLs."""
-        for name, st in self.rig.stations.items():
+        for name in self._stations():
+            st = self.rig.stations[name]
+            if name in self.drivers:
+                continue
             if not st.simulators:
                 if st.needs_simulator:
                     raise HilmeshError(
@@ -113,13 +155,17 @@ class Up:
             for sim, program, raw_args in st.simulators:
                 args = [_fill(a, found) for a in raw_args]
                 tag = f"{self.rig.name}-{name}-{sim or 'instrument'}"
+                shown = f"{name}-{sim or 'instrument'}"
                 if program == "modbus-sim":
-                    child = self.launcher.python(tag, "-m", "hilmesh.stations.modbus_sim", *args)
+                    module = ("-m", "hilmesh.stations.modbus_sim")
+                    child = self.launcher.python(tag, *module, *args, label=shown)
                 else:
-                    child = self.launcher.hilmesh(tag, "instrument-sim", *args)
+                    child = self.launcher.hilmesh(tag, "instrument-sim", *args, label=shown)
                 self.simulators[f"{name}.{sim}"] = child
                 m = child.wait_line(
-                    r"(?:instrument|modbus)-sim: (?:pty (\S+)|tcp (\S+):(\d+))", READY_S
+                    r"(?:instrument|modbus)-sim: (?:pty (\S+)|tcp (\S+):(\d+))",
+                    READY_S,
+                    self._abort,
                 )
                 prefix = f"{sim}." if sim else ""
                 for key, value in (("pty", m.group(1)), ("host", m.group(2)), ("port", m.group(3))):
@@ -148,13 +194,37 @@ class Up:
         return [*args, *group.nodes]
 
     def _spawn(self, group: Group) -> None:
-        group.child = self.launcher.hilmesh(f"{self.rig.name}-{group.name}", *self._args(group))
+        name = f"{self.rig.name}-{group.name}"
+        group.child = self.launcher.hilmesh(name, *self._args(group), label=group.name)
+
+    def _abort(self) -> str | None:
+        """Why a start under way must give up: a signal, or a child that died meanwhile."""
+        if self.stop_event is not None and self.stop_event.is_set():
+            return "stopped by a signal before the rig was up"
+        children = [(g.name, g.child) for g in self.groups]
+        for name, child in (*children, *self.simulators.items()):
+            if child is not None and child.proc.poll() is not None:
+                return (
+                    f"{name} exited with {exit_text(child.proc.returncode)} while the rig was "
+                    f"starting: {child.tail()}"
+                )
+        return None
 
     def _ready(self, group: Group) -> None:
         assert group.child is not None
         for node in group.nodes:
-            line = group.child.wait_line(rf"hilmesh {re.escape(label(node))}:.*\bready\b", READY_S)
-            self.log(line.string)
+            m = group.child.wait_line(
+                rf"hilmesh {re.escape(label(node))}:.*\bready\b", READY_S, self._abort
+            )
+            if node == "simhost":
+                steps = re.search(r"(\d+) steps of", m.string)
+                self.n_steps = int(steps.group(1)) if steps else None
+                asked, runs = self.steps, self.n_steps
+                if asked is not None and runs is not None and asked > runs:
+                    self.log(
+                        f"hilmesh up: --steps {self.steps} above the rig's duration: "
+                        f"running {self.n_steps}"
+                    )
 
     def start(self) -> None:
         """Everything but the sim host's process, each ready; then the sim host's."""
@@ -170,17 +240,51 @@ class Up:
             self._ready(g)
 
     # -- run and stop ---------------------------------------------------------------------------
-    def wait(self, stop: threading.Event) -> None:
-        """Until the sim host's process ends, any process dies, or `stop` is set."""
+    def wait(self, stop: Waits) -> None:
+        """Until the sim host's process ends, a node the rig cannot do without is lost, or `stop`
+        is set. Every other loss is reported (one line) and the run goes on."""
         while not stop.wait(0.1):
             for g in self.groups:
-                if g.child is not None and g.child.proc.poll() is not None:
-                    if not g.has_simhost:
-                        self.log(
-                            f"hilmesh up: process {g.name} ({', '.join(g.nodes)}) ended early "
-                            f"with {g.child.proc.returncode}: {g.child.tail()}"
-                        )
+                if g.child is None or g.name in self._gone or g.child.proc.poll() is None:
+                    continue
+                self._gone.add(g.name)
+                if g.has_simhost:
                     return
+                g.lost = True
+                fatal = self._lost(g)
+                if fatal or (self.only and len(self._gone) == len(self.groups)):
+                    return
+            for name, child in self.simulators.items():
+                if name not in self._gone and child.proc.poll() is not None:
+                    self._gone.add(name)
+                    self.log(
+                        f"hilmesh up: instrument simulator {name} ended with "
+                        f"{exit_text(child.proc.returncode)}: {child.tail()}"
+                    )
+
+    def _lost(self, g: Group) -> bool:
+        """Report a process lost mid-run; whether the run must end for it."""
+        assert g.child is not None
+        self.log(
+            f"hilmesh up: {g.name} ({', '.join(g.nodes)}) ended with "
+            f"{exit_text(g.child.proc.returncode)}: {g.child.tail()}"
+        )
+        rig = self.rig.path
+        if "coordinator" in g.nodes and not self.only:
+            self.log(f"hilmesh up: {self.rig.name}: cannot go on without the coordinator: stopping")
+            return True
+        for node in g.nodes:
+            if node.startswith("station:"):
+                station = node[8:]
+                for b in (n for n, b in self.rig.bindings.items() if b.station == station):
+                    self.log(
+                        f"hilmesh up: {b} goes on on its model; to bring {station} back: "
+                        f"`hilmesh up {rig} --only {node}`, then `hilmesh ctl --rig {rig} "
+                        f"reset {b}` and `hilmesh ctl --rig {rig} online {b}`"
+                    )
+            elif node == "recorder":
+                self.log(f"hilmesh up: {self.rig.name}: the run goes on unrecorded")
+        return False
 
     def stop(self, urgent: threading.Event | None = None) -> None:
         """Stop every process, sim host first, stations last (and their simulators after)."""
@@ -211,6 +315,7 @@ class Up:
                     "process": g.name,
                     "exit": g.status,
                     **({"error": r["error"]} if r.get("error") else {}),
+                    **({"lost": True} if g.lost else {}),
                 }
                 if name == "simhost":
                     out.update({k: v for k, v in r.items() if k not in ("status", "error")})
@@ -246,3 +351,26 @@ def _report(child: Child) -> dict[str, Any]:
                 if isinstance(report, dict) and "nodes" in report:
                     return report
     return {}
+
+
+# -- the running rig, for `--only` -----------------------------------------------------------------
+def state_path(out_dir: Path, rig: Rig) -> Path:
+    return out_dir / "logs" / f"{rig.name}.up.json"
+
+
+def write_state(out_dir: Path, rig: Rig, endpoint: str, drivers: dict[str, str]) -> Path:
+    """Where the rig's router is and what its simulators opened, for a later `up --only`."""
+    path = state_path(out_dir, rig)
+    state = {"pid": os.getpid(), "endpoint": endpoint, "drivers": drivers}
+    path.write_text(json.dumps(state), "utf-8")
+    return path
+
+
+def read_state(out_dir: Path, rig: Rig) -> dict[str, Any] | None:
+    """The running rig's state, if the `up` that wrote it is still alive."""
+    try:
+        state = json.loads(state_path(out_dir, rig).read_text("utf-8"))
+        os.kill(int(state["pid"]), 0)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return state if isinstance(state, dict) else None

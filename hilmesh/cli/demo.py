@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -14,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Router, sim host, coordinator and a battery-cycler station as separate "
         "processes: 30 Deka 6TAGM emulated by an Odyssey PC680 and by a Deka 6TAGM, Insight "
         "(PAR) and EV1 (EV) on US06, in lockstep; the batteries electrochemical (PyBaMM) or "
-        "their 1-RC models.",
+        "their 1-RC models. Ctrl-C, SIGTERM or SIGHUP stop every rig in order, instruments safe.",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
@@ -52,12 +53,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hilmesh.demo import format_table, main_json, run_demo
+    from hilmesh.demo import Stopped, format_table, main_json, run_demo
+    from hilmesh.mesh.session import stop_on_signals
 
     out = Path(args.out) if args.out else Path("hilmesh-out") / time.strftime("demo-%Y%m%d-%H%M%S")
-    result = run_demo(
-        out, step=args.step, parallel=max(1, args.parallel), driver=args.driver, plant=args.plant
-    )
+    # SIGINT, SIGTERM (systemd, CI, `timeout`) and SIGHUP bring every rig down in order.
+    with stop_on_signals() as stop:
+        try:
+            result = run_demo(
+                out,
+                step=args.step,
+                parallel=max(1, args.parallel),
+                driver=args.driver,
+                plant=args.plant,
+                stop=stop,
+            )
+        except Stopped as exc:
+            print(f"hilmesh demo: {exc}", file=sys.stderr, flush=True)
+            return 128 + (stop.signum or 15)
     if args.json:
         print(main_json(result))
     else:

@@ -6,12 +6,17 @@ import argparse
 import contextlib
 import json
 import sys
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hilmesh.errors import HilmeshError
+from hilmesh.up_lines import Lines, Watch
+
+if TYPE_CHECKING:
+    from hilmesh.rig import Rig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -22,10 +27,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Start every node of a rig in the processes its [processes] table names "
         "(one each otherwise), the sim host last once all are ready; print each node's "
         "readiness and the run's progress; stop them in order at the end of the run or on "
-        "Ctrl-C (twice: at once, instruments still safe). Exit 0 only if every node ended "
-        "cleanly.",
+        "Ctrl-C, SIGTERM or SIGHUP (twice: at once, instruments still safe). A station lost "
+        "mid-run is reported and the run goes on with its binding on the model. At the end, "
+        "one line per binding and one for the run. Exit 0 only if every node ended cleanly "
+        "and the run met the rig's [rig] max_late and require_hardware.",
         epilog="examples:\n  hilmesh up deploy/rigs/battery.toml\n"
-        "  hilmesh up deploy/rigs/battery.toml --router tcp/127.0.0.1:0 --json\n",
+        "  hilmesh up deploy/rigs/battery.toml --router tcp/127.0.0.1:0 --json\n"
+        "  hilmesh up deploy/rigs/battery.toml --only station:cycler\n",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("rig", metavar="RIG", help="rig TOML file")
@@ -40,7 +48,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--no-router", action="store_true", help="use the router the rig names; start none"
     )
     p.add_argument(
-        "--out", metavar="DIR", default="recordings", help="recordings (default ./recordings)"
+        "--out",
+        metavar="DIR",
+        help="recordings and the processes' logs (default: the rig's [record] out_dir, "
+        "hilmesh-out unless it names one)",
+    )
+    p.add_argument(
+        "--only",
+        action="append",
+        metavar="NODE",
+        help="start only NODE (repeatable: station:NAME, recorder, ...) and join the rig's "
+        "running router, e.g. to bring back a station lost mid-run; refuses if the rig is not up",
     )
     p.add_argument("--steps", type=int, metavar="N", help="stop the run after N steps")
     p.add_argument(
@@ -57,14 +75,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _say(line: str) -> None:
-    print(line, file=sys.stderr, flush=True)
+_say = Lines(sys.stderr)
+
+
+_QUIET = threading.Event()
+
+
+def _alive_log(rig_name: str) -> Callable[[Any], None]:
+    """The router's line per node that joins or leaves; quiet while the rig stops, and
+    silent on the rig's sim host leaving (the end of the run, which `up` says itself)."""
+    from hilmesh.mesh.keys import InvalidKey, parse_key
+
+    def on_alive(sample: Any) -> None:
+        try:
+            info = parse_key(getattr(sample, "key_expr", ""))
+        except InvalidKey:
+            return
+        what = "joined" if str(getattr(sample, "kind", "")).endswith("PUT") else "left"
+        if _QUIET.is_set() or (info.rig, info.name, what) == (rig_name, "simhost", "left"):
+            return
+        _say(f"hilmesh router: rig {info.rig}: {info.name} {what}")
+
+    return on_alive
 
 
 @contextlib.contextmanager
 def _router(endpoint: str, start: bool, rig_name: str) -> Iterator[tuple[str, Any]]:
     """A router at `endpoint` (started here if asked), and a session to watch the rig with."""
-    from hilmesh.cli.router import log_node
     from hilmesh.mesh.config import resolve_port_zero, session_config
     from hilmesh.mesh.session import open_session
 
@@ -77,7 +114,8 @@ def _router(endpoint: str, start: bool, rig_name: str) -> Iterator[tuple[str, An
         if start:
             _say(f"hilmesh up: router listening on {endpoint}")
 
-            session.liveliness().declare_subscriber("hil/*/alive/*", log_node, history=True)
+            log = _alive_log(rig_name)
+            session.liveliness().declare_subscriber("hil/*/alive/*", log, history=True)
         yield endpoint, session
 
 
@@ -98,20 +136,30 @@ def _serving(session: Any, timeout: float = 1.0) -> dict[str, list[str]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hilmesh.rig import check, load_rig
+
+    rig = load_rig(args.rig)
+    check(rig)
+    out = Path(args.out or rig.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.only:
+        from hilmesh.cli.up_only import run_only
+
+        return run_only(args, rig, out)
+    return _run(args, rig, out)
+
+
+def _run(args: argparse.Namespace, rig: Rig, out: Path) -> int:
     from hilmesh.launch import Launcher
     from hilmesh.mesh.codec import CodecError, decode_obj
     from hilmesh.mesh.keys import Keys
     from hilmesh.mesh.session import stop_on_signals
-    from hilmesh.rig import check, load_rig
-    from hilmesh.up import Up, listening
+    from hilmesh.up import Up, listening, state_path, write_state
 
-    rig = load_rig(args.rig)
-    check(rig)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     endpoint = args.router or rig.connect[0]
     start_router = bool(args.router) or (not args.no_router and not listening(endpoint))
     t0 = time.monotonic()
+    watch = Watch(rig.name, _say)
     with stop_on_signals() as stop, _router(endpoint, start_router, rig.name) as (ep, session):
         if not start_router:
             serving = _serving(session)
@@ -122,47 +170,56 @@ def run(args: argparse.Namespace) -> int:
                 )
             others = ", ".join(sorted(serving)) or "no other rig"
             _say(f"hilmesh up: joining the router at {ep} (serving {others})")
-        shown = [0.0]
 
         def on_event(smp: Any) -> None:
             try:
                 ev = decode_obj(smp.payload.to_bytes())
             except CodecError:
                 return
-            kind = ev.get("kind")
-            if kind == "progress" and time.monotonic() - shown[0] >= 2.0:
-                shown[0] = time.monotonic()
-                k, n = int(ev.get("k") or 0), max(1, int(ev.get("n") or 1))
-                _say(f"hilmesh up: {rig.name}: step {k} of {n} ({100 * k / n:.0f} %)")
-            elif kind in ("fault", "mesh_lost", "mesh_back", "online", "run_end"):
-                detail = {k: v for k, v in ev.items() if k not in ("kind", "wall", "source")}
-                _say(f"hilmesh up: {rig.name}: {ev.get('source')}: {kind} {detail}")
+            if isinstance(ev, dict):
+                watch.event(ev, time.monotonic())
 
         session.declare_subscriber(Keys(rig.name).events(), on_event)
-        with Launcher(out / "logs") as launcher:
-            up = Up(rig, ep, launcher, out, log=_say, steps=args.steps, view_port=args.view_port)
+        with Launcher(out / "logs", forward=_say) as launcher:
+            up = Up(rig, ep, launcher, out, _say, args.steps, args.view_port, stop)
             try:
                 up.start()
             except HilmeshError as exc:
+                watch.ending = True
+                _QUIET.set()
                 _say(f"hilmesh up: error: {exc}")
                 up.stop()
                 return 2
+            write_state(out, rig, ep, up.drivers)
             _say(f"hilmesh up: {rig.name}: every node ready after {time.monotonic() - t0:.1f} s")
-            up.wait(stop)
-            up.stop(getattr(stop, "urgent", None))
-    result = up.result()
+            try:
+                up.wait(stop)
+            finally:
+                watch.ending = True
+                _QUIET.set()
+                state_path(out, rig).unlink(missing_ok=True)
+                up.stop(getattr(stop, "urgent", None))
+    return _end(args, rig, up.result(), watch, up.clean)
+
+
+def _end(
+    args: argparse.Namespace, rig: Rig, result: dict[str, Any], watch: Watch, clean: bool
+) -> int:
+    """The end-of-run lines, always in this order: nodes that did not end cleanly, one line per
+    binding and one for the run (stdout; stderr with --json), what was not met, the JSON."""
+    from hilmesh.up_summary import summary_lines, unmet
+
     for node, r in result["nodes"].items():
         if r["status"] not in (0, None):
             _say(f"hilmesh up: {node} ended with status {r['status']}: {r.get('error', '')}")
-    for name, counts in (result.get("bindings") or {}).items():
-        if counts.get("local") or counts.get("model", 0) > 1:
-            _say(
-                f"hilmesh up: binding {name}: {counts.get('hardware', 0)} steps answered by the "
-                f"hardware, {counts.get('model', 0)} by the model, {counts.get('local', 0)} by "
-                "the sim host's local model"
-            )
-    for path in result["recordings"]:
-        _say(f"hilmesh up: recorded {path}")
+    lines = summary_lines(rig, result, watch.faults)
+    show = _say if args.json else Lines(sys.stdout)
+    for line in lines:
+        show(line)
+    missed = unmet(rig, result, watch.online)
+    for line in missed:
+        _say(f"hilmesh up: {rig.name}: {line}")
     if args.json:
+        result["unmet"] = missed
         print(json.dumps(result, default=str), flush=True)
-    return 0 if up.clean else 1
+    return 0 if clean and not missed else 1

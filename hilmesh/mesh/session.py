@@ -1,4 +1,4 @@
-"""Session lifecycle: open with a clear error, always close, stop on SIGTERM/SIGINT.
+"""Session lifecycle: open with a clear error, always close, stop on SIGTERM/SIGINT/SIGHUP.
 
 A plain Python function given to Zenoh as a subscriber, queryable or liveliness handler runs on a
 non-daemon thread; if the session is not closed the interpreter hangs at exit, and `atexit` comes
@@ -94,7 +94,8 @@ _WAKE = 0.05  # s; how late a signal may be noticed while the main thread waits
 
 
 class StopEvent(threading.Event):
-    """Set by SIGTERM or SIGINT. `restore()` (or leaving a `with` block) puts the old handlers back.
+    """Set by SIGTERM, SIGINT or SIGHUP. `restore()` (or leaving a `with` block) puts the old
+    handlers back.
 
     A second signal sets `urgent` as well: the process then skips every orderly wait but still
     puts its instruments in their safe state (raising or dying there could cut short a
@@ -137,6 +138,8 @@ class StopEvent(threading.Event):
         if threading.current_thread() is not threading.main_thread():
             raise MeshError("stop_on_signals() must be called from the main thread")
         for signum in signals:
+            if signum == signal.SIGHUP and signal.getsignal(signum) is signal.SIG_IGN:
+                continue  # started under nohup: the hang-up is meant to pass unnoticed
             self._previous[signum] = signal.signal(signum, self._handle)
         return self
 
@@ -152,6 +155,10 @@ class StopEvent(threading.Event):
         self.restore()
 
 
-def stop_on_signals(signals: tuple[int, ...] = (signal.SIGTERM, signal.SIGINT)) -> StopEvent:
-    """An Event set by SIGTERM/SIGINT, for daemons that loop `while not stop.is_set()`."""
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+"""What stops a daemon in order: Ctrl-C, `kill`/systemd/CI/`timeout`, and a closed terminal."""
+
+
+def stop_on_signals(signals: tuple[int, ...] = STOP_SIGNALS) -> StopEvent:
+    """An Event set by SIGTERM/SIGINT/SIGHUP, for daemons that loop `while not stop.is_set()`."""
     return StopEvent().install(signals)
