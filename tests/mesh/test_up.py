@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import signal
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -69,9 +70,17 @@ def write_rig(
     return path
 
 
-def up(spawn: Spawner, rig: Path, out: Path, *extra: str):  # type: ignore[no-untyped-def]
+def up(spawn: Spawner, rig: Path, out: Path, *extra: str, **popen_kw: Any):  # type: ignore[no-untyped-def]
     return spawn.hilmesh(
-        "up", str(rig), "--router", "tcp/127.0.0.1:0", "--out", str(out), "--json", *extra
+        "up",
+        str(rig),
+        "--router",
+        "tcp/127.0.0.1:0",
+        "--out",
+        str(out),
+        "--json",
+        *extra,
+        **popen_kw,
     )
 
 
