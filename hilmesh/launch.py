@@ -4,7 +4,9 @@ Used by `hilmesh up` and `hilmesh demo` to run a whole rig on one machine. Child
 own process group (a terminal's Ctrl-C reaches the launcher only, which stops them in order);
 leaving the `Launcher` (normally, on an exception or on a signal) sends SIGTERM, waits, then
 SIGKILLs whatever is left. On Linux each child also gets SIGTERM from the kernel when its
-launcher dies, even by SIGKILL, so no daemon outlives the run that started it.
+launcher dies, even by SIGKILL, so no daemon outlives the run that started it. (The kernel's
+"parent" is the thread that forked: start children from a thread that outlives them, as `up` and
+`demo` do from their main thread.)
 
 Every line a child prints (stdout and stderr) goes to its log file, and, when the launcher is
 given a `forward` function, out through it prefixed with the child's name: whole lines only.
