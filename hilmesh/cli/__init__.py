@@ -14,46 +14,65 @@ from collections.abc import Sequence
 from hilmesh import __version__
 from hilmesh.errors import HilmeshError
 
-# Module names under hilmesh.cli, in the order `hilmesh --help` lists them.
-COMMANDS: tuple[str, ...] = (
-    "demo",
-    "up",
-    "node",
-    "scale",
-    "components",
-    "groups",
-    "router",
-    "station",
-    "simhost",
-    "coordinator",
-    "ctl",
-    "instrument_sim",
-    "record",
-    "log",
-    "replay",
-    "analyze",
-    "characterize",
-    "similarity",
-    "validate",
-    "certs",
-    "acl",
-    "relay",
-    "view",
-    "topic",
-    "station_info",
-    "rig",
-)
+# Sub-commands in the order `hilmesh --help` lists them, with the one line it shows for each
+# (`hilmesh --help` imports none of their modules; a test keeps these lines equal to theirs).
+SUMMARIES: dict[str, str] = {
+    "demo": "run the thesis's chapter-5 battery experiment end to end",
+    "up": "bring a whole rig up on this machine (router, stations, coordinator, recorder, sim "
+    "host) and run it",
+    "node": "run nodes of a rig in one process (station:NAME, coordinator, recorder, simhost)",
+    "scale": "scale/rescale gains and similarity between a prototype and a hardware rating",
+    "components": "list the built-in component kinds and their ratings",
+    "groups": "the pi-groups of a component (dimensional set method)",
+    "router": "run a Zenoh router (the hub stations and daemons connect to)",
+    "station": "run one station daemon (one instrument through a driver); `station info`: ask a "
+    "running one",
+    "simhost": "run the simulation host of a rig",
+    "coordinator": "run the coordinator of a rig",
+    "ctl": "status and control of a running coordinator, its events, a live status table",
+    "instrument_sim": "simulated SCPI instrument on a pty or TCP port (a component model behind "
+    "it)",
+    "record": "record a rig's traffic to MCAP",
+    "log": "inspect, recover or export an MCAP log",
+    "replay": "republish a recorded run into the mesh",
+    "analyze": "compare hardware responses with a reference (bias, RMS, max error)",
+    "characterize": "fit a battery's 1-RC parameters (or an ultracapacitor's C, R) to its "
+    "measurements",
+    "similarity": "predict the HIL error of a hardware unit from its pi-groups, and which cause "
+    "(a group, or the hardware's window) is to blame",
+    "validate": "rerun the thesis's simulation cases (motor, batteries, engine, fuel cell) and "
+    "print each result beside the thesis's number",
+    "certs": "make a CA and daemon certificates (TLS, mutual TLS)",
+    "acl": "print the router's access control for a rig",
+    "relay": "forward a TCP port with a fixed one-way delay (emulate a long link)",
+    "view": "show a running rig live in Foxglove (WebSocket server)",
+    "topic": "list, echo or time the keys of a running rig",
+    "station_info": "rating, envelope, driver, state and counters of a running station",
+    "rig": "static checks of rig files (no network)",
+}
+COMMANDS: tuple[str, ...] = tuple(SUMMARIES)
+DESCRIPTION = "Distributed hardware-in-the-loop mesh for hybrid-electric powertrain labs."
+EPILOG = """\
+Every command that works on one rig takes the rig file first: `hilmesh up RIG`,
+`hilmesh ctl RIG status`, `hilmesh station RIG NAME`, `hilmesh topic list RIG`
+(or `--rig FILE` anywhere). `hilmesh COMMAND --help` for each command's own."""
+
+
+def _top() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
+    parser = argparse.ArgumentParser(
+        prog="hilmesh",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"hilmesh {__version__}")
+    return parser, parser.add_subparsers(dest="command", metavar="COMMAND")
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The parser; with `only`, just that sub-command's module is imported (daemons start fast:
     some commands pull in scipy or matplotlib, which every other command would pay for)."""
-    parser = argparse.ArgumentParser(
-        prog="hilmesh",
-        description="Distributed hardware-in-the-loop mesh for hybrid-electric powertrain labs.",
-    )
-    parser.add_argument("--version", action="version", version=f"hilmesh {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser, sub = _top()
     for name in COMMANDS if only is None else (only,):
         try:
             module = importlib.import_module(f"hilmesh.cli.{name}")
@@ -65,26 +84,28 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def summary_parser() -> argparse.ArgumentParser:
+    """`hilmesh --help`, `--version` and a mistyped command: every command by its one line,
+    none of their modules imported."""
+    parser, sub = _top()
+    for name, text in SUMMARIES.items():
+        sub.add_parser(name.replace("_", "-"), help=text, add_help=False)
+    return parser
+
+
 def _chosen(argv: Sequence[str]) -> str | None:
     for arg in argv:
         if arg.startswith("-"):
-            return None  # options before the command (--help, --version): the full parser
+            return None  # options before the command (--help, --version): the summary
         name = arg.replace("-", "_")
         return name if name in COMMANDS else None
     return None
 
 
-def _alias(argv: list[str]) -> list[str]:
-    """`hilmesh station info RIG NAME` is `hilmesh station-info RIG NAME` (a station daemon is
-    `hilmesh station NAME --rig RIG`: a rig path after `info` tells the two apart)."""
-    if len(argv) >= 3 and argv[:2] == ["station", "info"] and not argv[2].startswith("-"):
-        return ["station-info", *argv[2:]]
-    return argv
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = _alias(list(sys.argv[1:] if argv is None else argv))
-    parser = build_parser(_chosen(argv))
+    argv = list(sys.argv[1:] if argv is None else argv)
+    chosen = _chosen(argv)
+    parser = build_parser(chosen) if chosen is not None else summary_parser()
     args = parser.parse_args(argv)
     func = getattr(args, "func", None)
     if func is None:

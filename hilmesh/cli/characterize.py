@@ -1,9 +1,9 @@
 """`hilmesh characterize`: a unit's model parameters from its own measurements (thesis Sec. 5.1.1).
 
 Either from a log (`--from-csv FILE`, columns t,I,V) or by running the FreedomCar power-assist
-profile on a station of a rig (`STATION --rig RIG`, the log is written with `-o`). Prints the
-battery-level values with 95 % intervals and r^2 the way Table 5-2 does, per cell below; with
-`--out` writes a rating TOML (fitted per-cell values, the rest from `--like`).
+profile on a station of a rig (`RIG STATION` or `STATION --rig RIG`, the log is written with
+`-o`). Prints the battery-level values with 95 % intervals and r^2 the way Table 5-2 does, per
+cell below; with `--out` writes a rating TOML (fitted per-cell values, the rest from `--like`).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ examples:
   hilmesh characterize --from-csv log.csv                          # header t,I,V (s, A, V)
   hilmesh characterize --from-csv cycler.csv --columns "t=Time,I=Current (mA),V=Voltage"
   hilmesh characterize --from-csv log.csv --out my.toml --name my-pack --like odyssey-pc680
-  hilmesh characterize cycler --rig deploy/rigs/battery.toml -o cycler.csv
+  hilmesh characterize deploy/rigs/battery.toml cycler -o cycler.csv   # or cycler --rig RIG
 
 --from-csv reads headers with units, `t (s)`, `I (mA)`, `V [V]`, converting to SI; components:
 battery, ultracap; profiles: freedomcar-50wh; --like takes a rating of the component (see
@@ -42,11 +42,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "characterize",
         help="fit a battery's 1-RC parameters (or an ultracapacitor's C, R) to its measurements",
         description="Dynamic-current regression of thesis Eqs. 5.3-5.5 (erratum 13) on a log "
-        "(--from-csv) or on a profile run on a station of a rig (STATION --rig RIG).",
+        "(--from-csv) or on a profile run on a station of a rig (RIG STATION).",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("station", nargs="?", metavar="STATION", help="station of --rig to run on")
+    p.add_argument("rig_pos", nargs="?", metavar="RIG", help="rig TOML file naming STATION")
+    p.add_argument("station", nargs="?", metavar="STATION", help="station of RIG to run on")
     p.add_argument(
         "--from-csv", metavar="FILE", help="fit a log with columns t, I, V (units in the headers)"
     )
@@ -55,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="MAP",
         help="which CSV columns are t, I, V: t=Time,I=Current (mA),V=Voltage",
     )
-    p.add_argument("--rig", metavar="FILE", help="rig TOML file naming STATION")
+    p.add_argument("--rig", metavar="FILE", help="rig TOML file naming STATION (instead of RIG)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="router endpoint")
     p.add_argument("--component", choices=COMPONENTS, help="what the log measured (battery)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -76,7 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     fit.add_argument("--tau-min", type=float, metavar="S", help="tau search lower bound")
     fit.add_argument("--tau-max", type=float, metavar="S", help="tau search upper bound")
-    run = p.add_argument_group("profile run (STATION --rig)")
+    run = p.add_argument_group("profile run (RIG STATION)")
     run.add_argument("--profile", default="freedomcar-50wh", choices=PROFILES)
     run.add_argument(
         "--scale", metavar="X", help="fraction of the pack profile (1/30; default 1/N of 360 V)"
@@ -103,8 +104,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_command(args: argparse.Namespace) -> int:
+    if args.station is None and args.rig_pos is not None:
+        args.station, args.rig_pos = args.rig_pos, None  # `STATION --rig RIG`: one positional
     if (args.from_csv is None) == (args.station is None):
-        raise ConfigError("characterize", "give either --from-csv FILE or STATION --rig RIG")
+        raise ConfigError("characterize", "give either --from-csv FILE or RIG STATION")
     if args.cells is not None and args.cells < 1:
         raise ConfigError("characterize", "must be a whole number >= 1", "--cells")
     if args.out and not (args.name and (args.like or args.station)):
@@ -114,8 +117,8 @@ def run_command(args: argparse.Namespace) -> int:
     header: dict[str, Any] = {}
     like_name = args.like
     if args.from_csv is not None:
-        if args.rig:
-            raise ConfigError("characterize", "--rig is for a station run, not --from-csv")
+        if args.rig or args.rig_pos:
+            raise ConfigError("characterize", "a rig is for a station run, not --from-csv")
         from hilmesh.cli.csv_units import parse_columns, read_measurement
 
         m = read_measurement(args.from_csv, parse_columns(args.columns))
@@ -175,8 +178,8 @@ def _station_run(
     from hilmesh.cli.common import client_session, rig_from_args
     from hilmesh.components import registry
 
-    if not args.rig:
-        raise ConfigError("characterize", "a station run needs --rig RIG", "--rig")
+    if not (args.rig or args.rig_pos):
+        raise ConfigError("characterize", "a station run needs its rig: RIG STATION", "RIG")
     rig = rig_from_args(args)
     cfg = rig.stations.get(args.station)
     if cfg is None:

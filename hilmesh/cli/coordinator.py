@@ -1,4 +1,5 @@
-"""`hilmesh coordinator --rig FILE`: the bindings between the sim host and the stations."""
+"""`hilmesh coordinator RIG` (or `--rig FILE`): the bindings between the sim host and the
+stations."""
 
 from __future__ import annotations
 
@@ -13,9 +14,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "coordinator",
         help="run the coordinator of a rig",
         description="Scale, synchronise and guard every binding of a rig.",
-        epilog="example: hilmesh coordinator --rig deploy/rigs/battery.toml",
+        epilog="example: hilmesh coordinator deploy/rigs/battery.toml   (or --rig FILE)",
     )
-    add_rig_options(p)
+    add_rig_options(p, positional=True)
     p.add_argument(
         "--wait",
         type=float,

@@ -1,8 +1,9 @@
-"""`hilmesh ctl --rig R events [--follow]`: a rig's events, recorded then live (like tail -f).
+"""`hilmesh ctl RIG events [--follow]`: a rig's events, recorded then live (like tail -f).
 
 Zenoh keeps no history of events; the recorder does. So the last events come from the newest
 recording of the rig (a file still being written is read up to its last flush), and `--follow`
-then subscribes to `event/*` for what comes next.
+then subscribes to `event/*` for what comes next. A recording names its rig and router in its
+metadata, so `hilmesh ctl events FILE.mcap` needs no rig file.
 """
 
 from __future__ import annotations
@@ -11,40 +12,95 @@ import argparse
 import json
 import math
 import queue
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from hilmesh.cli.common import client_session, rig_from_args
 from hilmesh.errors import HilmeshError
-from hilmesh.mesh.codec import CodecError, decode_obj
-from hilmesh.mesh.keys import Keys
-from hilmesh.rig import Rig
-from hilmesh.view.schemas import event_to_log
+
+EPILOG = """\
+examples:
+  hilmesh ctl RIG events -n 50                      # the newest recording in the rig's out_dir
+  hilmesh ctl RIG events --out /data/runs           # ... in another folder
+  hilmesh ctl events hilmesh-out/battery-20250101-120000-000.mcap     # no rig file needed
+  hilmesh ctl RIG events --follow --kind fault --kind transfer
+"""
 
 
-def newest_log(rig: Rig, where: str | None) -> Path | None:
-    """The newest `<rig>-*.mcap` in `where` (a file is taken as it is) or the rig's out_dir."""
-    if where is not None:
-        p = Path(where)
-        if p.is_file():
-            return p
-        if not p.is_dir():
-            raise HilmeshError(f"--log {where}: no such file or directory")
-        folder = p
-    else:
-        folder = Path(rig.out_dir)  # where `hilmesh record` writes by default (from the cwd)
-    files = sorted(folder.glob(f"{rig.name}-*.mcap"), key=lambda f: f.stat().st_mtime)
+def add_events(ev: argparse.ArgumentParser) -> None:
+    ev.description = (
+        "Print the last events of a recording of the rig: the newest <rig>-*.mcap in --out DIR "
+        "(default: the rig's [record] out_dir, from the current folder), or RECORDING. With "
+        "--follow, keep printing live events until Ctrl-C. No recording found is an error "
+        "(exit 1) naming where it looked."
+    )
+    ev.epilog = EPILOG
+    ev.formatter_class = argparse.RawDescriptionHelpFormatter
+    ev.add_argument(
+        "recording", nargs="?", metavar="RECORDING", help="an MCAP file, or a folder of them"
+    )
+    ev.add_argument("-o", "--out", metavar="DIR", help="folder of the rig's recordings")
+    ev.add_argument("--log", metavar="FILE|DIR", help=argparse.SUPPRESS)  # RECORDING, as before
+    ev.add_argument("-f", "--follow", action="store_true", help="then print live events")
+    ev.add_argument("-n", "--lines", type=int, default=20, metavar="N", help="recorded (20)")
+    ev.add_argument("--kind", action="append", metavar="KIND", help="only events of KIND")
+    ev.add_argument("--for", dest="duration", type=float, metavar="S", help="follow S s only")
+    ev.add_argument("--json", action="store_true", help="one JSON object per line")
+
+
+class NoRecording(HilmeshError):
+    """No recording where one was looked for; the message names the place."""
+
+
+def newest_log(folder: Path, rig: str | None) -> Path | None:
+    """The newest `<rig>-*.mcap` in `folder` (any rig's when `rig` is None)."""
+    files = sorted(folder.glob(f"{rig or '*'}-*.mcap"), key=lambda f: f.stat().st_mtime)
     return files[-1] if files else None
 
 
-def recorded_events(path: Path, rig: Rig) -> list[dict[str, Any]]:
-    """Every event of a recording, in file order."""
+def find_recording(rig: str | None, source: str | None, out: str | None, default: str) -> Path:
+    """The recording to read: `source` (a file, or a folder's newest), else the newest of `rig`
+    in `out`, else in `default` (the rig's out_dir)."""
+    where = Path(source or out or default)
+    if where.is_file():
+        return where
+    how = "RECORDING" if source else "--out" if out else "the rig's [record] out_dir"
+    whose = f"of rig {rig} " if rig else ""
+    if not where.is_dir():
+        raise NoRecording(f"no recording {whose}in {where.resolve()} ({how}: no such folder)")
+    found = newest_log(where, rig)
+    if found is None:
+        raise NoRecording(
+            f"no recording {whose}in {where.resolve()} ({how}; a recording is "
+            f"{rig or '<rig>'}-*.mcap)"
+        )
+    return found
+
+
+def recording_rig(path: Path) -> tuple[str | None, tuple[str, ...]]:
+    """The rig name and router endpoints a recording's metadata names."""
+    from hilmesh.record.reader import open_log
+
+    meta = open_log(path).metadata_dict().get("hilmesh.rig", {})
+    try:
+        connect = tuple(str(c) for c in json.loads(meta.get("connect", "[]")))
+    except (ValueError, TypeError):
+        connect = ()
+    return meta.get("name") or None, connect
+
+
+def recorded_events(path: Path) -> list[dict[str, Any]]:
+    """Every event of a recording (`hil/<rig>/event/*`), in log-time order."""
+    from hilmesh.mesh.codec import CodecError, decode_obj
     from hilmesh.record.columns import read_columns
     from hilmesh.record.reader import open_log
 
-    prefix = f"hil/{rig.name}/event/"
-    topics = [c.topic for c in open_log(path).channels().values() if c.topic.startswith(prefix)]
+    topics = [
+        c.topic
+        for c in open_log(path).channels().values()
+        if c.topic.count("/") == 3 and c.topic.split("/")[2] == "event"
+    ]
     if not topics:
         return []
     cols = read_columns(path, topics, payloads=topics)
@@ -52,14 +108,18 @@ def recorded_events(path: Path, rig: Rig) -> list[dict[str, Any]]:
     for col in cols.values():
         for lt, payload in zip(col.log_time.tolist(), col.payloads or [], strict=False):
             try:
-                rows.append((lt, decode_obj(payload)))
+                event = decode_obj(payload)
             except CodecError:
                 continue
+            if isinstance(event, dict):
+                rows.append((lt, event))
     rows.sort(key=lambda r: r[0])
     return [e for _lt, e in rows]
 
 
 def event_line(event: dict[str, Any], as_json: bool) -> str:
+    from hilmesh.view.schemas import event_to_log
+
     if as_json:
         return json.dumps(event, default=str)
     wall = event.get("wall")
@@ -75,21 +135,31 @@ def event_line(event: dict[str, Any], as_json: bool) -> str:
 
 
 def run_events(args: argparse.Namespace) -> int:
-    from hilmesh.mesh.session import stop_on_signals
+    from hilmesh.cli.common import connect_of, peek_rig, rig_path
 
     if args.lines < 0:
         raise HilmeshError(f"-n must be >= 0, got {args.lines}")
     if args.duration is not None and not args.duration > 0:
         raise HilmeshError(f"--for must be > 0, got {args.duration:g}")
-    rig = rig_from_args(args)
+    source = args.recording or args.log
+    path = rig_path(args, required=source is None)
+    rig = peek_rig(path, connect_of(args)) if path is not None else None
     kinds = set(args.kind or ())
     seen: set[tuple[Any, ...]] = set()
-    log = newest_log(rig, args.log)
-    if log is None:
-        note = f"no recording of rig {rig.name} in {args.log or rig.out_dir}"
-        print(f"hilmesh ctl events: {note}" + ("; live events follow" if args.follow else ""))
-    elif args.lines:
-        events = [e for e in recorded_events(log, rig) if not kinds or e.get("kind") in kinds]
+    name, connect = (rig.name, rig.connect) if rig is not None else (None, ())
+    try:
+        log: Path | None = find_recording(name, source, args.out, rig.out_dir if rig else ".")
+    except NoRecording as exc:
+        if not args.follow:
+            print(f"hilmesh ctl: error: {exc}", file=sys.stderr)
+            return 1
+        print(f"hilmesh ctl: {exc}; live events follow", file=sys.stderr, flush=True)
+        log = None
+    if log is not None and rig is None:
+        name, connect = recording_rig(log)
+        connect = connect_of(args) or connect
+    if log is not None and args.lines:
+        events = [e for e in recorded_events(log) if not kinds or e.get("kind") in kinds]
         if not args.json:
             print(f"(last {min(args.lines, len(events))} of {len(events)} events in {log})")
         for e in events[-args.lines :]:
@@ -97,11 +167,25 @@ def run_events(args: argparse.Namespace) -> int:
             print(event_line(e, args.json))
     if not args.follow:
         return 0
+    if name is None or not connect:
+        raise HilmeshError(f"{log} names no rig or router to follow: give RIG or --connect")
+    _follow(name, connect, kinds, seen, args)
+    return 0
+
+
+def _follow(
+    rig: str, connect: tuple[str, ...], kinds: set[str], seen: set[tuple[Any, ...]], args: Any
+) -> None:
+    from hilmesh.cli.common import operator_session
+    from hilmesh.mesh.codec import CodecError, decode_obj
+    from hilmesh.mesh.keys import Keys
+    from hilmesh.mesh.session import stop_on_signals
+
     got: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     end = time.monotonic() + args.duration if args.duration else math.inf
-    with stop_on_signals() as stop, client_session(rig) as session:
+    with stop_on_signals() as stop, operator_session(connect) as session:
         sub = session.declare_subscriber(
-            Keys(rig.name).events(), lambda s: got.put(s.payload.to_bytes())
+            Keys(rig).events(), lambda s: got.put(s.payload.to_bytes())
         )
         try:
             while not stop.is_set() and time.monotonic() < end:
@@ -121,4 +205,3 @@ def run_events(args: argparse.Namespace) -> int:
                 print(event_line(e, args.json), flush=True)
         finally:
             sub.undeclare()
-    return 0

@@ -1,4 +1,5 @@
-"""`hilmesh record --rig FILE`: record every key of a rig into MCAP until SIGTERM/SIGINT."""
+"""`hilmesh record RIG` (or `--rig FILE`): record every key of a rig into MCAP until
+SIGTERM/SIGINT."""
 
 from __future__ import annotations
 
@@ -16,8 +17,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="record a rig's traffic to MCAP",
         description="Subscribe hil/<rig>/** and write it to MCAP (msgpack messages, one channel "
         "per key, the rig, laws, ratings and versions as metadata) until SIGTERM/SIGINT.",
+        epilog="example: hilmesh record deploy/rigs/battery.toml -o runs   (or --rig FILE)",
     )
-    add_rig_options(p)
+    add_rig_options(p, positional=True)
     p.add_argument("-o", "--out", metavar="DIR", help="output directory (default: the rig's)")
     p.add_argument(
         "--flush",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from hilmesh.errors import ConfigError
 
@@ -28,7 +29,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="KEYEXPR",
         help="replay only the channels these key expressions match",
     )
-    p.add_argument("--rig", metavar="NAME", help="publish under hil/NAME/ instead of the log's rig")
+    p.add_argument(
+        "--rig",
+        metavar="FILE|NAME",
+        help="publish under another rig than the log's: a rig file (its name and router) or a "
+        "rig name (hil/NAME/)",
+    )
     p.add_argument(
         "--connect",
         action="append",
@@ -53,6 +59,17 @@ def _recorded_connect(log: object) -> tuple[str, ...]:
     return DEFAULT_CONNECT
 
 
+def _rig_option(value: str | None) -> tuple[str | None, tuple[str, ...]]:
+    """--rig as (name, router endpoints): a rig file gives both (the same `--rig FILE` as every
+    other command), a bare name only itself."""
+    if value is None or not (value.endswith(".toml") or Path(value).is_file()):
+        return value, ()
+    from hilmesh.cli.common import peek_rig
+
+    rig = peek_rig(value)
+    return rig.name, rig.connect
+
+
 def run(args: argparse.Namespace) -> int:
     from hilmesh.mesh.config import session_config
     from hilmesh.mesh.session import open_session, stop_on_signals
@@ -60,13 +77,14 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.as_fast_as_possible and not args.speed > 0:
         raise ConfigError("--speed", f"must be > 0, got {args.speed}")
+    name, rig_connect = _rig_option(args.rig)
     replay = Replay(
         args.file,
         speed=None if args.as_fast_as_possible else args.speed,
         topics=args.topics,
-        rig=args.rig,
+        rig=name,
     )
-    connect = tuple(args.connect) if args.connect else _recorded_connect(replay.log)
+    connect = tuple(args.connect or rig_connect or _recorded_connect(replay.log))
     stop = stop_on_signals()
     with open_session(session_config("client", connect=connect)) as session:
         print(f"hilmesh replay: {len(replay.topics)} channel(s) from {args.file}", flush=True)

@@ -1,4 +1,5 @@
-"""`hilmesh simhost --rig FILE`: step the vehicle on its cycle with components on the mesh."""
+"""`hilmesh simhost RIG` (or `--rig FILE`): step the vehicle on its cycle with components on
+the mesh."""
 
 from __future__ import annotations
 
@@ -14,9 +15,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run the simulation host of a rig",
         description="Run the rig's vehicle on its drive cycle; bound "
         "components answer over the mesh. The last line of stdout is the run's summary (JSON).",
-        epilog="example: hilmesh simhost --rig deploy/rigs/battery.toml --steps 1000",
+        epilog="example: hilmesh simhost deploy/rigs/battery.toml --steps 1000   (or --rig FILE)",
     )
-    add_rig_options(p)
+    add_rig_options(p, positional=True)
     p.add_argument("--steps", type=int, metavar="N", help="stop after N steps")
     p.add_argument(
         "--wait",

@@ -1,8 +1,9 @@
-"""`hilmesh station-info RIG NAME`: what a running station says about itself.
+"""`hilmesh station info RIG NAME` (or `hilmesh station-info`): what a running station says
+about itself.
 
 Its `station/<name>/info` answer (rating, envelope, driver, state, fault, counters) with units
-from the component spec, and the link latency the coordinator measures to it. `add_parser` and
-`run` let the `station` command offer the same as a sub-verb (`hilmesh station info RIG NAME`).
+from the component spec, and the link latency the coordinator measures to it. `add_arguments`
+and `run` serve both spellings.
 """
 
 from __future__ import annotations
@@ -15,15 +16,19 @@ EPILOG = """\
 example:
   hilmesh station-info deploy/rigs/battery.toml cycler
   hilmesh station-info deploy/rigs/battery.toml cycler --json
+  hilmesh station-info cycler --rig deploy/rigs/battery.toml
 """
+DESCRIPTION = (
+    "Ask a running station for its info: rating, limits, driver, state, fault and counters, "
+    "with the link latency the coordinator measures."
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("rig", metavar="RIG", help="rig TOML file")
+    from hilmesh.cli.common import add_rig_options
+
+    add_rig_options(p, positional=True)
     p.add_argument("name", metavar="NAME", help="station name in the rig's [stations]")
-    p.add_argument(
-        "--connect", action="append", metavar="ENDPOINT", help="router endpoint (repeatable)"
-    )
     p.add_argument("--timeout", type=float, default=3.0, metavar="S", help="wait S s (3)")
     p.add_argument("--json", action="store_true", help="print the info reply as JSON")
     p.set_defaults(func=run)
@@ -33,8 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "station-info",
         help="rating, envelope, driver, state and counters of a running station",
-        description="Ask a running station for its info: rating, limits, driver, state, "
-        "fault and counters, with the link latency the coordinator measures.",
+        description=DESCRIPTION,
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -99,28 +103,30 @@ def render(info: dict[str, Any], link: dict[str, Any] | None) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hilmesh.cli.common import client_session
+    from hilmesh.cli.common import connect_of, operator_session, peek_rig, rig_path
     from hilmesh.errors import HilmeshError
     from hilmesh.mesh.keys import Keys
-    from hilmesh.rig import load_rig
     from hilmesh.view.ask import NoAnswer, ask
-    from hilmesh.view.services import did_you_mean
 
-    rig = load_rig(args.rig, connect=tuple(args.connect) if args.connect else None)
+    path = rig_path(args)
+    assert path is not None
+    rig = peek_rig(path, connect_of(args))
     if args.name not in rig.stations:
+        from hilmesh.view.services import did_you_mean
+
         known = list(rig.stations)
         raise HilmeshError(
             f"rig {rig.name} has no station {args.name!r} (stations: "
             f"{', '.join(known) or 'none'}){did_you_mean(args.name, known)}"
         )
     keys = Keys(rig.name)
-    with client_session(rig) as session:
+    with operator_session(rig.connect) as session:
         try:
             info = ask(session, keys.info(args.name), {}, args.timeout)
         except NoAnswer:
             raise HilmeshError(
                 f"station {args.name} did not answer on {keys.info(args.name)} within "
-                f"{args.timeout:g} s (is `hilmesh station {args.name} --rig {rig.path}` running?)"
+                f"{args.timeout:g} s (is `hilmesh station {rig.path} {args.name}` running?)"
             ) from None
         try:
             status = ask(session, keys.ctl(), {"op": "status"}, min(1.0, args.timeout))

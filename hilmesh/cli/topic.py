@@ -1,4 +1,5 @@
-"""`hilmesh topic list|echo|hz RIG ...`: look at a running rig's keys from a terminal."""
+"""`hilmesh topic list|echo|hz RIG ...` (or `--rig FILE`): look at a running rig's keys from a
+terminal."""
 
 from __future__ import annotations
 
@@ -30,10 +31,9 @@ example:
 
 
 def _rig_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("rig", metavar="RIG", help="rig TOML file")
-    p.add_argument(
-        "--connect", action="append", metavar="ENDPOINT", help="router endpoint (repeatable)"
-    )
+    from hilmesh.cli.common import add_rig_options
+
+    add_rig_options(p, positional=True)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -73,9 +73,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _rig(args: argparse.Namespace) -> Any:
+    from hilmesh.cli.common import connect_of, rig_path
     from hilmesh.rig import load_rig
 
-    return load_rig(args.rig, connect=tuple(args.connect) if args.connect else None)
+    return load_rig(rig_path(args) or "", connect=connect_of(args))
 
 
 def _positive(value: float | int | None, option: str) -> None:

@@ -4,6 +4,11 @@ Every verb either completes or answers `ok: false` with the reason; none leaves 
 state it cannot leave. Switching to the hardware is always the on-line sequence (arm, one step
 at rest, align, join), so it works after any time on the model; switching to the model puts the
 station in its safe state with the reason, so no command timeout fires behind the operator.
+
+A verb answers with the binding as it is when the verb is done. The on-line sequence ends a step
+later than the verb, so that reply says `joining` (and `run`: whether a run is stepping at all);
+`status` with a `binding` answers the same map for one binding, for asking again until the
+sequence is over (what `hilmesh ctl` does).
 """
 
 from __future__ import annotations
@@ -55,13 +60,24 @@ def _binding(node: CoordinatorNode, req: dict[str, Any]) -> Binding:
     return b
 
 
-def _reply(b: Binding, **extra: Any) -> dict[str, Any]:
-    return {"ok": True, "binding": b.name, **b.status(), **extra}
+def _reply(node: CoordinatorNode, b: Binding, **extra: Any) -> dict[str, Any]:
+    """One binding as it is now (call under the node's lock)."""
+    joining = b.want_online or b.state is State.PRECONDITIONING
+    return {
+        "ok": True,
+        "binding": b.name,
+        **b.status(),
+        "joining": joining,
+        "run": bool(node._run_active),
+        **extra,
+    }
 
 
 def status(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
+    """Every binding, links and counters; with `binding`, that binding's map only."""
+    b = _binding(node, req) if req.get("binding") is not None else None
     with node._lock:
-        return {"ok": True, **node.status()}
+        return _reply(node, b) if b is not None else {"ok": True, **node.status()}
 
 
 def stop(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
@@ -87,7 +103,7 @@ def online(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
         if b.state is State.FAULT:
             raise ControlError(f"binding {b.name!r} has a latched fault ({b.fault}); reset first")
         if b.state in (State.ONLINE, State.PRECONDITIONING):
-            return _reply(b, note="already on the hardware")
+            return _reply(node, b, note="already on the hardware")
     if req.get("rest", True) is False:
         # Join at once, no rest step: the shadow keeps its state, the mixer absorbs the offset.
         assert b.hardware is not None
@@ -101,12 +117,12 @@ def online(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
             node.events.emit(
                 "transfer", binding=b.name, to="hardware", reason="operator", k=b.last_k
             )
-            return _reply(b, note="on the hardware from the next step, without a rest step")
+            return _reply(node, b, note="on the hardware from the next step, without a rest step")
     why = node._arm_and_join(b, _deadline())
     if why is not None:
         raise ControlError(why)
     with node._lock:
-        return _reply(b, note="joins the hardware at the next step")
+        return _reply(node, b, note="joins the hardware at the next step")
 
 
 def offline(
@@ -128,7 +144,7 @@ def offline(
             )
         if b.hardware is not None:
             node._station_ctl_async(b.hardware.station, {"op": "safe", "why": why})
-        return _reply(b)
+        return _reply(node, b)
 
 
 def arm(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
@@ -140,7 +156,7 @@ def arm(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
         why = (reply or {}).get("error") or "no answer"
         raise ControlError(f"station {b.hardware.station!r} did not arm: {why}")
     with node._lock:
-        return _reply(b)
+        return _reply(node, b)
 
 
 def reset(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
@@ -148,7 +164,7 @@ def reset(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
     b = _binding(node, req)
     with node._lock:
         if b.state is not State.FAULT:
-            return _reply(b, note="no latched fault")
+            return _reply(node, b, note="no latched fault")
     if b.hardware is not None:
         reply = node._query(node.keys.station_ctl(b.hardware.station), {"op": "reset"}, _deadline())
         if not reply or not reply.get("ok"):
@@ -157,7 +173,7 @@ def reset(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
     with node._lock:
         b.reset()
         node.events.emit("reset", binding=b.name)
-        return _reply(b)
+        return _reply(node, b)
 
 
 def _deadline() -> float:
