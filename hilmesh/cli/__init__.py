@@ -66,7 +66,8 @@ def _top() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"hilmesh {__version__}")
-    return parser, parser.add_subparsers(dest="command", metavar="COMMAND")
+    # (a prog given here spares argparse a help formatter, and its terminal-size probe)
+    return parser, parser.add_subparsers(dest="command", metavar="COMMAND", prog="hilmesh")
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

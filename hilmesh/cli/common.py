@@ -11,8 +11,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager, suppress
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from hilmesh.errors import HilmeshError
 
@@ -83,8 +82,7 @@ def rig_from_args(args: argparse.Namespace) -> Rig:
     return rig
 
 
-@dataclass(frozen=True)
-class RigRef:
+class RigRef(NamedTuple):
     """What an operator's tool needs of a rig to talk to it: its name, router and names.
 
     Read straight from the TOML, without units or ratings (pint, scipy and the component
@@ -104,7 +102,7 @@ def peek_rig(path: str, connect: tuple[str, ...] | None = None) -> RigRef:
     from pathlib import Path
 
     from hilmesh.errors import ConfigError
-    from hilmesh.rig_entries import name_of, string, table
+    from hilmesh.mesh.keys import InvalidKey, check_name
 
     try:
         data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
@@ -112,18 +110,30 @@ def peek_rig(path: str, connect: tuple[str, ...] | None = None) -> RigRef:
         raise ConfigError(path, f"cannot read rig file ({exc.strerror or exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, f"not valid TOML ({exc})") from None
-    name = name_of(table(data, "rig", path, required=True).get("name"), path, "rig.name")
-    raw = table(data, "mesh", path).get("connect", ["tcp/127.0.0.1:7447"])
+
+    def section(key: str) -> dict[str, Any]:
+        value = data.get(key, {})
+        if not isinstance(value, dict):
+            raise ConfigError(path, "must be a table", key)
+        return value
+
+    try:
+        name = check_name(section("rig").get("name"), "rig name")
+    except InvalidKey as exc:
+        raise ConfigError(path, str(exc), "rig.name") from None
+    raw = section("mesh").get("connect", ["tcp/127.0.0.1:7447"])
     raw = [raw] if isinstance(raw, str) else raw
     if not isinstance(raw, list) or not all(isinstance(c, str) for c in raw):
         raise ConfigError(path, "must be a list of endpoint strings", "mesh.connect")
-    out_dir = string(table(data, "record", path).get("out_dir", "hilmesh-out"), path, "out_dir")
+    out_dir = section("record").get("out_dir", "hilmesh-out")
+    if not isinstance(out_dir, str) or not out_dir:
+        raise ConfigError(path, "missing or not a string", "record.out_dir")
     return RigRef(
         name=name,
         path=path,
         connect=tuple(connect or raw),
-        bindings=tuple(table(data, "bindings", path)),
-        stations=tuple(table(data, "stations", path)),
+        bindings=tuple(section("bindings")),
+        stations=tuple(section("stations")),
         out_dir=out_dir,
     )
 
@@ -152,7 +162,6 @@ def operator_session(connect: Sequence[str]) -> Iterator[zenoh.Session]:
     Without `$HILMESH_ZENOH_CONFIG` it is opened directly; a refusal, or a client file, takes
     the daemons' way (`hilmesh.mesh.session.open_session`), which checks the endpoints and says
     which refusal it was."""
-    import json
     import os
 
     import zenoh
@@ -162,7 +171,8 @@ def operator_session(connect: Sequence[str]) -> Iterator[zenoh.Session]:
         conf = zenoh.Config()
         try:
             conf.insert_json5("mode", '"client"')
-            conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+            # (an endpoint that is no plain string fails here and takes the checked way below)
+            conf.insert_json5("connect/endpoints", "[" + ",".join(f'"{e}"' for e in connect) + "]")
             conf.insert_json5("scouting/multicast/enabled", "false")
             session = zenoh.open(conf)
         except zenoh.ZError:

@@ -109,7 +109,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     w = _verb(sub, "watch", "a status table refreshed every second", "watch --interval 0.5")
     w.add_argument("--interval", type=float, default=1.0, metavar="S", help="refresh (1 s)")
     w.add_argument("--count", type=int, metavar="N", help="stop after N tables")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, rig_positional=True)
 
 
 def rig_ref(args: argparse.Namespace) -> RigRef:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import queue
 import sys
 import time
 from pathlib import Path
@@ -176,6 +175,8 @@ def run_events(args: argparse.Namespace) -> int:
 def _follow(
     rig: str, connect: tuple[str, ...], kinds: set[str], seen: set[tuple[Any, ...]], args: Any
 ) -> None:
+    import queue
+
     from hilmesh.cli.common import operator_session
     from hilmesh.mesh.codec import CodecError, decode_obj
     from hilmesh.mesh.keys import Keys

@@ -84,9 +84,10 @@ def test_introspection_of_a_running_rig(spawn: Spawner, router: str, tmp_path: P
     # ctl lines: '-' for no fault; a typo is one line with a suggestion.
     code, out, err = _done(spawn.hilmesh("ctl", "--rig", r, "switch", "battery", "model"))
     assert code == 0, err
-    assert out == ["switch battery: source model, state standby, fault -"] or (
-        "fault -" in out[0] and "None" not in out[0]
-    )
+    assert out == [
+        "switch battery: on the model, station commanded safe (source model, state standby, "
+        "fault -)"
+    ]
     code, _out, err = _done(spawn.hilmesh("ctl", "--rig", r, "reset", "batery"))
     assert code == 2 and len(err) == 1 and "did you mean 'battery'" in err[0]
 
@@ -98,7 +99,7 @@ def test_introspection_of_a_running_rig(spawn: Spawner, router: str, tmp_path: P
     assert any("coordinator: transfer" in line and "operator" in line for line in out)
     assert any("simhost: progress" in line for line in out)  # live, every 0.5 s
     code, out, err = _done(spawn.hilmesh("ctl", "--rig", r, "events", "--log", str(tmp_path)))
-    assert code == 0 and "no recording of rig intro" in out[0]
+    assert code == 1 and f"no recording of rig intro in {tmp_path}" in err[0], err
 
     code, out, err = _done(spawn.hilmesh("ctl", "--rig", r, "stop"))
     assert code == 0 and out and "stopping" in out[0] and "None" not in out[0], (out, err)
