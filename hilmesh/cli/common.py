@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager, suppress
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, cast
 
 from hilmesh.errors import HilmeshError
 
@@ -218,7 +218,7 @@ class RigThenVerb(argparse._SubParsersAction):
 
     def __init__(self, *args: Any, **kw: Any) -> None:
         super().__init__(*args, **kw)
-        self.choices = _AnyWord(self._name_parser_map)
+        self.choices = cast("dict[str, Any]", _AnyWord(self._name_parser_map))
 
     def __call__(
         self,
@@ -246,7 +246,7 @@ class DefaultVerb(argparse._SubParsersAction):
     def __init__(self, *args: Any, default_parser: argparse.ArgumentParser, **kw: Any) -> None:
         super().__init__(*args, **kw)
         self.default_parser = default_parser
-        self.choices = _AnyWord(self._name_parser_map)
+        self.choices = cast("dict[str, Any]", _AnyWord(self._name_parser_map))
 
     def __call__(
         self,

@@ -186,8 +186,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _joining(reply: dict[str, Any]) -> bool:
-    """On the way to the hardware in a run that steps (the next step finishes it)."""
-    return bool(reply.get("joining")) and bool(reply.get("run", True))
+    """On the way to the hardware in a run that steps (the next step finishes it). A
+    coordinator that does not say `joining` (an older one) is read from its state."""
+    joining = reply.get(
+        "joining", reply.get("want_online") or reply.get("state") == "preconditioning"
+    )
+    return bool(joining) and bool(reply.get("run", True))
 
 
 def settle(session: zenoh.Session, rig: RigRef, reply: dict, timeout: float) -> dict:
@@ -205,14 +209,15 @@ def settle(session: zenoh.Session, rig: RigRef, reply: dict, timeout: float) -> 
 def outcome(req: dict[str, Any], reply: dict[str, Any], waited: bool) -> tuple[bool, str]:
     """(done, what happened) for an acting verb's final reply."""
     op, state, note = req["op"], reply.get("state"), reply.get("note")
+    joining = reply.get("joining", reply.get("want_online") or state == "preconditioning")
     if op == "online" or (op == "switch" and req.get("to") == "hardware"):
         if state == "online":
             return True, note if note == "already on the hardware" else "on the hardware"
-        if not waited and reply.get("joining"):
+        if not waited and joining:
             return True, "on-line sequence started; joins the hardware at the next step"
-        if reply.get("joining") and not reply.get("run", True):
+        if joining and not reply.get("run", True):
             return True, "armed; joins the hardware at the first step of the next run (no run now)"
-        if state == "preconditioning" or reply.get("joining"):
+        if joining:
             return False, "not on the hardware yet: the on-line sequence is still going on"
         if state == "fault":
             return False, f"did not go on line: {reply.get('fault')}"
@@ -220,6 +225,8 @@ def outcome(req: dict[str, Any], reply: dict[str, Any], waited: bool) -> tuple[b
     if op in ("offline", "switch"):
         if state == "fault":
             return True, "on the model (a latched fault; `reset` clears it)"
+        if not reply.get("station"):
+            return True, "on the model (no station)"
         return True, "on the model, station commanded safe"
     if op == "arm":
         return True, "station armed"
@@ -251,7 +258,8 @@ def shown_counters(c: dict[str, Any]) -> dict[str, Any]:
 
 
 def _counters_line(c: dict[str, Any]) -> str:
-    names = ("steps", "late", "commands", "measurements", "late_meas", "clamped", "malformed")
+    names: tuple[str, ...] = ("steps", "late", "commands", "measurements", "late_meas")
+    names += ("clamped", "malformed")
     names += ("transfers", "faults")
     return ", ".join(f"{n} {c[n]}" for n in names if n in c)
 

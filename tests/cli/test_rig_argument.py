@@ -103,3 +103,15 @@ def test_replay_rig_takes_a_file_or_a_name() -> None:
     assert _rig_option("lab2") == ("lab2", ())
     name, connect = _rig_option(R)
     assert name == "battery" and connect == ("tcp/127.0.0.1:7447",)
+
+
+def test_rig_from_words_takes_the_first_word_without_rig_option() -> None:
+    """The helper `hilmesh node RIG NODE...` can use (its parser takes `--rig` today)."""
+    from hilmesh.cli.common import rig_from_words
+
+    ns = argparse.Namespace(rig=None, nodes=[R, "simhost", "coordinator"])
+    rig_from_words(ns, "nodes")
+    assert (rig_path(ns), ns.nodes) == (R, ["simhost", "coordinator"])
+    ns = argparse.Namespace(rig=R, nodes=["simhost"])
+    rig_from_words(ns, "nodes")
+    assert (rig_path(ns), ns.nodes) == (R, ["simhost"])
