@@ -11,7 +11,7 @@ import dataclasses
 import json
 import sys
 
-from hilmesh.cli.common import add_rig_options, rig_from_args
+from hilmesh.cli.common import add_rig_options, rig_from_args, rig_from_words
 from hilmesh.errors import ConfigError
 
 
@@ -21,9 +21,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run nodes of a rig in one process (station:NAME, coordinator, recorder, simhost)",
         description="Run the named nodes of a rig in this process, on one shared session, until "
         "the run ends or SIGTERM/SIGINT (twice: at once, instruments still safe).",
-        epilog="example: hilmesh node --rig deploy/rigs/battery.toml simhost coordinator recorder",
+        epilog="example: hilmesh node deploy/rigs/battery.toml simhost coordinator recorder",
     )
-    p.add_argument("nodes", nargs="+", metavar="NODE", help="station:NAME, coordinator, ...")
+    p.add_argument(
+        "nodes",
+        nargs="+",
+        metavar="[RIG] NODE",
+        help="the rig file (or --rig), then station:NAME, ...",
+    )
     add_rig_options(p)
     p.add_argument("--out", metavar="DIR", help="the recorder's output directory")
     p.add_argument(
@@ -50,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from hilmesh.nodes import NodeOptions, make_node
     from hilmesh.process import label
 
+    rig_from_words(args, "nodes")  # `hilmesh node RIG NODE...` as well as `--rig RIG`
     rig = rig_from_args(args)
     if args.rt is not None:
         rig = dataclasses.replace(rig, realtime=rig.realtime.with_enabled(args.rt))
