@@ -11,6 +11,7 @@ Import the plain helpers with `from tests.conftest import free_port, wait_until,
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import re
 import signal
@@ -318,6 +319,61 @@ def pytest_runtest_makereport(
     outcome = yield
     report = outcome.get_result()
     setattr(item, f"rep_{report.when}", report)
+
+
+# -- parallel workers ------------------------------------------------------------------------------
+class Neighbours:
+    """Who may run beside whom when pytest-xdist runs tests in parallel workers.
+
+    Every test holds a shared lock while it runs (setup, call, teardown); a test marked `alone`
+    holds it exclusively, so it starts once the tests running in the other workers have ended and
+    no other test starts before it ends. A turnstile taken before either lock keeps a waiting
+    `alone` test from being starved by the other workers' stream of shared holders.
+    The lock files live in the run's base temporary directory (one pair per `pytest` run, none
+    shared with other suites running on the machine); the kernel releases a dead worker's locks.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self._turn, self._lock = (
+            os.open(folder / name, os.O_RDWR | os.O_CREAT, 0o600)
+            for name in ("neighbours.turn", "neighbours.lock")
+        )
+
+    @contextlib.contextmanager
+    def hold(self, alone: bool) -> Iterator[None]:
+        fcntl.flock(self._turn, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(self._lock, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        finally:
+            if not alone:
+                fcntl.flock(self._turn, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(self._lock, fcntl.LOCK_UN)
+            if alone:
+                fcntl.flock(self._turn, fcntl.LOCK_UN)
+
+
+_NEIGHBOURS: Neighbours | None = None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """In an xdist worker, open the run's `Neighbours` locks (its basetemp is RUN/gwN)."""
+    global _NEIGHBOURS
+    basetemp = config.option.basetemp
+    if hasattr(config, "workerinput") and basetemp:
+        _NEIGHBOURS = Neighbours(Path(basetemp).parent)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Generator[None]:
+    """In a parallel worker, run the test under the `Neighbours` lock (exclusive if `alone`)."""
+    if _NEIGHBOURS is None:
+        yield
+        return
+    with _NEIGHBOURS.hold(alone=item.get_closest_marker("alone") is not None):
+        yield
 
 
 def _failed(request: pytest.FixtureRequest) -> bool:

@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 import signal
+import threading
 import time
+from pathlib import Path
 
 import pytest
 
-from tests.conftest import Inbox, client_session, free_port, matching, stop_all, wait_until
+from tests.conftest import (
+    Inbox,
+    Neighbours,
+    client_session,
+    free_port,
+    matching,
+    stop_all,
+    wait_until,
+)
 
 
 def test_free_port_is_bindable() -> None:
@@ -60,3 +70,34 @@ def test_router_fixture_routes_between_two_clients(router: str) -> None:
         wait_until(lambda: matching(pub), timeout=10, message="subscriber match")
         pub.put(b"ping")
         assert inbox.wait_count(1, timeout=10)[0][:2] == ("hil/test/x", b"ping")
+
+
+def _blocked_on(path: Path) -> bool:
+    """Whether some flock on `path` is waiting (a `->` line for its inode in /proc/locks)."""
+    inode = f":{path.stat().st_ino} "
+    text = Path("/proc/locks").read_text()
+    return any("->" in line and inode in line for line in text.splitlines())
+
+
+def test_an_alone_test_waits_for_its_neighbours_and_holds_off_the_next(tmp_path: Path) -> None:
+    running, alone, later = (Neighbours(tmp_path) for _ in range(3))
+    order: list[str] = []
+
+    def hold(neighbours: Neighbours, name: str, exclusive: bool) -> None:
+        with neighbours.hold(alone=exclusive):
+            order.append(f"{name} in")
+            order.append(f"{name} out")
+
+    threads = [
+        threading.Thread(target=hold, args=(alone, "alone", True)),
+        threading.Thread(target=hold, args=(later, "later", False)),
+    ]
+    with running.hold(alone=False):
+        threads[0].start()  # takes the turnstile, waits for the running test's shared lock
+        wait_until(lambda: _blocked_on(tmp_path / "neighbours.lock"), timeout=10)
+        threads[1].start()  # would share the lock with the running test but for the turnstile
+        wait_until(lambda: _blocked_on(tmp_path / "neighbours.turn"), timeout=10)
+        assert order == []
+    for thread in threads:
+        thread.join(timeout=10)
+    assert order == ["alone in", "alone out", "later in", "later out"]

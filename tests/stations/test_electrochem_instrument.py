@@ -84,10 +84,12 @@ def test_the_cv_limit_holds_the_voltage_on_a_nonlinear_battery() -> None:
 def test_a_current_it_cannot_carry_trips_the_output_not_the_simulator(clock: str) -> None:
     inst, now = make(clock, soc=0.2)
     inst.handle("SOUR:VOLT 0.5;:SINK:CURR 199;:OUTP ON")
+    # 199 A from SOC 0.2 trips it about 40 s in; 60 s also runs the model on past the trip (the
+    # wall clock integrates in 50 ms pieces: 1200 of them, where 600 s took 12000).
     if clock == "command":
-        assert inst.handle("SIM:STEP 600") is None
+        assert inst.handle("SIM:STEP 60") is None
     else:
-        now.t += 600.0
+        now.t += 60.0
         assert inst.poll() is None  # output off: nothing left to poll for
     assert inst.handle("OUTP?") == "0" and inst.alarm == "plant"
     (err,) = errors(inst)
