@@ -348,7 +348,7 @@ class CoordinatorNode(Node):
         for out in result.outputs:
             if listener is not None:
                 listener(b.name, out)  # the local sim host goes on while the output is published
-            out_pub.put(encode(Message(out.k, out.t, out.signals, out.source)))
+            out_pub.put(encode(out))
         if result.fault is not None:
             self._after_trip(b)
 

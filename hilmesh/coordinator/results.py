@@ -6,6 +6,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from hilmesh.mesh.codec import Message
 from hilmesh.similitude.spec import Rating
 
 Window = tuple[float, float]
@@ -71,14 +72,9 @@ class Hardware:
         return cls(station, rating, limits, str(info.get("driver", "")))
 
 
-@dataclass(frozen=True, slots=True)
-class Output:
-    """Prototype-domain outputs of step k for the vehicle, and which source made them."""
-
-    k: int
-    t: float
-    signals: dict[str, float]
-    source: str
+Output = Message
+"""Prototype-domain outputs of step k for the vehicle, and which source made them: the step
+message itself, as it goes out on `sim/<b>/out`."""
 
 
 @dataclass(slots=True)

@@ -8,12 +8,13 @@ a daemon can count and log the bad sample instead of crashing or acting on it.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
+import threading
 import time
 from collections.abc import Collection, Mapping
-from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 
@@ -36,23 +37,49 @@ _UNPACK_LIMITS: dict[str, Any] = {
     "max_ext_len": 0,
 }
 _FIELDS = frozenset(("k", "t", "s", "src"))
+_unpackb = functools.partial(msgpack.unpackb, **_UNPACK_LIMITS)
+_local = threading.local()
+
+
+def _packer() -> msgpack.Packer:
+    """This thread's Packer (one per thread: a Packer keeps a buffer between calls)."""
+    packer = getattr(_local, "packer", None)
+    if packer is None:
+        packer = _local.packer = msgpack.Packer(use_bin_type=True)
+    return packer
+
+
+def _plain(signals: object, allowed: Collection[str] | None) -> bool:
+    """The step path's check, in one pass: a dict of at most MAX_SIGNALS finite floats under
+    plain names (allowed ones, if given). False sends the signals through `_signals`, which says
+    what is wrong (or converts ints and numpy scalars)."""
+    if type(signals) is not dict or len(signals) > MAX_SIGNALS:
+        return False
+    total = 0.0
+    for name, value in signals.items():
+        if type(value) is not float or type(name) is not str or not 0 < len(name) <= MAX_NAME:
+            return False
+        if allowed is not None and name not in allowed:
+            return False
+        total += value
+    return total - total == 0.0  # a NaN or an infinity anywhere makes the sum NaN or infinite
 
 
 class CodecError(HilmeshError):
     """A payload could not be encoded or decoded; the message says what was wrong."""
 
 
-@dataclass(frozen=True, slots=True)
-class Message:
+class Message(NamedTuple):
     """The signals of one component at one step.
 
     `k` is the step index, `t` the prototype time (s), `signals` maps signal names to SI values,
-    `source` names the sender ("" when not told).
+    `source` names the sender ("" when not told). A named tuple: one is made for every message
+    on the step path, and a tuple costs a tenth of a frozen dataclass to make.
     """
 
     k: int
     t: float
-    signals: dict[str, float] = field(default_factory=dict)
+    signals: dict[str, float]
     source: str = ""
 
 
@@ -110,16 +137,19 @@ def _check_required(signals: dict[str, float], required: Collection[str]) -> Non
 
 def encode(msg: Message) -> bytes:
     """Pack a Message, refusing what `decode` would refuse: bad values never leave the sender."""
-    body: dict[str, Any] = {
-        "k": _step(msg.k),
-        "t": _finite(msg.t, "time t"),
-        "s": _signals(msg.signals, None),
-    }
-    if msg.source:
-        if type(msg.source) is not str:
-            raise CodecError(f"source must be a string, got {type(msg.source).__name__}")
-        body["src"] = msg.source
-    payload: bytes = msgpack.packb(body, use_bin_type=True)
+    k, t, signals, source = msg.k, msg.t, msg.signals, msg.source
+    if type(k) is not int or k < 0:
+        k = _step(k)
+    if type(t) is not float or t - t != 0.0:
+        t = _finite(t, "time t")
+    if not _plain(signals, None):
+        signals = _signals(signals, None)
+    body: dict[str, Any] = {"k": k, "t": t, "s": signals}
+    if source:
+        if type(source) is not str:
+            raise CodecError(f"source must be a string, got {type(source).__name__}")
+        body["src"] = source
+    payload: bytes = _packer().pack(body)
     if len(payload) > MAX_PAYLOAD:
         raise CodecError(f"message of {len(payload)} bytes exceeds MAX_PAYLOAD={MAX_PAYLOAD}")
     return payload
@@ -143,7 +173,7 @@ def _unpack(payload: object) -> object:
     if not data:
         raise CodecError("empty payload")
     try:
-        return msgpack.unpackb(data, **_UNPACK_LIMITS)
+        return _unpackb(data)
     except msgpack.ExtraData:
         raise CodecError("not msgpack: trailing bytes after the first object") from None
     except Exception as exc:  # every unpacker failure (FormatError, ValueError, ...) is bad input
@@ -173,13 +203,19 @@ def decode(
         raw = body["s"]
     except KeyError as exc:
         raise CodecError(f"message has no {exc.args[0]!r} field") from None
-    out = _signals(raw, signals)
+    out = raw if _plain(raw, signals) else _signals(raw, signals)  # raw: just unpacked, ours
     if required is not None:
-        _check_required(out, required)
+        for name in required:
+            if name not in out:
+                _check_required(out, required)
     source = body.get("src", "")
     if type(source) is not str or len(source) > MAX_NAME:
         raise CodecError(f"source 'src' must be a string of <= {MAX_NAME} chars")
-    return Message(_step(k), _finite(t, "time t"), out, source)
+    if type(k) is not int or k < 0:
+        k = _step(k)
+    if type(t) is not float or t - t != 0.0:
+        t = _finite(t, "time t")
+    return Message(k, t, out, source)
 
 
 def encode_obj(obj: Mapping[str, Any]) -> bytes:
