@@ -227,10 +227,6 @@ class SimHostNode(Node):
             if self.trace is not None:
                 self.trace.append((k, {c: dict(v) for c, v in feedback.items()}))
             demands = self.vsim.demands(k, feedback)
-            local_out: dict[str, dict[str, float]] = {}
-            for kind, (model, state) in local.items():
-                state, local_out[kind] = model.step(state, demands[kind], dt)
-                local[kind] = (model, state)
             sent = time.monotonic()
             if trace is not None:
                 trace.mark(k, at_sent)
@@ -238,6 +234,12 @@ class SimHostNode(Node):
             waiting = set(kinds)
             inputs = {names[c]: demands[c] for c in kinds}
             refused = link.send(k, t, inputs, NAME) if up else link.publish(k, t, inputs, NAME)
+            # The local models step while the stations work (their answer, if it is needed,
+            # is the step's when the mesh does not give one).
+            local_out: dict[str, dict[str, float]] = {}
+            for kind, (model, state) in local.items():
+                state, local_out[kind] = model.step(state, demands[kind], dt)
+                local[kind] = (model, state)
             for name in refused:
                 # Refused (outside the prototype's envelope): never answered by the mesh, so
                 # the local model answers at once rather than after a wait.
