@@ -140,3 +140,39 @@ def test_rt_check_reports_the_floor_with_a_verdict(spawn) -> None:  # type: igno
         if f["p50_us"] is not None:
             assert 0 <= f["p50_us"] <= f["p99_us"] <= f["max_us"], f
     assert report["ok"] == (not report["advice"]), report
+
+
+SPINNER = """
+import os, threading, time
+from hilmesh.realtime import grant
+from hilmesh.realtime.config import RealtimeConfig
+from hilmesh.realtime.watchdog import SpinWatchdog
+g = grant.apply(RealtimeConfig(enabled=True, lock_memory=False), "spin-test")
+assert g.fifo, g.lines
+stop = threading.Event()
+dog = SpinWatchdog(stop, print)
+dog.start()
+ids = []
+def spin():
+    ids.append(threading.get_native_id())
+    end = time.monotonic() + 5.0  # bounded: the test machine is never held longer
+    while not stop.is_set() and time.monotonic() < end:
+        pass
+t0 = time.monotonic()
+worker = threading.Thread(target=spin)
+worker.start()
+worker.join()
+print("stopped after", round(time.monotonic() - t0, 3), "tripped", dog.tripped == ids)
+"""
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.skipif(not FIFO_OK, reason="SCHED_FIFO needs root or CAP_SYS_NICE here")
+def test_a_real_time_thread_that_never_yields_is_demoted_and_the_rig_stopped(spawn) -> None:  # type: ignore[no-untyped-def]
+    proc = spawn.python("-c", SPINNER)
+    assert proc.wait(timeout=30) == 0, proc.stderr_text()
+    out = "\n".join(proc.lines())
+    assert "without yielding; put back to normal priority" in out, out
+    assert "tripped True" in out, out
+    took = float(out.split("stopped after ")[1].split()[0])
+    assert took < 5.0, out  # stopped by the watchdog, not by the spinner's own bound
