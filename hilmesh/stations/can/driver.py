@@ -2,6 +2,9 @@
 
 Any python-can interface works (socketcan, pcan, kvaser, vector, virtual, udp_multicast, ...):
 `can+socketcan://can0?map=motor-inverter`, `can+pcan://PCAN_USBBUS1?map=my.toml&bitrate=500000`.
+A socketcand server (a real one, or `hilmesh instrument-sim --can socketcand`) is named by its
+address, the interface it serves by `channel` (default can0):
+`can+socketcand://127.0.0.1:29536?channel=can0&map=motor-inverter`.
 The map (see mapping) says which DBC message and signal carries each component signal.
 
 Commands go out periodically at their cycle time with their alive counter and checksum (see
@@ -19,6 +22,7 @@ latches until an operator resets it (`reset_fault()` pulses the map's reset sign
 refuses a device that reports one.
 
 URL settings (URL, else the map's `[settings]`, else the default): `map` (required), `dbc`,
+`channel` (socketcand only),
 `wait` (latest | next), `bad_limit` (3), `max_step` (largest alive-counter step accepted, 2),
 `timeout` (every measurement's timeout, default the map's), `handshake_timeout` (the map's),
 `bitrate`, and `bus_<name>=<value>` passed to `can.Bus` (e.g. `bus_port=43114`).
@@ -40,6 +44,7 @@ from hilmesh.stations.can import fresh
 from hilmesh.stations.can.bus import Inbox, Outbox
 from hilmesh.stations.can.frames import FrameCodec
 from hilmesh.stations.can.mapping import bare_message, load_map
+from hilmesh.stations.can.socketcand import client_args
 from hilmesh.stations.can.states import DeviceStates
 from hilmesh.stations.driver import Driver, DriverError, Window, scheme_of
 from hilmesh.stations.scpi_profile import number_setting, seconds_setting
@@ -51,6 +56,7 @@ log = logging.getLogger(__name__)
 
 SETTINGS = (
     "map",
+    "channel",
     "dbc",
     "wait",
     "bad_limit",
@@ -89,6 +95,12 @@ class CanDriver(DeviceStates, Driver):
             raise ConfigError(url, "names no python-can interface (can+socketcan://can0 ...)")
         self.channel = url.partition("://")[2].split("?", 1)[0] or None
         self.kwargs = bus_kwargs(url, query)
+        if self.interface == "socketcand":  # the URL names the server; `channel` its interface
+            found = client_args(url, self.channel or "", query)
+            self.channel = found.pop("channel")
+            self.kwargs = {**found, **self.kwargs}
+        elif "channel" in query:
+            raise ConfigError(url, "is for socketcand; the URL names the channel", "channel")
         if not query.get("map"):
             raise ConfigError(url, "needs map=NAME or a map file", "map")
         self.map = load_map(query["map"], query.get("dbc") or None)

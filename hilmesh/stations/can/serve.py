@@ -1,8 +1,10 @@
 """Serve a simulated CAN device on a python-can bus until stopped (`hilmesh instrument-sim --can`).
 
-`virtual` buses reach only other buses of the same process; across processes use
+`virtual` buses reach only other buses of the same process. Across processes: `socketcand`
+(this process serves socketcand's protocol on loopback TCP, `port` 0 by default: a free one,
+named on the ready line `tcp HOST:PORT`, so `hilmesh up` fills it into the driver's URL),
 `udp_multicast` (inside a network namespace whose loopback carries the multicast group, never
-on a machine's outside interface) or a real interface such as socketcan.
+on a machine's outside interface), or a real interface such as socketcan.
 """
 
 from __future__ import annotations
@@ -16,9 +18,14 @@ import can
 from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.stations.can.device import CanDevice
 from hilmesh.stations.can.mapping import load_map
+from hilmesh.stations.can.socketcand import DEFAULT_CHANNEL, SocketcandBus
 
 DEFAULT_MAPS = {"motor": "motor-inverter", "battery": "bms-battery"}
-DEFAULT_CHANNELS = {"udp_multicast": "239.74.163.2", "virtual": "hilmesh"}
+DEFAULT_CHANNELS = {
+    "udp_multicast": "239.74.163.2",
+    "virtual": "hilmesh",
+    "socketcand": DEFAULT_CHANNEL,
+}
 
 
 def serve(
@@ -47,13 +54,7 @@ def serve(
     if canmap.component != rating.component:
         raise ConfigError(canmap.origin, f"maps a {canmap.component}, not a {rating.component}")
     channel = channel or DEFAULT_CHANNELS.get(interface)
-    try:
-        bus = can.Bus(interface=interface, channel=channel, **dict(bus_options or {}))
-    except Exception as exc:  # python-can raises many kinds for a missing interface
-        text = str(exc).strip().splitlines()
-        raise HilmeshError(
-            f"cannot open CAN interface {interface} {channel}: {text[0] if text else exc}"
-        ) from None
+    bus, where = _open(interface, channel, dict(bus_options or {}))
     try:
         try:
             device = CanDevice(
@@ -66,7 +67,7 @@ def serve(
         except (TypeError, ValueError, KeyError) as exc:
             raise HilmeshError(f"instrument-sim: {exc}") from None
         device.start()
-        ready(f"can {interface} {channel} ({canmap.name})")
+        ready(f"{where} ({canmap.name})")
         shown = 0
         while not stop.wait(0.1):
             shown = _show(device, shown, trace)
@@ -75,6 +76,22 @@ def serve(
     finally:
         bus.shutdown()
     return device
+
+
+def _open(interface: str, channel: str | None, options: dict[str, Any]) -> tuple[can.BusABC, str]:
+    """The device's bus and where it is, for the ready line."""
+    try:
+        if interface == "socketcand":
+            server = SocketcandBus(channel or DEFAULT_CHANNEL, **options)
+            host, port = server.address
+            return server, f"tcp {host}:{port} socketcand {server.channel}"
+        bus = can.Bus(interface=interface, channel=channel, **options)
+        return bus, f"can {interface} {channel}"
+    except Exception as exc:  # python-can raises many kinds for a missing interface
+        text = str(exc).strip().splitlines()
+        raise HilmeshError(
+            f"cannot open CAN interface {interface} {channel}: {text[0] if text else exc}"
+        ) from None
 
 
 def _show(device: CanDevice, shown: int, trace: TextIO | None) -> int:
