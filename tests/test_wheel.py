@@ -119,7 +119,7 @@ def test_the_can_inverter_simulator_serves_from_the_install(
         cwd=installed.root, env=installed.env,
     )  # fmt: skip
     line = sim.wait_line(r"^hilmesh instrument-sim: tcp 127\.0\.0\.1:\d+ ", timeout=60)
-    port = int(line.split()[2].rsplit(":", 1)[1])
+    port = int(line.split()[3].rsplit(":", 1)[1])
     bus = can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=port)
     try:
         frame = bus.recv(timeout=10)  # the inverter's status frames, at their cycle

@@ -3,9 +3,9 @@ own loopback carries 224.0.0.0/4, so no frame can leave on the machine's interfa
 
 - the driver in one process, `hilmesh instrument-sim --can udp_multicast` in another: lockstep
   steps answered by the inverter's model, then the device killed: a measurement timeout;
-- the rig `deploy/rigs/motor-can.toml` end to end with real daemons (router, station,
-  coordinator, recorder, sim host, all under `ip netns exec`), in lockstep and in real time,
-  recorded to MCAP, read back and analysed.
+- the rig `deploy/rigs/motor-can.toml`, its bus made udp_multicast, end to end with real
+  daemons (router, station, coordinator, recorder, sim host, all under `ip netns exec`), in
+  lockstep and in real time, recorded to MCAP, read back and analysed.
 
 Needs root and iproute2; skipped otherwise.
 """
@@ -147,16 +147,26 @@ def test_driver_and_device_in_two_processes(lab: Lab, spawn: Spawner, tmp_path: 
     assert client.wait(30) == 0, client.stderr_text()
 
 
+UDP_DRIVER = 'driver = "can+udp_multicast://239.74.163.2?map=motor-inverter&wait=latest"'
+
+
 def rig(tmp_path: Path, lab: Lab, sync: str, step: str, wait: str) -> Path:
     text = (REPO / "deploy/rigs/motor-can.toml").read_text(encoding="utf-8")
+    text = re.sub(r"(?m)^#.*\n", "", text)  # its comments name other drivers
     text = text.replace('sync = "realtime"', f'sync = "{sync}"\nstart = "30 s"')
     text = text.replace('step = "10 ms"', f'step = "{step}"')
     # A shared 2-core machine stalls processes for tens of ms: generous timeouts, so that this
     # test is about the path, not about the machine's load (bench.can measures the timing).
+    # The shipped rig serves its simulated bus as socketcand on loopback TCP; here the bus is
+    # udp_multicast inside the namespace, with its inverter and each daemon started by the test.
+    text = re.sub(r'(?m)^driver = "can\+socketcand://[^"]*"$', UDP_DRIVER, text)
+    text = re.sub(r"(?m)^simulator = .*\n", "", text)
+    text = text[: text.index("[processes]")]
     text = text.replace("wait=latest", f"wait={wait}&bus_port={lab.port}&timeout=0.25")
     text = text.replace("miss_limit = 5", "miss_limit = 25")
     text = text.replace('lease = "1 s"', 'lease = "1 s"\nmode = "peer"')
     assert f"bus_port={lab.port}" in text and 'start = "30 s"' in text
+    assert "udp_multicast" in text and "simulator" not in text and "socketcand" not in text
     path = tmp_path / f"motor-can-{sync}.toml"
     path.write_text(text, encoding="utf-8")
     return path

@@ -44,6 +44,13 @@ def error_frame_problem(msg: can.Message) -> str | None:
     return None
 
 
+def first_line(exc: BaseException) -> str:
+    """An exception's message without what follows its first line (python-can's socketcand
+    client puts a whole traceback into its errors' text)."""
+    text = str(exc).split("Traceback (most recent call last)", 1)[0].strip()
+    return text.splitlines()[0].strip() if text else type(exc).__name__
+
+
 class Outbox:
     """Periodic frames of several messages on one bus, values swapped in under one lock."""
 
@@ -71,9 +78,12 @@ class Outbox:
         for name, codec in self.codecs.items():
             with self.lock:
                 frame = codec.frame(self._values(name))
-            self.tasks[name] = self.bus.send_periodic(
+            task = self.bus.send_periodic(
                 frame, codec.mapped.cycle, modifier_callback=self._callback(name)
             )
+            if hasattr(task, "on_error"):  # python-can's thread: a failed send ends it quietly
+                task.on_error = self._send_failed(name)
+            self.tasks[name] = task
 
     def update(self, changes: Mapping[str, Mapping[str, float]]) -> int:
         """New values for some signals of some messages (caller holds no lock); the generation
@@ -99,6 +109,14 @@ class Outbox:
             except Exception as exc:  # stopping is best effort: the bus shutdown stops them too
                 log.debug("periodic task stop: %s", exc)
         self.tasks.clear()
+
+    def _send_failed(self, name: str) -> Callable[[Exception], bool]:
+        def failed(exc: Exception) -> bool:
+            if len(self.errors) < 10:
+                self.errors.append(f"{name}: {type(exc).__name__}: {first_line(exc)}")
+            return False  # the task stops; `alive()` tells, `errors` says why
+
+        return failed
 
     def _values(self, name: str) -> dict[str, float]:
         values = self.values[name]
@@ -198,7 +216,7 @@ class Inbox(can.Listener):
             self.lock.notify_all()
 
     def on_error(self, exc: Exception) -> None:
-        self.latch(f"CAN interface error: {type(exc).__name__}: {exc}")
+        self.latch(f"CAN interface error: {type(exc).__name__}: {first_line(exc)}")
         time.sleep(0.01)  # a dead interface raises on every read: do not spin
 
     def stop(self) -> None:
