@@ -46,11 +46,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--can",
         metavar="INTERFACE",
         help="a CAN device (motor: inverter on a dyno, battery: behind a BMS) on a python-can "
-        "interface: udp_multicast (across processes, inside a network namespace), virtual "
+        "interface: socketcand (served on 127.0.0.1, --bus-option port=N, default a free one), "
+        "udp_multicast (across processes, inside a network namespace), virtual "
         "(this process only), socketcan ...",
     )
     can = parser.add_argument_group("CAN device (--can)")
-    can.add_argument("--channel", help="bus channel (udp_multicast: 239.74.163.2)")
+    can.add_argument(
+        "--channel", help="bus channel (udp_multicast: 239.74.163.2, socketcand: can0)"
+    )
     can.add_argument("--can-map", metavar="NAME", help="CAN map: built-in name or TOML path")
     can.add_argument("--dbc", metavar="FILE", help="DBC file instead of the map's")
     can.add_argument(

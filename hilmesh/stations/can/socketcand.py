@@ -139,7 +139,7 @@ class SocketcandBus(can.BusABC):
         host: str = "127.0.0.1",
         port: int = 0,
         hold: float = 0.5,
-        **kwargs: Any,
+        can_filters: Any = None,
     ) -> None:
         self.channel = channel
         self.hold = float(hold)
@@ -153,7 +153,7 @@ class SocketcandBus(can.BusABC):
         self._closed = threading.Event()
         self.counters = {"clients": 0, "bad lines": 0, "frames in": 0, "dropped": 0}
         self._threads = [threading.Thread(target=self._accept, name="socketcand", daemon=True)]
-        super().__init__(channel=channel, **kwargs)
+        super().__init__(channel=channel, can_filters=can_filters)
         self._threads[0].start()
 
     # -- what the device does ---------------------------------------------------------------------
