@@ -33,6 +33,7 @@ from hilmesh.stations.can.socketcand import (
     parse_send,
     split_messages,
 )
+from hilmesh.stations.driver import DriverError
 from tests.conftest import REPO, Proc, Spawner, wait_until
 
 frames = st.builds(
@@ -102,6 +103,19 @@ def test_driver_url_names_the_server_and_its_channel() -> None:
         CanDriver("can+socketcand://can0?map=motor-inverter", {"map": "motor-inverter"})
     with pytest.raises(ConfigError, match="socketcand"):
         CanDriver("can+virtual://x?channel=y&map=motor-inverter", {"channel": "y", "map": "m"})
+
+
+@pytest.mark.timeout(30)
+def test_no_server_is_one_line_at_once(caplog: pytest.LogCaptureFixture) -> None:
+    with socket.socket() as sock:  # a port nobody listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+        driver = CanDriver(
+            f"can+socketcand://127.0.0.1:{port}?map=motor-inverter", {"map": "motor-inverter"}
+        )
+        with pytest.raises(DriverError, match=f"nothing serves socketcand on 127.0.0.1:{port}"):
+            driver.open()
+    assert not [r for r in caplog.records if r.name.startswith("can.")]  # no retry flood
 
 
 # -- the server, with python-can's client on real sockets ---------------------------------------

@@ -44,7 +44,7 @@ from hilmesh.stations.can import fresh
 from hilmesh.stations.can.bus import Inbox, Outbox
 from hilmesh.stations.can.frames import FrameCodec
 from hilmesh.stations.can.mapping import bare_message, load_map
-from hilmesh.stations.can.socketcand import client_args
+from hilmesh.stations.can.socketcand import client_args, reachable
 from hilmesh.stations.can.states import DeviceStates
 from hilmesh.stations.driver import Driver, DriverError, Window, scheme_of
 from hilmesh.stations.scpi_profile import number_setting, seconds_setting
@@ -192,6 +192,10 @@ class CanDriver(DeviceStates, Driver):
         if faults is not None and faults.message not in self.map.measurements:
             fault_msg = db.get_message_by_name(faults.message)
             received.append(FrameCodec(db, bare_message(fault_msg), self.max_step))
+        if self.interface == "socketcand":
+            why = reachable(self.kwargs["host"], self.kwargs["port"])
+            if why is not None:
+                raise DriverError(f"{self.url}: {why}")
         try:
             self.bus = can.Bus(interface=self.interface, channel=self.channel, **self.kwargs)
         except Exception as exc:  # python-can raises many kinds for a missing or busy interface

@@ -107,6 +107,16 @@ def client_args(url: str, address: str, query: Mapping[str, str]) -> dict[str, A
     }
 
 
+def reachable(host: str, port: int, timeout: float = 2.0) -> str | None:
+    """Why nothing serves `host:port`, or None. python-can's client retries a refused connect
+    for 10 s in a busy loop, logging each try: a driver asks this first."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return None
+    except OSError as exc:
+        return f"nothing serves socketcand on {host}:{port} ({exc.strerror or exc})"
+
+
 # -- the server -----------------------------------------------------------------------------------
 class _Client:
     """One connected client: its socket, where it is in the exchange, its bad lines."""
