@@ -36,9 +36,15 @@ from hilmesh.realtime.config import RealtimeConfig
 from hilmesh.realtime.pacing import collect_in_slack, wait_until
 from hilmesh.realtime.stepstats import StepStats
 from hilmesh.rig import Rig
-from hilmesh.simhost.host import RunStats, sized_by_bindings
+from hilmesh.simhost.host import (
+    Outages,
+    RunStats,
+    local_models,
+    output_windows,
+    sized_by_bindings,
+)
 from hilmesh.simhost.link import GONE, MALFORMED, Answers, MeshLink, StepLink
-from hilmesh.similitude.envelope import output_envelope, outside
+from hilmesh.similitude.envelope import outside
 from hilmesh.vehicle.cycles import load_cycle
 from hilmesh.vehicle.powertrain import VehicleSim
 from hilmesh.vehicle.presets import load_vehicle
@@ -91,23 +97,8 @@ class SimHostNode(Node):
         if steps is not None:
             n = min(n, steps)
         self.n_steps = n
-        # A local copy of each bound component's prototype model: the first step's feedback, and
-        # the last resort when the coordinator or the mesh is gone, so the run goes on.
-        self.feedback: dict[str, dict[str, float]] = {}
-        self.local: dict[str, tuple[Any, Any]] = {}
-        for kind, name in self.bound.items():
-            cfg = rig.bindings[name]
-            model = registry.model(registry.rating(cfg.prototype, kind))
-            state = model.initial(**dict(cfg.initial))
-            zero = {s: 0.0 for s in model.spec.inputs}
-            self.feedback[kind] = dict(model.step(state, zero, 0.0)[1])
-            self.local[kind] = (model, state)
-        # The prototype's physical envelope of each output: what comes back from the mesh
-        # outside it (a hostile or broken publisher) never reaches the vehicle.
-        self.windows: dict[str, dict[str, tuple[float, float]]] = {}
-        for kind, name in self.bound.items():
-            proto = registry.rating(rig.bindings[name].prototype, kind)
-            self.windows[kind] = output_envelope(proto, registry.spec(kind).outputs)
+        self.local, self.feedback = local_models(rig, self.bound)
+        self.windows = output_windows(rig, self.bound)
         self.realtime = realtime if realtime is not None else rig.realtime
         self.stats = RunStats()
         self.step_stats = StepStats(
@@ -123,12 +114,18 @@ class SimHostNode(Node):
             name: {"hardware": 0, "model": 0, "local": 0, "refused": 0}
             for name in self.bound.values()
         }
-        self.outages: list[dict[str, Any]] = []
+        self.gaps = Outages()
+        self.outages = self.gaps.past
         self._answers: Answers = queue.SimpleQueue()
         self._coord_alive = threading.Event()
         self._event_pub: Any = None
         self._stats_pub: Any = None
         self._result: dict[str, Any] = {}
+        self._by_name = {name: kind for kind, name in self.bound.items()}
+        # Lockstep waits this long for a step's outputs before it answers from the local model;
+        # once on the local model it waits only one step, until the mesh answers again.
+        self.patience = max(1.0, 10 * rig.step)
+        self._t_start = 0.0
         self.stopped_by_signal = False  # the run was cut short by a stop, not by a failure
 
     def use_link(self, link: StepLink) -> None:
@@ -200,15 +197,10 @@ class SimHostNode(Node):
         lockstep = self.rig.sync == "lockstep"
         dt, n, first = self.rig.step, self.n_steps, self.first
         stats, step_stats, local = self.stats, self.step_stats, self.local
-        feedback, answers, windows = self.feedback, self.answers, self.windows
-        link, alive, get = self.link, self._coord_alive, self._answers.get
+        feedback, answers, link, alive = self.feedback, self.answers, self.link, self._coord_alive
         spin = self.realtime.spin_s if self.realtime.enabled else 0.0
-        # Lockstep waits this long for a step's outputs before it answers from the local model;
-        # once on the local model it waits only one step, until the mesh answers again.
-        patience = max(1.0, 10 * dt)
-        degraded_at: int | None = None
         t_start = time.monotonic()
-        degraded_t = t_start
+        self._t_start = t_start
         last_progress = t_start
         received = dict.fromkeys(kinds, -1)
         trace = steptrace.TRACE
@@ -249,75 +241,23 @@ class SimHostNode(Node):
                 answers[name]["local"] += 1
                 feedback[kind] = local_out[kind]
             slot = t_start + (k - first + 1) * dt  # the step's deadline on the absolute clock
-            if not up:
-                # No coordinator: do not wait for it; in lockstep keep the wall-clock pace of
-                # the step, so that it can come back (a router restart) before the run is over.
-                deadline = sent + dt if lockstep else sent
-            elif lockstep:
-                # The first step also pays every daemon's warm-up (and the on-line sequence).
-                wait = patience if k > first else 5 * patience
-                deadline = sent + (dt if degraded_at is not None else wait)
-            else:
-                deadline = slot
-            while waiting:
-                left = deadline - time.monotonic()
-                try:
-                    a = get(timeout=left) if left > 0 else get(block=False)
-                except queue.Empty:
-                    break
-                if a is GONE:
-                    up = False
-                    break
-                if a is MALFORMED:
-                    stats.malformed += 1
-                    continue
-                got = by_name.get(a.binding)
-                if got is None or a.k <= received[got] or a.k > k:
-                    continue
-                if a.source not in SOURCES or outside(a.signals, windows[got]) is not None:
-                    stats.malformed += 1
-                    continue
-                received[got] = a.k
-                feedback[got] = a.signals
-                if a.k == k:
-                    waiting.discard(got)
-                    answers[a.binding][
-                        "hardware" if a.source in ("hardware", "predicted") else "model"
-                    ] += 1
-                elif not lockstep:  # the answer of a step that already missed its deadline
-                    late_by = time.monotonic() - (t_start + (a.k - first + 1) * dt)
-                    step_stats.answered_late(round(late_by * 1e9))
+            deadline = self._deadline(k, sent, slot, up, lockstep)
+            if waiting and not self._collect(k, deadline, waiting, received, lockstep):
+                up = False
             done = time.monotonic()
             if not waiting:
                 stats.round_trips.append(done - sent)
                 if trace is not None:
                     trace.mark(k, at_answered)
-                if degraded_at is not None:
-                    gap: dict[str, Any] = {
-                        "from_k": degraded_at,
-                        "to_k": k - 1,
-                        "gap_steps": k - degraded_at,
-                        "gap_s": round(done - degraded_t, 3),
-                    }
-                    self.outages.append(gap)
-                    self._event("mesh_back", k=k, **gap)
-                    degraded_at = None
+                if self.gaps.open is not None:
+                    self._outage_over(k, done)
             elif lockstep or not up:
                 for kind in waiting:
                     feedback[kind] = local_out[kind]
                     answers[names[kind]]["local"] += 1
                 stats.local_steps += 1
-                if degraded_at is None:
-                    degraded_at, degraded_t = k, done
-                    stats.outages += 1
-                    why = (
-                        "the coordinator is gone" if not up else f"no outputs within {patience:g} s"
-                    )
-                    self.log(
-                        f"hilmesh simhost: step {k}: {why}; answering from the local model "
-                        "until the mesh is back"
-                    )
-                    self._event("mesh_lost", k=k, missing=sorted(waiting), why=why)
+                if self.gaps.open is None:
+                    self._outage_begins(k, done, waiting, up)
             if lockstep:
                 step_stats.step(k, round((done - started) * 1e9), 0, ())
             else:
@@ -338,18 +278,80 @@ class SimHostNode(Node):
                     self.progress(k - first + 1, n)
         stats.wall = time.monotonic() - t_start
         self._put_stats(final=True)
-        if degraded_at is not None:  # the run ended inside an outage
-            last = first + stats.steps - 1
-            self.outages.append(
-                {
-                    "from_k": degraded_at,
-                    "to_k": last,
-                    "gap_steps": last - degraded_at + 1,
-                    "gap_s": round(time.monotonic() - degraded_t, 3),
-                    "open": True,
-                }
-            )
-        for past in self.outages:  # again at the end: a recorder cut off by the outage hears it
+        return self._end_run(n)
+
+    def _deadline(self, k: int, sent: float, slot: float, up: bool, lockstep: bool) -> float:
+        """How long step k waits for its answers."""
+        dt = self.rig.step
+        if not up:
+            # No coordinator: do not wait for it; in lockstep keep the wall-clock pace of the
+            # step, so that it can come back (a router restart) before the run is over.
+            return sent + dt if lockstep else sent
+        if lockstep:
+            # The first step also pays every daemon's warm-up (and the on-line sequence).
+            wait = self.patience if k > self.first else 5 * self.patience
+            return sent + (dt if self.gaps.open is not None else wait)
+        return slot
+
+    def _collect(
+        self, k: int, deadline: float, waiting: set[str], received: dict[str, int], lockstep: bool
+    ) -> bool:
+        """Take answers off the queue until every kind in `waiting` has step k's (each taken
+        is removed) or `deadline` passes; False when the coordinator is gone meanwhile. Only a
+        known binding's newer step, from a known source and inside the prototype's envelope,
+        becomes feedback."""
+        get, by_name, windows = self._answers.get, self._by_name, self.windows
+        feedback, answers, stats = self.feedback, self.answers, self.stats
+        while waiting:
+            left = deadline - time.monotonic()
+            try:
+                a = get(timeout=left) if left > 0 else get(block=False)
+            except queue.Empty:
+                return True
+            if a is GONE:
+                return False
+            if a is MALFORMED:
+                stats.malformed += 1
+                continue
+            got = by_name.get(a.binding)
+            if got is None or a.k <= received[got] or a.k > k:
+                continue
+            if a.source not in SOURCES or outside(a.signals, windows[got]) is not None:
+                stats.malformed += 1
+                continue
+            received[got] = a.k
+            feedback[got] = a.signals
+            if a.k == k:
+                waiting.discard(got)
+                answers[a.binding][
+                    "hardware" if a.source in ("hardware", "predicted") else "model"
+                ] += 1
+            elif not lockstep:  # the answer of a step that already missed its deadline
+                slot = self._t_start + (a.k - self.first + 1) * self.rig.step
+                self.step_stats.answered_late(round((time.monotonic() - slot) * 1e9))
+        return True
+
+    def _outage_begins(self, k: int, now: float, waiting: set[str], up: bool) -> None:
+        """Step k is answered by the local model: an outage of the mesh (or the coordinator)
+        begins, said once, until the mesh answers again."""
+        self.gaps.begin(k, now)
+        self.stats.outages += 1
+        why = "the coordinator is gone" if not up else f"no outputs within {self.patience:g} s"
+        self.log(
+            f"hilmesh simhost: step {k}: {why}; answering from the local model until the mesh "
+            "is back"
+        )
+        self._event("mesh_lost", k=k, missing=sorted(waiting), why=why)
+
+    def _outage_over(self, k: int, now: float) -> None:
+        self._event("mesh_back", k=k, **self.gaps.end(k, now))
+
+    def _end_run(self, n: int) -> dict[str, Any]:
+        """The run's end: an outage still open is closed in the list, every outage said again
+        (a recorder cut off by it hears it), the summary in the `done` event."""
+        stats = self.stats
+        self.gaps.close(self.first + stats.steps - 1, time.monotonic())
+        for past in self.outages:
             self._event("outage", None, **past)
         summary = self.run_summary()
         self._event("done", k=stats.steps, n=n, **summary)
