@@ -17,21 +17,21 @@ falls back to the model bumplessly and commands the station safe.
 
 from __future__ import annotations
 
-import contextlib
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import zenoh
 
 from hilmesh import steptrace
 from hilmesh.components import registry
-from hilmesh.coordinator.binding import Binding, Hardware, Output, Result
+from hilmesh.coordinator.binding import Binding, Output, Result
 from hilmesh.coordinator.events import EventStream
 from hilmesh.coordinator.links import LinkStats
+from hilmesh.coordinator.runs import RunWatch
 from hilmesh.coordinator.states import State
-from hilmesh.errors import HilmeshError
+from hilmesh.coordinator.stationlink import StationQueries
 from hilmesh.mesh import presence
 from hilmesh.mesh.codec import (
     CodecError,
@@ -45,22 +45,15 @@ from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
 from hilmesh.node import Node
 from hilmesh.rig import Rig
 from hilmesh.similitude.envelope import output_envelope, rating_windows
-from hilmesh.similitude.law import ScalingLaw
 
 NAME = "coordinator"
-WATCH_S = 0.01
-"""How often the watchdog thread looks at pending steps (s). Every step also looks, under the
-lock it already holds, so a frozen station is seen at the next step; the thread covers the
-silence when no step comes, without taking the lock every few milliseconds."""
-STATE_S = 0.1
-"""How often each binding's shadow state goes out on `sim/<binding>/state` (s)."""
 LOCKSTEP_STALE_S = 0.5
 """The least silence taken for a frozen station in lockstep (s)."""
 
 Listener = Callable[[str, Output], None]
 
 
-class CoordinatorNode(Node):
+class CoordinatorNode(RunWatch, StationQueries, Node):
     """Owns the bindings of one rig and moves every step's signals between the two domains."""
 
     kind = NAME
@@ -168,74 +161,6 @@ class CoordinatorNode(Node):
                     self.events.limited("error", where=where, error=f"{type(exc).__name__}: {exc}")
 
         return callback
-
-    def _attach_stations(self, wait: float) -> None:
-        """Ask each bound station for its rating and limits; build the ScalingLaws."""
-        deadline = time.monotonic() + wait
-        for b in self.bindings.values():
-            station = b.config.station
-            if station is None:
-                continue
-            info = self._query(self.keys.info(station), {}, deadline)
-            if info is None:
-                raise HilmeshError(
-                    f"station {station!r} did not answer on {self.keys.info(station)} within "
-                    f"{wait:.0f} s: is `hilmesh station {station} --rig {self.rig.path}` running "
-                    f"and connected to {', '.join(self.rig.connect)}?"
-                )
-            try:
-                hw = Hardware.from_info(station, info, b.spec.name)
-            except ValueError as exc:
-                raise HilmeshError(f"binding {b.name!r}: {exc}") from None
-            hardware = hw.rating
-            law = ScalingLaw(b.spec, b.prototype, hardware)
-            with self._lock:
-                b.attach(hw, law)
-                self.links[station] = LinkStats()
-                if info.get("state") == "fault":
-                    self._publish(
-                        b, b.trip(f"station reports a latched fault: {info.get('fault')}", 0)
-                    )
-            self.events.emit(
-                "attached",
-                binding=b.name,
-                station=station,
-                hardware=hardware.name,
-                inputs=dict(law.input_gains),
-                outputs=dict(law.output_gains),
-                time_factor=law.time_factor,
-                unmatched=[e.group for e in law.similarity.unmatched],
-            )
-
-    def _arm_for_run(self, wait: float, names: Iterable[str] | None = None) -> None:
-        """Arm the station of every binding that starts on line; it joins at the next step."""
-        deadline = time.monotonic() + wait
-        for name in names if names is not None else list(self.bindings):
-            b = self.bindings[name]
-            if b.hardware is None or not b.config.online or b.state is not State.STANDBY:
-                continue
-            self._arm_and_join(b, deadline)
-
-    def _arm_and_join(self, b: Binding, deadline: float) -> str | None:
-        """Arm b's station and go on line at the next step; the reason if it cannot."""
-        assert b.hardware is not None
-        reply = self._query(self.keys.station_ctl(b.hardware.station), {"op": "arm"}, deadline)
-        with self._lock:
-            if not reply or not reply.get("ok"):
-                why = (reply or {}).get("error") or (reply or {}).get("fault") or "no answer"
-                reason = f"station {b.hardware.station!r} did not arm: {why}"
-                self.events.emit(
-                    "arm_refused", binding=b.name, station=b.hardware.station, reason=reason
-                )
-                return reason
-            was = b.want_online
-            try:
-                b.begin_online()
-            except ValueError as exc:
-                return str(exc)
-            if not was:  # re-arming (a new run) is quiet: the station may have restarted
-                self.events.emit("preconditioning", binding=b.name, station=b.hardware.station)
-        return None
 
     # -- the step path --------------------------------------------------------------------------
     def listen(self, listener: Listener) -> None:
@@ -421,120 +346,6 @@ class CoordinatorNode(Node):
             if b.state is State.FAULT and b.config.auto_return and b.hardware is not None:
                 self._todo.append(("return", b.name))
 
-    # -- the watchdog ---------------------------------------------------------------------------
-    def run(self, stop: threading.Event) -> None:
-        """Until stopped: staleness of pending steps, and the slow work callbacks hand over."""
-        self._stop = stop
-        next_state = time.monotonic()
-        while not stop.wait(WATCH_S):
-            now = time.monotonic()
-            states: list[tuple[Any, bytes]] = []
-            with self._lock:
-                self._check_stale(now)
-                todo, self._todo = self._todo, []
-                if now >= next_state:
-                    next_state = now + STATE_S
-                    states = self._states()
-            self._put_states(states)
-            for what, name in todo:
-                if what == "return":
-                    self._auto_return(self.bindings[name])
-                elif what == "arm":
-                    self._arm_for_run(5.0)
-                elif what == "run_end":
-                    self._on_run(False)
-                elif what == "latched":
-                    self._report_latched()
-
-    def _states(self) -> list[tuple[Any, bytes]]:
-        """The shadow state of every binding that stepped since its last state put."""
-        out = []
-        for name, pub in self._state_pubs.items():
-            b = self.bindings[name]
-            if b.last_k < 0 or self._state_k.get(name) == b.last_k:
-                continue
-            self._state_k[name] = b.last_k
-            state = b.model.observe(b.shadow)
-            try:
-                payload = encode(Message(b.last_k, b.last_t, state, "model"))
-            except CodecError:  # a non-finite state: the shadow's own envelope check reports it
-                continue
-            out.append((pub, payload))
-        return out
-
-    @staticmethod
-    def _put_states(states: list[tuple[Any, bytes]]) -> None:
-        """Put what `_states` gave, off the bindings' lock (a put may wait on a busy link)."""
-        for pub, payload in states:
-            with contextlib.suppress(zenoh.ZError):
-                pub.put(payload)
-
-    def _check_stale(self, now: float) -> None:
-        for b in self.bindings.values():
-            if not b.pending:
-                continue
-            limit = self._timeouts[b.name]
-            if b.counters.measurements < 3:
-                limit = max(limit, 1.0)  # the first commands also pay the station's warm-up
-            if all(now - p.sent <= limit for p in b.pending.values()):
-                continue  # the common case, on every step: nothing overdue
-            if b.expired(now, limit):
-                self._publish(
-                    b, b.trip(f"stale: no measurement for {limit * 1000:.0f} ms", b.last_t)
-                )
-
-    def _on_run(self, started: bool) -> None:
-        """A sim host run starts (stations armed, bindings join at the first step) or ends
-        (bindings back to the model, stations safe with the reason, so no timeout fires)."""
-        if started:
-            with self._lock:
-                self._begin_run()
-            self._arm_for_run(5.0)
-            return
-        with self._lock:
-            if not self._run_active:
-                return
-            self._run_active = False
-            states = self._states()  # the state at the run's last step, before k starts over
-            for b in self.bindings.values():
-                was = b.state
-                self._publish(b, b.end_run(b.last_t))
-                if b.hardware is not None and was in (State.ONLINE, State.PRECONDITIONING):
-                    self._station_ctl_async(b.hardware.station, {"op": "safe", "why": "end of run"})
-            self.events.emit(
-                "run_end", bindings={n: b.state.value for n, b in self.bindings.items()}
-            )
-        self._put_states(states)
-
-    def _begin_run(self) -> None:
-        """The sim host's token appeared. Its token and its first steps travel apart, so the
-        steps may come first: a binding with steps in flight is already in this run and keeps
-        its k; any other may start the run at any k (a missed end of run leaves none behind)."""
-        for b in self.bindings.values():
-            if not b.pending:
-                b.new_run()
-        self._run_active = True
-        self.events.emit("run_start")
-
-    def _auto_return(self, b: Binding) -> None:
-        """A rig with `auto_return`: a station that is back goes through the on-line sequence."""
-        assert b.hardware is not None
-        key = self.keys.station_ctl(b.hardware.station)
-        self._query(key, {"op": "reset"}, time.monotonic() + 5.0)
-        with self._lock:
-            if not b.reset():
-                return
-            self.events.emit("reset", binding=b.name, reason="auto_return")
-        why = self._arm_and_join(b, time.monotonic() + 5.0)
-        if why is not None:
-            self.events.emit("auto_return_failed", binding=b.name, reason=why)
-
-    def _report_latched(self) -> None:
-        with self._lock:
-            for b in self.bindings.values():
-                if b.state is State.FAULT:
-                    self.events.emit("fault_latched", binding=b.name, reason=b.fault, k=b.last_k)
-
     # -- faults ---------------------------------------------------------------------------------
     def _after_trip(self, b: Binding) -> None:
         self.events.emit(
@@ -612,31 +423,3 @@ class CoordinatorNode(Node):
                     self._station_ctl_async(
                         b.hardware.station, {"op": "safe", "why": "coordinator stopped"}
                     )
-
-    # -- helpers --------------------------------------------------------------------------------
-    def _query(self, key: str, req: dict[str, Any], deadline: float) -> dict[str, Any] | None:
-        assert self._session is not None
-        payload = encode_obj(req)
-        stop = self._stop
-        while stop is None or not stop.is_set():
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return None
-            for reply in self._session.get(key, payload=payload, timeout=min(1.0, left)):
-                if reply.ok is not None:
-                    try:
-                        return decode_obj(reply.ok.payload.to_bytes())
-                    except CodecError:
-                        return None
-            time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
-        return None
-
-    def _station_ctl_async(self, station: str, req: dict[str, Any]) -> None:
-        assert self._session is not None
-        with contextlib.suppress(zenoh.ZError):
-            self._session.get(
-                self.keys.station_ctl(station),
-                lambda reply: None,
-                payload=encode_obj(req),
-                timeout=1.0,
-            )
