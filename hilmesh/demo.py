@@ -7,10 +7,11 @@ US06 in lockstep. Each run has its own rig on one shared router; the error is th
 hardware voltage minus the prototype model's voltage under the same current.
 
 `plant="pybamm"` puts PyBaMM's electrochemical lead-acid battery (hilmesh.plants) behind the
-instrument in place of the rating's 1-RC model: the hardware is then not the model. As in the
-thesis, the station scales with the rating characterisation gave for that battery (the packaged
-`<battery>-loqs` ratings, written by `hilmesh characterize` on the plant), and each battery starts
-at the rest voltage its Table 5-2 V_OC(SOC) has at the prototype's SOC.
+instrument in place of the rating's 1-RC model: the hardware is then not the model. It is each
+battery's fitted stand-in (hilmesh/plants/standins/: characterised as the thesis did, it gives
+that battery's Table 5-2 values). As in the thesis, the station scales with the rating
+characterisation gave for that battery (the packaged `<battery>-fitted` ratings), and each
+battery starts at the rest voltage its Table 5-2 V_OC(SOC) has at the prototype's SOC.
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ class RunSpec:
     @property
     def rating(self) -> str:
         """The station's rating: what the scaling uses (characterised, for the pybamm plant)."""
-        return self.hardware if self.plant == "1rc" else f"{self.hardware}-loqs"
+        return self.hardware if self.plant == "1rc" else f"{self.hardware}-fitted"
 
     @property
     def start(self) -> tuple[str, float]:

@@ -105,7 +105,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--plant-model",
         choices=FORMS,
-        help="PyBaMM's lead-acid model for --plant pybamm (default loqs)",
+        help="PyBaMM's lead-acid model for --plant pybamm (default: fitted if shipped, else loqs)",
     )
     parser.add_argument(
         "--initial",

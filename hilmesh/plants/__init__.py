@@ -4,7 +4,11 @@
 coordinator's shadow model, so a matched rating reproduces the prototype exactly. `pybamm` is an
 electrochemical lead-acid battery (PyBaMM's LOQS or Full model, `plants.leadacid`): hardware
 that is not the model, with rate- and state-dependent resistance, less capacity at high rate and
-its own open-circuit curve. PyBaMM is imported only when that plant is chosen.
+its own open-circuit curve. Its forms: `fitted`, the default where one ships for the rating
+(`plants/standins/RATING.toml`: LOQS with a double layer and a series resistance, fitted so that
+the thesis's characterisation of it gives the battery's Table 5-2 values, `plants.standin`);
+`loqs` and `full`, Sulzer2019's cell scaled by capacity alone. PyBaMM is imported only when that
+plant is chosen.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.similitude.spec import Rating
 
 PLANTS = ("1rc", "pybamm")
-FORMS = ("loqs", "full")  # PyBaMM's lead-acid models
+FORMS = ("fitted", "loqs", "full")  # a fitted stand-in (LOQS), PyBaMM's lead-acid models as shipped
 
 
 class PlantTrip(HilmeshError):
@@ -40,20 +44,24 @@ def plant_model(rating: Rating, plant: str = "1rc", form: str | None = None) -> 
         if form is not None:
             raise ConfigError("plant", "a model form (loqs | full) is for the pybamm plant only")
         return registry.model(rating)
-    form = form or "loqs"
-    if form not in FORMS:
+    if form is not None and form not in FORMS:
         raise ConfigError("plant", f"unknown model {form!r} (known: {', '.join(FORMS)})")
     if rating.component != "battery":
         raise ConfigError(
             "plant", f"the pybamm plant is a lead-acid battery; {rating.name} is not a battery"
         )
+    from hilmesh.plants.standin import shipped
+
+    standin = shipped(rating.name) if form in (None, "fitted") else None
+    if form == "fitted" and standin is None:
+        raise ConfigError("plant", f"no fitted stand-in ships for {rating.name} (use loqs or full)")
     try:
         from hilmesh.plants.leadacid import LeadAcid
     except ModuleNotFoundError as exc:
         if exc.name is None or not exc.name.startswith(("pybamm", "casadi")):
             raise
         raise HilmeshError("the pybamm plant needs PyBaMM: pip install 'hilmesh[pybamm]'") from None
-    return LeadAcid(rating, form)
+    return LeadAcid(rating, "loqs" if form in (None, "fitted") else form, standin=standin)
 
 
 __all__ = ["FORMS", "PLANTS", "PlantTrip", "plant_model"]

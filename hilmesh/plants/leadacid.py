@@ -51,12 +51,14 @@ from hilmesh.components.common import ModelBase, condition, no_conditions, stora
 from hilmesh.components.tables import value
 from hilmesh.errors import ConfigError
 from hilmesh.plants import PlantTrip
+from hilmesh.plants.standin import OPTIONS, StandIn
 from hilmesh.similitude.spec import Rating, Spec
 
 SET = "Sulzer2019"
 CURRENT = "Current function [A]"
 PLATES = "Number of electrodes connected in parallel to make a cell"
 REST_FULL = 4 * 3600.0  # s of rest that make the Full model's electrolyte uniform
+REST_SURFACE = 1800.0  # s of rest that discharge a fitted stand-in's double layers (tau < 60 s)
 TABLE_POINTS = 400
 LOWEST_SOC = 0.1  # the table's C/20 discharge draws (1 - this) x Q: down to SOC about 0.12
 EXHAUSTED = 0.02  # of the initial electrolyte concentration: below it the cell is empty
@@ -84,12 +86,19 @@ class LeadAcid(ModelBase):
     kind = "battery"
     linear_port = False  # V(I) at one instant is not a line: the instrument solves its CV point
 
-    def __init__(self, rating: Rating, form: str = "loqs", spec: Spec | None = None) -> None:
+    def __init__(
+        self,
+        rating: Rating,
+        form: str = "loqs",
+        spec: Spec | None = None,
+        standin: StandIn | None = None,
+    ) -> None:
         super().__init__(rating, spec)
         models = {"loqs": pybamm.lead_acid.LOQS, "full": pybamm.lead_acid.Full}
         if form not in models:
             raise ConfigError("plant", f"unknown model {form!r} (known: loqs, full)")
         self.form = form
+        self.standin = standin
         self.n_cells = value(rating, "n_cells")
         self.Q = value(rating, "Q")  # A*s per cell
         params = pybamm.ParameterValues(SET)
@@ -107,7 +116,13 @@ class LeadAcid(ModelBase):
             }
         )
         self.window = (lo * self.n_cells, hi * self.n_cells)
-        model = models[form]()
+        options: dict[str, str] = {}
+        if standin is not None:
+            params.update(standin.updates(params))
+            options = dict(OPTIONS)
+        model = models[form](options)
+        if standin is not None:
+            _series_resistance(model)
         c_e = model.variables["Electrolyte concentration [mol.m-3]"]
         c_init = pybamm.Parameter("Initial concentration in electrolyte [mol.m-3]")
         model.events.append(  # PyBaMM has none: past it the solver runs into c_e < 0
@@ -122,6 +137,7 @@ class LeadAcid(ModelBase):
         self._c_e = self._function("X-averaged electrolyte concentration [mol.m-3]")
         self._guard = MAX_C_RATE * self.Q / 3600.0
         self._table: tuple[list[float], np.ndarray, np.ndarray] | None = None
+        self._rest = REST_FULL if form == "full" else REST_SURFACE if standin else 0.0
 
     @staticmethod
     def _window(rating: Rating, params: pybamm.ParameterValues) -> tuple[float, float]:
@@ -149,7 +165,7 @@ class LeadAcid(ModelBase):
             lo, hi = float(rests[0]), float(rests[-1])
             v = condition(self.kind, "V_rest", conditions["V_rest"], lo, hi)
             soc = float(np.interp(v, rests, socs))
-            if self.form == "full":  # rested, the Full model's voltage differs a little: refine
+            if self._rest > 0.0:  # rested, the voltage differs a little from the table's: refine
                 soc = self._soc_for_rest(v, soc)
         else:
             soc = condition(self.kind, "SOC", conditions.get("SOC", 0.5), socs[0], 1.0)
@@ -312,10 +328,10 @@ class LeadAcid(ModelBase):
         """The state at SOC: from the table; the Full model rested, aimed again once if the rest
         moved its SOC (the electrolyte evening out)."""
         state = self._tabled(soc)
-        if self.form == "full":
-            state = self._from(self._solve(state, 0.0, REST_FULL))
+        if self._rest > 0.0:
+            state = self._from(self._solve(state, 0.0, self._rest))
             if abs(state.SOC - soc) > 1e-6:
-                state = self._from(self._solve(self._tabled(2 * soc - state.SOC), 0.0, REST_FULL))
+                state = self._from(self._solve(self._tabled(2 * soc - state.SOC), 0.0, self._rest))
         return state
 
     def _tabled(self, soc: float) -> LeadAcidState:
@@ -336,3 +352,25 @@ class LeadAcid(ModelBase):
             a, fa, b = b, fb, min(1.0, max(0.0, b - fb * (b - a) / (fb - fa)))
             fb = self.rest_voltage(b) - v
         return b
+
+
+def _series_resistance(model: pybamm.BaseModel) -> None:
+    """Subtract I*R_contact from the cell's voltage and its cut-off events. PyBaMM's lead-acid
+    LOQS accepts the option "contact resistance" but leaves the drop out of its voltage (26.x),
+    so the stand-in adds it here, with PyBaMM's own parameter name."""
+    drop = model.variables["Current [A]"] * pybamm.Parameter("Contact resistance [Ohm]")
+    cells = pybamm.Parameter("Number of cells connected in series to make a battery")
+    for name in ("Voltage [V]", "Terminal voltage [V]", "Voltage expression [V]"):
+        if name in model.variables:
+            model.variables[name] = model.variables[name] - drop
+    model.variables["Battery voltage [V]"] = model.variables["Battery voltage [V]"] - drop * cells
+    sign = {"Minimum voltage": -1.0, "Maximum voltage": 1.0}
+    events = []
+    for event in model.events:
+        k = next((v for n, v in sign.items() if event.name.startswith(n)), 0.0)
+        if "switch" in event.name:
+            k = -1.0
+        if k:
+            event = pybamm.Event(event.name, event.expression + k * drop, event.event_type)
+        events.append(event)
+    model.events = events

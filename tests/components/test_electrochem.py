@@ -1,7 +1,8 @@
 """The electrochemical lead-acid plant (hilmesh.plants.leadacid), checked as a bench checks a
 battery: rest voltage, current pulses, capacity at two rates, what it refuses. Real PyBaMM
 solves throughout; the baselines (PyBaMM's Sulzer2019 as shipped, the 1-RC model) are computed in
-the same test."""
+the same test. These are Sulzer's cell scaled by capacity alone (`loqs`); the fitted stand-ins
+are checked in tests/plants."""
 
 from __future__ import annotations
 
@@ -22,14 +23,14 @@ from hilmesh.plants.leadacid import LeadAcid, LeadAcidState  # noqa: E402
 
 @pytest.fixture(scope="module")
 def odyssey() -> LeadAcid:
-    m = plant_model(registry.rating("odyssey-pc680"), "pybamm")
+    m = plant_model(registry.rating("odyssey-pc680"), "pybamm", "loqs")
     assert isinstance(m, LeadAcid)
     return m
 
 
 @pytest.fixture(scope="module")
 def deka() -> LeadAcid:
-    m = plant_model(registry.rating("deka-6tagm"), "pybamm")
+    m = plant_model(registry.rating("deka-6tagm"), "pybamm", "loqs")
     assert isinstance(m, LeadAcid)
     return m
 
@@ -59,7 +60,7 @@ def test_rest_voltage_rises_with_soc_and_does_not_depend_on_capacity(
     assert all(b > a for a, b in itertools.pairwise(rests)), rests
     for s, v in zip(socs, rests, strict=True):  # more plates, same electrolyte: same OCV
         assert deka.rest_voltage(s) == pytest.approx(v, abs=1e-6)
-    pack = plant_model(registry.rating("deka-6tagm-pack30"), "pybamm")
+    pack = plant_model(registry.rating("deka-6tagm-pack30"), "pybamm", "loqs")
     assert isinstance(pack, LeadAcid)
     assert pack.rest_voltage(0.5) == pytest.approx(30 * deka.rest_voltage(0.5), rel=1e-9)
 

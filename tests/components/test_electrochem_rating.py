@@ -1,9 +1,10 @@
 """Characterise the electrochemical plant as the thesis characterised its batteries, then predict
 with the 1-RC rating it gives: the round trip from plant to rating file to HIL prediction.
 
-The packaged `*-loqs` ratings were written by `hilmesh characterize` on a sim:// station with
-`plant=pybamm`; the same profile run here in-process (the station's sim:// driver steps the
-plant exactly as ModelUnit does) must give them again. The prediction is then checked against
+The packaged `*-loqs` ratings (Sulzer's cell scaled by capacity alone, the `loqs` form) were
+written by `hilmesh characterize` on a sim:// station with `plant=pybamm&model=loqs`; the same
+profile run here in-process (the station's sim:// driver steps the plant exactly as ModelUnit
+does) must give them again. The prediction is then checked against
 the plant itself standing in as hardware: where the 1-RC form cannot follow it (a resistance
 that falls with current), the prediction falls short, more so in the charge-depleting EV run.
 """
@@ -35,7 +36,7 @@ def characterise(name: str) -> tuple[BatteryFit, np.ndarray, np.ndarray]:
     samples, the station's window and resistance hint; the fit with the charge term, tau <= 60 s.
     Returns the fit and the log's current and voltage."""
     rating = registry.rating(name)
-    plant = plant_model(rating, "pybamm")
+    plant = plant_model(rating, "pybamm", "loqs")
     win = envelope(rating)
     run = run_profile(
         ModelUnit(plant, plant.initial(SOC=0.5)),
@@ -102,7 +103,7 @@ def hil_errors(config: str, hardware: str, seconds: float) -> dict[str, float]:
     law = predictor.law(rating)
     g_i, g_v = float(law.input_gains["I"]), float(law.output_gains["V"])
     table = registry.model(registry.rating(hardware))
-    plant = plant_model(registry.rating(hardware), "pybamm")
+    plant = plant_model(registry.rating(hardware), "pybamm", "loqs")
     state = plant.initial(V_rest=table.n_cells * table.V_OC(soc))  # type: ignore[attr-defined]
     v = np.empty(len(trace.t))
     for k, i in enumerate(trace.current):

@@ -170,10 +170,11 @@ def test_the_demos_rigs_with_the_electrochemical_plant_are_consistent(tmp_path: 
     rig = load_rig(path)
     check(rig)
     station = plan(rig, "cycler")  # builds the driver: the plant behind sim://
-    assert station.rating.name == "odyssey-pc680-loqs"
+    assert station.rating.name == "odyssey-pc680-fitted"
     assert type(station.driver.model).__name__ == "LeadAcid"  # type: ignore[attr-defined]
+    assert station.driver.model.standin is not None  # type: ignore[attr-defined]
     scpi_run = RunSpec("PAR", "odyssey-pc680", soc, 0.05, "us06", "scpi", "pybamm")
     url, simulator = _instrument(scpi_run)
-    for arg in ('"--plant", "pybamm"', f'"V_rest={v_rest:.6f}"', '"odyssey-pc680-loqs"'):
+    for arg in ('"--plant", "pybamm"', f'"V_rest={v_rest:.6f}"', '"odyssey-pc680-fitted"'):
         assert arg in simulator, (arg, simulator)
     assert "--soc" not in simulator
