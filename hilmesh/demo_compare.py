@@ -2,7 +2,8 @@
 
 - the `similarity` prediction: the run simulated from the two ratings the rig scales with (the
   prototype pack and the station's rating: Table 5-2's, or the one `hilmesh characterize` found
-  on the electrochemical plant), bias-removed RMS as the demo reports it;
+  on the electrochemical plant) with the model-form floor of the station's rating added,
+  bias-removed RMS as the demo reports it;
 - run against run, as the thesis compared its batteries (Sec. 5.2): the Odyssey run's rescaled
   voltage against the Deka run's, step by step (`hilmesh analyze ODY.mcap --reference DEKA.mcap`);
 - the error statistics of one difference trace: bias (its mean), total RMS (bias included),
@@ -17,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from hilmesh.characterize.predict import predict
 from hilmesh.characterize.runs import Request, prepare
-from hilmesh.characterize.simulate import Predictor
 from hilmesh.errors import HilmeshError
 from hilmesh.record.analysis import align, analyze
 
@@ -50,12 +51,13 @@ def difference(log: str | Path, reference: Path | None = None) -> dict[str, Any]
 
 
 def predicted(prototype: str, rating: str, vehicle: str, cycle: str, step: float) -> float:
-    """Bias-removed RMS (V) the two ratings predict for the run (the demo's start, window)."""
+    """Bias-removed RMS (V) the two ratings predict for the run (the demo's start, window): the
+    pi-mismatch run and the model-form floor of the station's rating, in quadrature."""
     prep = prepare(
         Request(prototype, rating, vehicle=vehicle, cycle=cycle, dt=step, limits={"V": STATION_V})
     )
-    trace = Predictor(prep.setup, prep.prototype).simulate(prep.hardware)
-    return round(trace.stats().rms_unbiased, 4)
+    pred = predict(prep.setup, prep.prototype, prep.hardware, sensitivity=False)
+    return round(pred.total_rms, 4)
 
 
 def run_against_run(

@@ -12,6 +12,9 @@ Which cause is to blame, each on its own line:
   (error zero to rounding) and then with one group (or one pair) from the hardware, without the
   window. The error each causes alone, its share, and the pairs' interaction (the pair's error
   trace minus the two single ones) say which groups must match for a given cycle.
+- the model's form (batteries): what the hardware does that its 1-RC rating cannot, from the
+  characterisation's residual carried through the run's current (`floor`); independent of the
+  groups, it adds in quadrature: total = sqrt(pi-mismatch^2 + form^2).
 Shares are of the sum of squared errors in pi-group units (each signal's error over its
 characteristic value), so a motor's torque and current add up; for a storage unit (one signal)
 that is the share of the sum of squares in volts.
@@ -27,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from hilmesh.characterize.floor import Floor, form_floor
 from hilmesh.characterize.report import prediction_dict
 from hilmesh.characterize.signals import SignalError, centred_rms, signal_error
 from hilmesh.characterize.similar import GroupRef, Side, blend, groups
@@ -43,6 +47,7 @@ from hilmesh.characterize.simulate import (
 )
 from hilmesh.characterize.window import Trip
 from hilmesh.record.analysis import Comparison
+from hilmesh.similitude.law import ScalingLaw
 from hilmesh.similitude.spec import Rating
 
 __all__ = [
@@ -61,6 +66,7 @@ __all__ = [
 ]
 
 WINDOW = "window"  # the name of the clipping line, beside the groups
+FORM = "form"  # the name of the model-form line
 MATCHED = 1e-6  # |ln(H/P)| below this: a group the hardware matches
 
 
@@ -102,6 +108,15 @@ class Prediction:
     similar_signals: Mapping[str, SignalError] = field(default_factory=dict)
     window: Effect | None = None  # the clipping's part (None: nothing was held)
     trip: Trip | None = None
+    form: Effect | None = None  # the model-form floor's part (None: no characterisation known)
+    floor: Floor | None = None
+
+    @property
+    def total_rms(self) -> float:
+        """The expected bias-removed RMS of the leading signal: the pi-mismatch run's and the
+        model-form floor, added in quadrature."""
+        f = self.form.rms if self.form is not None else 0.0
+        return math.hypot(self.error.rms_unbiased, f)
 
     @property
     def primary(self) -> str:
@@ -149,7 +164,8 @@ class Prediction:
 
     def dominant(self) -> str | None:
         """The cause (group, or the window) whose error is largest (None without a sensitivity
-        run, or when the errors are all rounding)."""
+        run, or when the errors are all rounding). The model form is not a cause scaling can
+        change: it is reported beside (`form`), not here."""
         causes = [*self.effects, *([self.window] if self.window is not None else [])]
         if not causes or not any(math.isfinite(e.share) for e in causes):
             return None
@@ -198,6 +214,7 @@ def predict(
             sig[s] = signal_error(s, unit, full.t, full.hardware[s], free.hardware[s], scales[s])
         lead = sig[full.primary]
         window = Effect((WINDOW,), lead.rms, lead.bias, lead.drift, signals=sig)
+    form, floor = _form(full, law, scales)
     effects: list[Effect] = []
     pair_effects: list[Effect] = []
     if sensitivity:
@@ -207,14 +224,16 @@ def predict(
             single[name] = {s: tr.errors(s) - base.errors(s) for s in spec.outputs}
             half = pred.simulate(blend(law, {**all_p, name: 0.5}), window=False)
             effects.append(effect(tr, (name,), half.stats().rms_unbiased))
-        causes = [*effects, *([window] if window is not None else [])]
+        causes = [*effects, *(e for e in (window, form) if e is not None)]
         total = sum(e.weight for e in causes)
-        floor = 1e-18  # in pi-group units: below this the shares say nothing (rounding)
-        effects = [
-            replace(e, share=e.weight / total if total > floor else math.nan) for e in effects
-        ]
-        if window is not None:
-            window = replace(window, share=window.weight / total if total > floor else math.nan)
+        tiny = 1e-18  # in pi-group units: below this the shares say nothing (rounding)
+
+        def share(e: Effect) -> Effect:
+            return replace(e, share=e.weight / total if total > tiny else math.nan)
+
+        effects = [share(e) for e in effects]
+        window = share(window) if window is not None else None
+        form = share(form) if form is not None else None
         if pairs:
             for a, b in combinations(names, 2):
                 tr = pred.simulate(blend(law, {**all_p, a: "H", b: "H"}), window=False)
@@ -238,4 +257,21 @@ def predict(
         similar_signals=base.signal_errors(spec, scales),
         window=window,
         trip=full.trip,
+        form=form,
+        floor=floor,
     )
+
+
+def _form(
+    full: Trace, law: ScalingLaw, scales: Mapping[str, float]
+) -> tuple[Effect | None, Floor | None]:
+    """The model-form floor's Effect for a battery whose characterisation is known."""
+    if "I" not in full.inputs or "I" not in law.input_gains or "V" not in law.output_gains:
+        return None, None
+    current = full.inputs["I"] * float(law.input_gains["I"])
+    floor = form_floor(law.hardware, current, float(law.output_gains["V"]))
+    if floor is None:
+        return None, None
+    v = full.prototype["V"]
+    sig = SignalError("V", "V", 0.0, floor.rms, floor.rms, math.nan, 0.0, scales["V"], v[0], len(v))
+    return Effect((FORM,), floor.rms, 0.0, 0.0, signals={"V": sig}), floor

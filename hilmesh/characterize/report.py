@@ -80,6 +80,9 @@ def prediction_dict(p: Prediction) -> dict[str, Any]:
     window = None
     if p.window is not None:
         window = {"held": p.clamped, "clamps": dict(p.trace.clamps), **_effect(p.window, storage)}
+    form = None
+    if p.form is not None and p.floor is not None:
+        form = {**_effect(p.form, storage), **p.floor.to_dict()}
     out: dict[str, Any] = {
         "component": p.component,
         "prototype": p.prototype,
@@ -101,6 +104,8 @@ def prediction_dict(p: Prediction) -> dict[str, Any]:
         "clamped": p.clamped,
         "clamps": dict(p.trace.clamps),
         "window": window,
+        "form": form,
+        "total_rms": p.total_rms,
         "trip": None if p.trip is None else vars(p.trip),
         "similar": {name: e.to_dict() for name, e in p.similar_signals.items()},
         "groups": group_rows,
@@ -120,6 +125,7 @@ def prediction_dict(p: Prediction) -> dict[str, Any]:
             rms_pct=_finite(c.pct_of_initial),
             steps=c.n,
             similar_rms_v=p.similar.rms_unbiased,
+            total_rms_v=p.total_rms,
             drift_v=p.trace.drift(),
         )
     return out
@@ -179,6 +185,7 @@ def text_report(d: dict[str, Any], v0: float | None = None) -> str:
             f"window: {w['held']} hardware commands held at the hardware's limits ({held}); the "
             f"clipping alone: RMS {_q(w['rms'], u)} of {d['signal']}{share}"
         )
+    lines += _form_lines(d)
     t = d["trip"]
     if t is not None:
         lines.append(
@@ -189,6 +196,24 @@ def text_report(d: dict[str, Any], v0: float | None = None) -> str:
     lines += _groups(d)
     lines.append(_verdict(d))
     return "\n".join(lines)
+
+
+def _form_lines(d: dict[str, Any]) -> list[str]:
+    """The model-form floor and the total it makes with the pi-mismatch error."""
+    f = d.get("form")
+    u = d["signals"][d["signal"]]["unit"]
+    if f is None:
+        if d["component"] != "battery":
+            return []
+        return [f"model form: no characterisation of {d['hardware']} is known (no floor added)"]
+    return [
+        f"model form: {d['hardware']} is a 1-RC reading with r^2 {f['r2']:.4g} ({f['source']}): "
+        f"residual {_q(f['residual_v'], u)} at {_q(f['current_char_a'], 'A')} RMS on its "
+        f"characterisation, carried through this run's {_q(f['current_run_a'], 'A')} RMS and "
+        f"rescaled x{f['gain_v']:.4g}: floor RMS {_q(f['rms'], u)}",
+        f"predicted, pi-mismatch and model form together (in quadrature): RMS bias removed "
+        f"{_q(d['total_rms'], u)}",
+    ]
 
 
 def _groups(d: dict[str, Any]) -> list[str]:
@@ -239,6 +264,13 @@ def _groups(d: dict[str, Any]) -> list[str]:
             + f"{_num(w['rms'], u):>10} {share:>7} {_num(w['bias'], u, sign=True):>10} "
             f"{_num(w['drift'], u, sign=True):>10}"
         )
+    f = d.get("form")
+    if f is not None:
+        share = "-" if f["share"] is None else f"{100 * f['share']:.1f} %"
+        lines.append(
+            f"{'form':<7} {'model form (1-RC reading, r^2)':<34} {'':>10} {f['r2']:>10.4g} "
+            f"{'':>7}  " + (f"{'':>15}  " if curves else "") + f"{_num(f['rms'], u):>10} {share:>7}"
+        )
     if d["pairs"]:
         pairs = ", ".join(
             f"{'+'.join(p['groups'])} {_num(p['rms'], u, floor=fl)} "
@@ -274,6 +306,13 @@ def _verdict(d: dict[str, Any]) -> str:
         f"similar unit (every group from the prototype, no window): RMS {_q(similar, u, 2)}; "
         f"dominant group: {dominant or 'none'}"
     )
+    f = d.get("form")
+    if f is not None and f["share"] is not None and f["share"] > 0.5:
+        line += (
+            f"\nthe model form ({100 * f['share']:.0f} % of the squared error) outweighs every "
+            "group: no scaling removes it, only a hardware closer to a 1-RC battery or a "
+            "prototype model of its form"
+        )
     if d["all_matched"]:
         w = d["window"]
         parts = (

@@ -49,8 +49,8 @@ def test_group_effects_do_not_change_with_the_window(capsys: pytest.CaptureFixtu
     for a, b in zip(wide["groups"], tight["groups"], strict=True):
         assert a["group"] == b["group"] and a["rms"] == pytest.approx(b["rms"], rel=1e-12)
     shares = [g["share"] for g in tight["groups"]] + [tight["window"]["share"]]
-    assert sum(shares) == pytest.approx(1.0)
-    assert tight["window"]["share"] > 0.1
+    assert sum(shares) + tight["form"]["share"] == pytest.approx(1.0)  # every part's share
+    assert tight["window"]["share"] > 0.1 * (1.0 - tight["form"]["share"])  # of the pi part
     assert tight["rms"] > wide["rms"]
 
 

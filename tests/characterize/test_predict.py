@@ -100,8 +100,12 @@ def test_charge_sustaining_run_pi2_dominates() -> None:
     p = prediction("PAR")
     print(f"\nPAR: {json.dumps(p.to_dict()['sensitivity'])}")
     assert p.dominant() == "pi2"
-    assert effect(p, "pi2")("share") > 0.6
-    assert effect(p, "pi1")("share") < 0.1
+    # Shares are of every part, the model form included (Table 5-2's r^2 0.915): of the
+    # pi-mismatch part alone, pi2's is most.
+    assert p.form is not None
+    pi_part = 1.0 - p.form.share
+    assert effect(p, "pi2")("share") > 0.6 * pi_part
+    assert effect(p, "pi1")("share") < 0.1 * pi_part
     assert effect(p, "pi6")("rms") < 1e-6  # same V_OC(SOC)/V_nom curve on both sides
     # The thesis's measured 1.063 V (0.3 %) is of the same order as the prediction.
     assert 0.3 < p.error.rms_unbiased < 1.5
