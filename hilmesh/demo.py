@@ -314,7 +314,7 @@ def _result(run: RunSpec, up: dict[str, Any], done: dict[str, Any], out: Path) -
         **stats,
         "rms_pct": round(100.0 * stats["rms_v"] / INITIAL_OCV[run.config], 3),
         "predicted_rms_v": predicted(
-            PROTOTYPE, run.rating, VEHICLES[run.config], run.cycle, run.step
+            PROTOTYPE, run.rating, VEHICLES[run.config], run.cycle, run.step, run.plant != "1rc"
         ),
         "initial_ocv_v": INITIAL_OCV[run.config],
         "steps_per_s": done.get("steps_per_s"),

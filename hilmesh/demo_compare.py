@@ -50,14 +50,17 @@ def difference(log: str | Path, reference: Path | None = None) -> dict[str, Any]
     }
 
 
-def predicted(prototype: str, rating: str, vehicle: str, cycle: str, step: float) -> float:
+def predicted(
+    prototype: str, rating: str, vehicle: str, cycle: str, step: float, form: bool = True
+) -> float:
     """Bias-removed RMS (V) the two ratings predict for the run (the demo's start, window): the
-    pi-mismatch run and the model-form floor of the station's rating, in quadrature."""
+    pi-mismatch run and (`form`: the hardware is a battery, not the rating's own model) the
+    model-form floor of the station's rating, in quadrature."""
     prep = prepare(
         Request(prototype, rating, vehicle=vehicle, cycle=cycle, dt=step, limits={"V": STATION_V})
     )
     pred = predict(prep.setup, prep.prototype, prep.hardware, sensitivity=False)
-    return round(pred.total_rms, 4)
+    return round(pred.total_rms if form else pred.error.rms_unbiased, 4)
 
 
 def run_against_run(
