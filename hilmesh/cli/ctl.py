@@ -285,7 +285,7 @@ def status_text(st: dict[str, Any]) -> list[str]:
             f"  {name}: source {b['source']}, state {b['state']}, fault {_dash(b['fault'])}, "
             f"station {_dash(b['station'])} ({b['hardware'] or 'model only'})",
             f"    gains {gains or '-'}; time x{b['time_factor']:.4g}",
-            f"    {_counters_line(shown_counters(b['counters']))}",
+            f"    {_counters_line(shown_counters(b['counters'], b.get('late')))}",
         ]
     for name, link in st.get("links", {}).items():
         p50, p99 = link.get("p50_us"), link.get("p99_us")
