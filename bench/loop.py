@@ -462,7 +462,7 @@ def run(args: argparse.Namespace) -> int:
         f"steps, {dist_rt['late']} deadline misses, step p50 "
         f"{dist_rt['rt_p50_us']:.0f} us{verdict(dist_rt)}"
     )
-    report.update(realtime=rt, realtime_scpi=scpi, realtime_distributed=dist_rt)
+    report.update(realtime_scpi=scpi, realtime_distributed=dist_rt)
 
     parts = step_breakdown()
     # On the critical path of one composed step: an encode and a put of the command on the
