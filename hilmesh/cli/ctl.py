@@ -27,6 +27,7 @@ examples:
   hilmesh ctl deploy/rigs/battery.toml offline battery           # online, arm, reset
   hilmesh ctl deploy/rigs/battery.toml events --follow           # recorded, then live
   hilmesh ctl deploy/rigs/battery.toml watch                     # refreshing table
+  hilmesh ctl deploy/rigs/battery.toml mark "contactor opened"   # a marker event
   hilmesh ctl status --rig deploy/rigs/battery.toml              # --rig before or after VERB
 
 switch, online, offline, arm and reset print the binding once the verb is done (on line: after
@@ -103,6 +104,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         q.add_argument("binding", metavar="BINDING")
         _acting(q)
     _verb(sub, "stop", "stop the coordinator", "stop")
+    mk = _verb(sub, "mark", "put a marker event with a text in the run's recording", 'mark "x"')
+    mk.add_argument("text", metavar="TEXT")
     from hilmesh.cli.ctl_events import add_events
 
     add_events(_verb(sub, "events", "the last events of the rig's recording", "events -n 50"))
@@ -159,6 +162,8 @@ def run(args: argparse.Namespace) -> int:
     if hasattr(args, "binding"):
         req["binding"] = args.binding
         _check_binding(rig, args.binding)
+    if args.op == "mark":
+        req["text"] = args.text
     if args.op == "switch":
         req["to"] = args.to
         if args.now:
@@ -169,6 +174,9 @@ def run(args: argparse.Namespace) -> int:
             reply = settle(session, rig, reply, args.timeout)
     if args.op == "status":
         print(json.dumps(_shown(reply), indent=2) if args.json else "\n".join(status_text(reply)))
+        return 0
+    if args.op == "mark":
+        print(f"marker at step {_dash(reply.get('k'))}: {reply.get('marker')}")
         return 0
     if args.op == "stop":
         print("coordinator: stopping (bindings answer their pending steps, stations go safe)")

@@ -24,7 +24,9 @@ if TYPE_CHECKING:
     from hilmesh.coordinator.binding import Binding
     from hilmesh.coordinator.node import CoordinatorNode
 
-VERBS = ("status", "switch", "online", "offline", "arm", "reset", "stop")
+VERBS = ("status", "switch", "online", "offline", "arm", "reset", "stop", "mark")
+MARK_CHARS = 200
+"""The longest marker text taken."""
 ARM_WAIT_S = 2.0
 
 
@@ -176,6 +178,21 @@ def reset(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
         return _reply(node, b)
 
 
+def mark(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
+    """A `marker` event with the operator's text at the latest step, recorded like every event:
+    "this moment" on the timeline of the run, for the view and for a scenario's checks."""
+    text = req.get("text")
+    if not isinstance(text, str) or not text.strip():
+        raise ControlError("mark needs a text (a non-empty string)")
+    if len(text) > MARK_CHARS:
+        raise ControlError(f"a marker text has at most {MARK_CHARS} characters, got {len(text)}")
+    with node._lock:
+        steps = [b.last_k for b in node.bindings.values() if isinstance(b.last_k, int)]
+    k = max(steps) if steps else None
+    node.events.emit("marker", text=text, k=k)
+    return {"ok": True, "marker": text, "k": k}
+
+
 def _deadline() -> float:
     import time
 
@@ -190,4 +207,5 @@ _VERBS: dict[str, Callable[[CoordinatorNode, dict[str, Any]], dict[str, Any]]] =
     "arm": arm,
     "reset": reset,
     "stop": stop,
+    "mark": mark,
 }

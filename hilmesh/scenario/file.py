@@ -1,0 +1,158 @@
+"""A scenario file: a HIL test in the rig's language, checked against the rig before it runs.
+
+    name = "bumpless switch to the model and back"   # optional; default: the file's stem
+    rig = "../rigs/battery.toml"     # relative to this file (`hilmesh test --rig` overrides)
+    expect = "pass"                  # or "fail": the scenario shows a failing verdict on purpose
+    check = ["no fault", "late <= 1 %"]          # checks over the whole run
+
+    [[step]]
+    at = "4 s"                       # sim time; or a condition (with its own timeout):
+    # when = "sim/battery/state.SOC < 0.4"
+    # timeout = "30 s"               # of a `when`, from the step before (default 60 s)
+    do = "switch battery model"      # a `ctl` verb: switch B hardware|model, online B,
+                                     # offline B, reset B; or none (a step that only marks)
+    mark = "to the model"            # optional; every step is marked ("step N: ...") anyway
+    check = ["event transfer battery within 100 ms", "bumpless battery <= 1.5x"]
+
+Checks (each a string; `D` a duration, `B` a binding, `X` a number), over the step's window,
+from its marker to the next step's (or the run's end), or over the whole run at the top level:
+
+- `EXPR [for D]` -- a condition (see `hilmesh.scenario.expr`) true at every step of the window,
+  or of its first D: `abs(sim/battery/error.V) < "2 V" for "5 s"`.
+- `event KIND [B] within D` -- an event of that kind (of binding B) at most D after the marker.
+- `no fault`, `no event KIND [B]` -- none in the window.
+- `every step on the hardware [B]`, `hardware B >= X %` -- the share of steps B's hardware
+  answered (every binding with a station when B is left out).
+- `late <= X %` -- the run's share of late steps (the sim host's end-of-run count).
+- `bumpless B [SIGNAL] <= Xx` -- at each transfer of B in the window, the output's jump from
+  one step to the next at most X times the steady step (the 95th percentile of the step-to-step
+  change over the second before it).
+
+Every name (binding, key, signal, verb, event-free words) is checked against the rig first; an
+unknown one is one line listing the known ones.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hilmesh.errors import HilmeshError
+from hilmesh.rig_entries import quantity
+from hilmesh.scenario.expr import ExprError, Node, is_condition, parse
+
+VERBS = ("switch", "online", "offline", "reset")
+WHEN_TIMEOUT_S = 60.0
+
+
+class ScenarioError(HilmeshError):
+    """A scenario file that cannot run; one line saying where and why."""
+
+
+@dataclass(frozen=True)
+class Step:
+    """One step: when it happens, what it does, what it expects of its window."""
+
+    index: int
+    at: float | None = None
+    when: Node | None = None
+    when_text: str = ""
+    timeout: float = WHEN_TIMEOUT_S
+    do: tuple[str, ...] = ()
+    mark: str = ""
+    checks: tuple[str, ...] = ()
+
+    @property
+    def label(self) -> str:
+        """The marker text of the step, found again in the recording."""
+        what = " ".join(self.do) or "mark"
+        return f"step {self.index}: {what}" + (f" ({self.mark})" if self.mark else "")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    path: Path
+    rig: Path | None
+    expect_fail: bool = False
+    checks: tuple[str, ...] = ()
+    steps: tuple[Step, ...] = field(default_factory=tuple)
+
+
+def _strings(value: Any, where: str) -> tuple[str, ...]:
+    if isinstance(value, str):
+        return (value,)
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ScenarioError(f"{where}: must be a string or a list of strings")
+    return tuple(value)
+
+
+def _only(data: dict[str, Any], allowed: set[str], where: str) -> None:
+    extra = sorted(set(data) - allowed)
+    if extra:
+        raise ScenarioError(
+            f"{where}: unknown entry {extra[0]!r} (entries: {', '.join(sorted(allowed))})"
+        )
+
+
+def _step(i: int, data: Any, where: str) -> Step:
+    at = f"{where}: step {i}"
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{at}: must be a table ([[step]])")
+    _only(data, {"at", "when", "timeout", "do", "mark", "check"}, at)
+    if ("at" in data) == ("when" in data):
+        raise ScenarioError(f"{at}: needs exactly one of at (a sim time) or when (a condition)")
+    try:
+        t = quantity(data["at"], "s", where, f"step {i}.at") if "at" in data else None
+        timeout = quantity(data.get("timeout", WHEN_TIMEOUT_S), "s", where, f"step {i}.timeout")
+        when = parse(data["when"]) if isinstance(data.get("when"), str) else None
+    except (ExprError, HilmeshError) as exc:
+        raise ScenarioError(f"{at}: {exc}") from None
+    if "when" in data and (when is None or not is_condition(when)):
+        raise ScenarioError(f"{at}: when must be a condition, e.g. 'sim/B/state.SOC < 0.4'")
+    do = data.get("do", "")
+    mark = data.get("mark", "")
+    if not isinstance(do, str) or not isinstance(mark, str):
+        raise ScenarioError(f"{at}: do and mark are strings")
+    return Step(
+        index=i,
+        at=t,
+        when=when,
+        when_text=data.get("when", ""),
+        timeout=timeout,
+        do=tuple(do.split()),
+        mark=mark,
+        checks=_strings(data.get("check", []), f"{at}: check"),
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read a scenario file (not yet checked against a rig: see `hilmesh.scenario.names`)."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{p}: not TOML ({exc})") from None
+    where = str(p)
+    _only(data, {"name", "rig", "expect", "check", "step"}, where)
+    expect = data.get("expect", "pass")
+    if expect not in ("pass", "fail"):
+        raise ScenarioError(f"{where}: expect must be 'pass' or 'fail', got {expect!r}")
+    rig = data.get("rig")
+    if rig is not None and not isinstance(rig, str):
+        raise ScenarioError(f"{where}: rig must be a path (relative to the scenario file)")
+    steps = data.get("step", [])
+    if not isinstance(steps, list):
+        raise ScenarioError(f"{where}: step must be an array of tables ([[step]])")
+    return Scenario(
+        name=str(data.get("name", p.stem)),
+        path=p,
+        rig=(p.parent / rig) if rig else None,
+        expect_fail=expect == "fail",
+        checks=_strings(data.get("check", []), f"{where}: check"),
+        steps=tuple(_step(i + 1, s, where) for i, s in enumerate(steps)),
+    )
