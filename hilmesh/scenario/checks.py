@@ -26,7 +26,7 @@ _LATE = re.compile(r"^late\s*<=\s*([\d.]+)\s*%$")
 _BUMP = re.compile(r"^bumpless\s+([\w-]+)(?:\s+(\w+))?\s*<=\s*([\d.]+)\s*x$")
 _FOR = re.compile(rf"^(.*?)\s+for\s+(?:{_Q})(?:\s+after)?$")
 STEADY_S = 1.0
-"""How far back a transfer's steady step-to-step change is taken from (s)."""
+"""How far either side of a transfer its steady step-to-step change is taken from (s)."""
 
 
 class CheckError(ExprError):
@@ -53,7 +53,8 @@ class Verdict:
     bound: str
 
     def line(self) -> str:
-        return f"{'PASS' if self.passed else 'FAIL'}  {self.check}: {self.measured} (bound {self.bound})"
+        head = "PASS" if self.passed else "FAIL"
+        return f"{head}  {self.check}: {self.measured} (bound {self.bound})"
 
 
 def _dur(m: re.Match[str], i: int, text: str) -> float:
@@ -140,7 +141,9 @@ def _event(c: Check, rec: Recording, win: Window, _: list[str]) -> Verdict:
 
 
 def _none(c: Check, rec: Recording, win: Window, _: list[str]) -> Verdict:
-    n = sum(1 for ev in rec.events if win.w0 <= (ev.get("wall") or 0.0) <= win.w1 and _matches(ev, c))
+    n = sum(
+        1 for ev in rec.events if win.w0 <= (ev.get("wall") or 0.0) <= win.w1 and _matches(ev, c)
+    )
     return Verdict(c.text, n == 0, f"{n} {c.name} event(s)", "0")
 
 
@@ -153,7 +156,10 @@ def _share(c: Check, rec: Recording, win: Window, bindings: list[str]) -> Verdic
             return Verdict(c.text, False, f"no steps of {b} in the window", f">= {c.bound:.1%}")
         share = float(hw[inside].mean())
         if worst is None or share < worst[0]:
-            worst = (share, f"{b} {int(hw[inside].sum())} of {int(inside.sum())} steps ({share:.1%})")
+            worst = (
+                share,
+                f"{b} {int(hw[inside].sum())} of {int(inside.sum())} steps ({share:.1%})",
+            )
     if worst is None:
         return Verdict(c.text, False, "no binding with a station", f">= {c.bound:.1%}")
     return Verdict(c.text, worst[0] >= c.bound, worst[1], f">= {c.bound:.1%}")
@@ -180,20 +186,29 @@ def _bumpless(c: Check, rec: Recording, win: Window, _: list[str]) -> Verdict:
         and win.w0 <= (ev.get("wall") or 0.0) <= win.w1
     ]
     if not moves:
-        return Verdict(c.text, False, f"no transfer of {c.binding} in the window", f"<= {c.bound:g}x")
+        return Verdict(
+            c.text, False, f"no transfer of {c.binding} in the window", f"<= {c.bound:g}x"
+        )
     n_back = max(3, round(STEADY_S / rec.dt)) if rec.dt else 50
     worst = 0.0
     for km in moves:
         i = int(np.searchsorted(k, km))
-        before = np.abs(np.diff(v[max(0, i - n_back) : i + 1]))
         jump = np.abs(np.diff(v[i : i + 4])).max(initial=0.0)
-        steady = float(np.percentile(before, 95)) if len(before) else 0.0
+        steady = max(
+            _p95(np.diff(v[max(0, i - n_back) : i + 1])), _p95(np.diff(v[i + 4 : i + 4 + n_back]))
+        )
         ratio = jump / steady if steady > 0 else (0.0 if jump == 0 else np.inf)
         worst = max(worst, ratio)
     return Verdict(
-        c.text, worst <= c.bound, f"jump {worst:.2f}x the steady step ({len(moves)} transfer(s))",
+        c.text,
+        worst <= c.bound,
+        f"jump {worst:.2f}x the steady step ({len(moves)} transfer(s))",
         f"<= {c.bound:g}x",
     )
+
+
+def _p95(d: np.ndarray) -> float:
+    return float(np.percentile(np.abs(d), 95)) if len(d) else 0.0
 
 
 _JUDGES = {

@@ -215,7 +215,8 @@ def check_units(node: Node, unit_of: Callable[[Ref], str]) -> str | None:
         return quantity_si(f"1 {a}{node.op}{b}")[1]
     known = [u for u in units if u is not None]
     if len(known) == 2 and known[0] != known[1]:
-        sides = " and ".join(f"{a.text or a.op} [{u or '1'}]" for a, u in zip(node.args, units))
+        pairs = zip(node.args, units, strict=True)
+        sides = " and ".join(f"{a.text or a.op} [{u or '1'}]" for a, u in pairs)
         raise ExprError(f"{node.op!r} between different units: {sides}")
     if node.op in COMPARE or node.op in ("and", "or"):
         return ""

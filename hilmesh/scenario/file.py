@@ -25,8 +25,8 @@ from its marker to the next step's (or the run's end), or over the whole run at 
   answered (every binding with a station when B is left out).
 - `late <= X %` -- the run's share of late steps (the sim host's end-of-run count).
 - `bumpless B [SIGNAL] <= Xx` -- at each transfer of B in the window, the output's jump from
-  one step to the next at most X times the steady step (the 95th percentile of the step-to-step
-  change over the second before it).
+  one step to the next at most X times the steady step (the larger 95th percentile of the
+  step-to-step change over the second before it and the second after).
 
 Every name (binding, key, signal, verb, event-free words) is checked against the rig first; an
 unknown one is one line listing the known ones.

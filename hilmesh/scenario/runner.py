@@ -81,8 +81,13 @@ def _wait(live: _Live, step: Step, stop: threading.Event) -> str | None:
 
 
 def _drive(
-    scenario: Scenario, live: _Live, session: Any, rig: Rig, stop: threading.Event,
-    failures: list[Verdict], log: Log,
+    scenario: Scenario,
+    live: _Live,
+    session: Any,
+    rig: Rig,
+    stop: threading.Event,
+    failures: list[Verdict],
+    log: Log,
 ) -> None:
     from hilmesh.mesh.keys import Keys
     from hilmesh.view.ask import NoAnswer, ask
@@ -111,7 +116,9 @@ def _drive(
             failures.append(Verdict(step.label, False, f"the coordinator: {exc}", "an answer"))
 
 
-def run_live(scenario: Scenario, rig: Rig, out: Path, log: Log) -> tuple[Path | None, list[Verdict]]:
+def run_live(
+    scenario: Scenario, rig: Rig, out: Path, log: Log
+) -> tuple[Path | None, list[Verdict]]:
     """Run the scenario on a fresh rig with a router of its own; the recording and the
     verdicts of the run itself (steps that never ran, verbs refused)."""
     from hilmesh.launch import Launcher
