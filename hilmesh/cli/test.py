@@ -6,8 +6,15 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hilmesh.errors import HilmeshError
+
+if TYPE_CHECKING:
+    from hilmesh.rig import Rig
+    from hilmesh.scenario.checks import Check
+    from hilmesh.scenario.file import Scenario
+    from hilmesh.scenario.verdicts import Outcome
 
 EPILOG = """\
 examples:
@@ -64,7 +71,9 @@ def run(args: argparse.Namespace) -> int:
     return 0 if all(o.as_expected for o in outcomes) else 1
 
 
-def _one(args: argparse.Namespace, sc, rig, checks):  # type: ignore[no-untyped-def]
+def _one(
+    args: argparse.Namespace, sc: Scenario, rig: Rig, checks: dict[str, list[Check]]
+) -> Outcome:
     from hilmesh.scenario.recording import load_recording
     from hilmesh.scenario.runner import run_live
     from hilmesh.scenario.verdicts import Outcome, judge_all
