@@ -29,8 +29,8 @@ from collections.abc import Callable
 import can
 
 from hilmesh.components import registry
+from hilmesh.emulators.can.device import CanDevice
 from hilmesh.stations.can.bus import Inbox
-from hilmesh.stations.can.device import CanDevice
 from hilmesh.stations.can.driver import CanDriver
 from hilmesh.stations.can.frames import FrameCodec
 from hilmesh.stations.can.mapping import load_map

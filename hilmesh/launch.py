@@ -206,7 +206,7 @@ class Launcher:
     def python(
         self, name: str, *args: str, label: str | None = None, priority: int | None = None
     ) -> Child:
-        """A `python ARGS...` child (e.g. `-m hilmesh.stations.modbus_sim`); `priority`: at
+        """A `python ARGS...` child (e.g. `-m hilmesh.emulators.modbus`); `priority`: at
         SCHED_FIFO, where the OS grants it."""
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         args_ = [sys.executable, *args]

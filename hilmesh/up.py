@@ -160,7 +160,7 @@ class Up:
                 tag = f"{self.rig.name}-{name}-{sim or 'instrument'}"
                 shown = f"{name}-{sim or 'instrument'}"
                 if program == "modbus-sim":
-                    module = ("-m", "hilmesh.stations.modbus_sim")
+                    module = ("-m", "hilmesh.emulators.modbus")
                     child = self.launcher.python(
                         tag, *module, *args, label=shown, priority=self._sim_priority
                     )

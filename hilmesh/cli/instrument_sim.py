@@ -20,7 +20,7 @@ from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.plants import FORMS, PLANTS  # PyBaMM itself is imported only for --plant pybamm
 
 if TYPE_CHECKING:
-    from hilmesh.stations.instrument import Server
+    from hilmesh.emulators.instrument import Server
 
 MODELS = ("battery", "ultracap", "fuelcell", "engine", "motor")
 DYNO = ("engine", "motor")  # on a dyno controller speaking the AK protocol (STX ... ETX)
@@ -150,8 +150,8 @@ def _conditions(args: argparse.Namespace) -> dict[str, float]:
 
 
 def _scpi_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> Server:
+    from hilmesh.emulators.instrument import Instrument, Server, plant_for
     from hilmesh.plants import plant_model
-    from hilmesh.stations.instrument import Instrument, Server, plant_for
     from hilmesh.stations.scpi_profile import load_profile
 
     profile = load_profile(args.profile)
@@ -179,8 +179,8 @@ def _scpi_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) ->
 
 def _ak_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> Server:
     from hilmesh.components import registry
-    from hilmesh.stations.instrument import Server
-    from hilmesh.stations.instrument.ak import AkDyno
+    from hilmesh.emulators.instrument import Server
+    from hilmesh.emulators.instrument.ak import AkDyno
 
     if args.plant != "1rc" or args.plant_model is not None:
         raise ConfigError("instrument-sim", f"the {args.model} dyno has no --plant choice")
@@ -196,7 +196,7 @@ def _ak_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> S
 def _can_device(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> int:
     import threading
 
-    from hilmesh.stations.can.serve import serve
+    from hilmesh.emulators.can.serve import serve
 
     if args.plant != "1rc" or args.plant_model is not None or args.clock != "wall":
         raise ConfigError("instrument-sim", "a CAN device takes no --plant or --clock")

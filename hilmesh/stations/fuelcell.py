@@ -3,7 +3,8 @@
 A fuel-cell bench is driven through its electronic load (SCPI, power mode) and a Modbus
 sub-device for the H2 valve and the stack temperature. The load is a
 `ScpiDriver` over `scpi+tcp` (composition: its read-backs, error-queue checks and safe state
-are reused as they are); the sub-device is read with pymodbus. Register map: see modbus_sim.
+are reused as they are); the sub-device is read with pymodbus. Register map: see
+hilmesh.emulators.modbus.
 
 The H2 valve is opened on open() and read back; every apply() first confirms on the device
 that it is open and that the stack temperature is at most `temp_max`, so power is never drawn

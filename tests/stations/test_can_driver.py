@@ -20,8 +20,8 @@ import can
 import pytest
 
 from hilmesh.components import registry
+from hilmesh.emulators.can.device import CanDevice
 from hilmesh.errors import ConfigError
-from hilmesh.stations.can.device import CanDevice
 from hilmesh.stations.can.driver import CanDriver
 from hilmesh.stations.can.frames import FrameCodec
 from hilmesh.stations.can.mapping import load_map

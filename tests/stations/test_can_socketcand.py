@@ -24,15 +24,15 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from hilmesh.components import registry
-from hilmesh.errors import ConfigError
-from hilmesh.record.reader import iter_messages
-from hilmesh.stations.can.driver import CanDriver
-from hilmesh.stations.can.socketcand import (
+from hilmesh.emulators.can.socketcand import (
     SocketcandBus,
     frame_line,
     parse_send,
     split_messages,
 )
+from hilmesh.errors import ConfigError
+from hilmesh.record.reader import iter_messages
+from hilmesh.stations.can.driver import CanDriver
 from hilmesh.stations.driver import DriverError
 from tests.conftest import REPO, Proc, Spawner, wait_until
 

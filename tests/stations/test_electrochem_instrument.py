@@ -9,8 +9,8 @@ import pytest
 pytest.importorskip("pybamm")
 
 from hilmesh.components import registry
+from hilmesh.emulators.instrument import Instrument, plant_for
 from hilmesh.plants import plant_model
-from hilmesh.stations.instrument import Instrument, plant_for
 from hilmesh.stations.scpi_profile import load_profile
 
 

@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 from pymodbus.client import ModbusTcpClient
 
+from hilmesh.emulators.modbus import FOLLOW, RATIO_FEED, ModbusSim, Thermal
 from hilmesh.mesh.codec import Message, decode, encode
 from hilmesh.mesh.keys import Keys
 from hilmesh.stations.driver import DriverError, driver_for_url
 from hilmesh.stations.fuelcell import FuelCellDriver
-from hilmesh.stations.modbus_sim import FOLLOW, RATIO_FEED, ModbusSim, Thermal
 from tests.conftest import READY_TIMEOUT, Inbox, Proc, Spawner, client_session, matching, wait_until
 
 READY = r"^hilmesh instrument-sim: tcp "
@@ -153,7 +153,7 @@ def test_modbus_server_killed_is_a_driver_error_at_once(
     load: tuple[Proc, int], spawn: Spawner
 ) -> None:
     port = load[1]
-    mb = spawn.python("-m", "hilmesh.stations.modbus_sim", "--port", "0")
+    mb = spawn.python("-m", "hilmesh.emulators.modbus", "--port", "0")
     mb_port = int(mb.wait_line(r"^hilmesh modbus-sim: tcp ", timeout=20).rsplit(":", 1)[1])
     driver = driver_for_url(url(port, mb_port))
     driver.open()

@@ -14,8 +14,8 @@ import tty
 import pytest
 
 from hilmesh.components import registry
-from hilmesh.stations.instrument import Instrument, plant_for
-from hilmesh.stations.instrument import scpi as scpi_parse
+from hilmesh.emulators.instrument import Instrument, plant_for
+from hilmesh.emulators.instrument import scpi as scpi_parse
 from hilmesh.stations.scpi_profile import load_profile
 from tests.conftest import Proc, Spawner
 

@@ -12,11 +12,11 @@ from typing import Any
 import pytest
 
 from hilmesh.components import registry
+from hilmesh.emulators.instrument.ak import AkDyno, parse
 from hilmesh.mesh.codec import Message, decode, encode
 from hilmesh.stations.ak import RPM, AkDriver
 from hilmesh.stations.core import FAULT, STANDBY, StationCore
 from hilmesh.stations.driver import DriverError, driver_for_url
-from hilmesh.stations.instrument.ak import AkDyno, parse
 from hilmesh.stations.limits import Envelope
 from tests.conftest import Proc, Spawner
 

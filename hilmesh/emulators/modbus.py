@@ -20,7 +20,7 @@ The temperature either follows the ratio feed, T = T_amb + ratio * (T_hot - T_am
 first-order (time constant tau) toward T_amb + (T_hot - T_amb) * min(1, P / P_full) while the
 valve is open and power is drawn, and cools toward T_amb otherwise.
 
-`python -m hilmesh.stations.modbus_sim --port 0 [--load 127.0.0.1:PORT]` prints
+`python -m hilmesh.emulators.modbus --port 0 [--load 127.0.0.1:PORT]` prints
 `hilmesh modbus-sim: tcp 127.0.0.1:PORT` when it serves, and stops on SIGTERM/SIGINT.
 """
 
@@ -257,7 +257,7 @@ class _LoadPoller:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hilmesh.stations.modbus_sim")
+    parser = argparse.ArgumentParser(prog="python -m hilmesh.emulators.modbus")
     parser.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any)")
     parser.add_argument("--unit", type=int, default=1, help="Modbus unit id (default 1)")
     parser.add_argument("--load", metavar="HOST:PORT", help="instrument-sim load to poll for P")

@@ -5,8 +5,8 @@ all, can be tested and demonstrated without hardware: the role pyserial's `loop:
 `socket://` play for serial code.
 """
 
-from hilmesh.stations.instrument.device import Instrument
-from hilmesh.stations.instrument.plant import Drive, Plant, Port, plant_for
-from hilmesh.stations.instrument.server import Server
+from hilmesh.emulators.instrument.device import Instrument
+from hilmesh.emulators.instrument.plant import Drive, Plant, Port, plant_for
+from hilmesh.emulators.instrument.server import Server
 
 __all__ = ["Drive", "Instrument", "Plant", "Port", "Server", "plant_for"]

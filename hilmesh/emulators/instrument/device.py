@@ -16,9 +16,9 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from hilmesh.stations.instrument import scpi
-from hilmesh.stations.instrument.plant import Drive, Plant, PlantTrip, Port
-from hilmesh.stations.instrument.scpi import ScpiError
+from hilmesh.emulators.instrument import scpi
+from hilmesh.emulators.instrument.plant import Drive, Plant, PlantTrip, Port
+from hilmesh.emulators.instrument.scpi import ScpiError
 from hilmesh.stations.scpi_profile import Emulation
 
 QUEUE_SIZE = 10

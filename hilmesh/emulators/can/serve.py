@@ -15,10 +15,10 @@ from typing import Any, TextIO
 
 import can
 
+from hilmesh.emulators.can.device import CanDevice
+from hilmesh.emulators.can.socketcand import DEFAULT_CHANNEL, SocketcandBus
 from hilmesh.errors import ConfigError, HilmeshError
-from hilmesh.stations.can.device import CanDevice
 from hilmesh.stations.can.mapping import load_map
-from hilmesh.stations.can.socketcand import DEFAULT_CHANNEL, SocketcandBus
 
 DEFAULT_MAPS = {"motor": "motor-inverter", "battery": "bms-battery"}
 DEFAULT_CHANNELS = {
