@@ -30,11 +30,11 @@ import can
 
 from hilmesh.components import registry
 from hilmesh.emulators.can.device import CanDevice
-from hilmesh.stations.can.bus import Inbox
-from hilmesh.stations.can.driver import CanDriver
-from hilmesh.stations.can.frames import FrameCodec
-from hilmesh.stations.can.mapping import load_map
-from hilmesh.stations.driver import driver_for_url
+from hilmesh.stations.drivers import driver_for_url
+from hilmesh.stations.drivers.can.bus import Inbox
+from hilmesh.stations.drivers.can.driver import CanDriver
+from hilmesh.stations.drivers.can.frames import FrameCodec
+from hilmesh.stations.drivers.can.mapping import load_map
 
 MAP = "motor-inverter"
 

@@ -256,7 +256,7 @@ def step_breakdown(n: int = 20000) -> dict[str, float]:
     from hilmesh.mesh.codec import Message, decode, encode
     from hilmesh.rig import BindingConfig
     from hilmesh.similitude.law import ScalingLaw
-    from hilmesh.stations.driver import driver_for_url
+    from hilmesh.stations.drivers import driver_for_url
 
     spec = registry.spec("battery")
     proto, hw = registry.rating("deka-6tagm-pack30"), registry.rating("deka-6tagm")
@@ -287,8 +287,8 @@ def step_breakdown(n: int = 20000) -> dict[str, float]:
     out["driver (sim://, apply + measure)"] = per(
         lambda i: (driver.apply({"I": 1.0}, i * 0.01), driver.measure())
     )
-    from hilmesh.stations.core import StationCore
-    from hilmesh.stations.limits import Envelope
+    from hilmesh.stations.daemon.core import StationCore
+    from hilmesh.stations.daemon.limits import Envelope
 
     core = StationCore(
         "cycler",

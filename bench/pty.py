@@ -33,8 +33,8 @@ import time
 import tty
 from collections.abc import Callable
 
-from hilmesh.stations.driver import driver_for_url
-from hilmesh.stations.scpi import ScpiDriver
+from hilmesh.stations.drivers import driver_for_url
+from hilmesh.stations.drivers.scpi import ScpiDriver
 
 QUERY = b"MEAS:VOLT?\n"
 

@@ -38,7 +38,7 @@ def make_node(rig: Rig, spec: str, options: NodeOptions | None = None) -> Node:
             raise HilmeshError(
                 f"{rig.path}: no station {name!r} (stations: {', '.join(rig.stations) or 'none'})"
             )
-        from hilmesh.stations.node import StationNode
+        from hilmesh.stations.daemon.node import StationNode
 
         return StationNode(rig, name, driver_url=o.drivers.get(name), arm=o.arm)
     if spec == "coordinator":

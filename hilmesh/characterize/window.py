@@ -12,8 +12,8 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from hilmesh.similitude.envelope import rating_windows
 from hilmesh.similitude.spec import Rating, Spec
-from hilmesh.stations.limits import rating_windows
 
 Limits = Mapping[str, tuple[float, float]]
 

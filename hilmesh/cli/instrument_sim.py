@@ -152,7 +152,7 @@ def _conditions(args: argparse.Namespace) -> dict[str, float]:
 def _scpi_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> Server:
     from hilmesh.emulators.instrument import Instrument, Server, plant_for
     from hilmesh.plants import plant_model
-    from hilmesh.stations.scpi_profile import load_profile
+    from hilmesh.stations.links.scpi_profile import load_profile
 
     profile = load_profile(args.profile)
     model = plant_model(rating, args.plant, args.plant_model)

@@ -251,7 +251,7 @@ def _check_mesh(rig: Any) -> list[str]:
 def _check_plans(rig: Any, known: list[str]) -> list[str]:
     """Each station as its daemon would plan it: driver from the URL (not opened), rating,
     envelope (skipped for stations with a problem already)."""
-    from hilmesh.stations.station import plan
+    from hilmesh.stations.daemon import plan
 
     out: list[str] = []
     for name, st in rig.stations.items():

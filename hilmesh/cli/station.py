@@ -77,7 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from hilmesh.cli.serve import serve
-    from hilmesh.stations.node import StationNode
+    from hilmesh.stations.daemon.node import StationNode
 
     if getattr(args, "name", None) is None:
         raise HilmeshError("no station given: hilmesh station RIG NAME (or NAME --rig FILE)")

@@ -109,7 +109,7 @@ def export_foxglove(path: str | Path, output: str | Path, timeline: str = "sim")
 
 # -- one table per run -----------------------------------------------------------------------------
 EXTRA_UNITS = {"T_stack": "degC"}
-"""Units of what a driver measures beside its spec's signals (hilmesh.stations.fuelcell)."""
+"""Units of what a driver measures beside its spec's signals (hilmesh.stations.drivers.fuelcell)."""
 
 
 def _units(

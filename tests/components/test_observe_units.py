@@ -27,7 +27,7 @@ def _driven(kind: str) -> tuple[object, object]:
 
 
 def _windows(rating, names):  # type: ignore[no-untyped-def]
-    from hilmesh.stations.limits import rating_windows
+    from hilmesh.similitude.envelope import rating_windows
 
     w = rating_windows(rating.limits)
     return {n: w.get(n, (0.0, 1.0)) for n in names}

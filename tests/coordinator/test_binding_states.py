@@ -21,8 +21,8 @@ from hilmesh.components import registry
 from hilmesh.coordinator.binding import Binding, Hardware, Result, physical_windows
 from hilmesh.coordinator.states import STABLE, State
 from hilmesh.rig import BindingConfig
+from hilmesh.similitude.envelope import rating_windows
 from hilmesh.similitude.law import ScalingLaw
-from hilmesh.stations.limits import rating_windows
 
 PROTO, HW = "deka-6tagm-pack30", "odyssey-pc680"
 DT = 0.01

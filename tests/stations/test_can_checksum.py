@@ -5,9 +5,15 @@ from __future__ import annotations
 
 import pytest
 
-from hilmesh.stations.can.checksum import counter_advanced, covered, crc8_j1850, next_counter, xor
-from hilmesh.stations.can.frames import STALE_COUNTER, WRONG_CHECKSUM, FrameCodec
-from hilmesh.stations.can.mapping import load_map
+from hilmesh.stations.drivers.can.checksum import (
+    counter_advanced,
+    covered,
+    crc8_j1850,
+    next_counter,
+    xor,
+)
+from hilmesh.stations.drivers.can.frames import STALE_COUNTER, WRONG_CHECKSUM, FrameCodec
+from hilmesh.stations.drivers.can.mapping import load_map
 
 # AUTOSAR SWS CRC Library, CRC8 (SAE J1850) magic check values.
 VECTORS = [

@@ -22,10 +22,10 @@ import pytest
 from hilmesh.components import registry
 from hilmesh.emulators.can.device import CanDevice
 from hilmesh.errors import ConfigError
-from hilmesh.stations.can.driver import CanDriver
-from hilmesh.stations.can.frames import FrameCodec
-from hilmesh.stations.can.mapping import load_map
-from hilmesh.stations.driver import DriverError, driver_for_url
+from hilmesh.stations.drivers import DriverError, driver_for_url
+from hilmesh.stations.drivers.can.driver import CanDriver
+from hilmesh.stations.drivers.can.frames import FrameCodec
+from hilmesh.stations.drivers.can.mapping import load_map
 from tests.conftest import wait_until
 
 pytestmark = pytest.mark.timeout(30)

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.can.mapping import MAP_DIR, builtin_maps, load_map
-from hilmesh.stations.driver import driver_for_url
+from hilmesh.stations.drivers import driver_for_url
+from hilmesh.stations.drivers.can.mapping import MAP_DIR, builtin_maps, load_map
 
 MOTOR = (MAP_DIR / "motor-inverter.toml").read_text(encoding="utf-8")
 DBC = (MAP_DIR.parent / "dbc" / "motor_inverter.dbc").resolve()

@@ -97,7 +97,7 @@ def inverter(lab: Lab, spawn: Spawner) -> Proc:
 DRIVER = textwrap.dedent(
     """
     import json, sys, time
-    from hilmesh.stations.driver import DriverError, driver_for_url
+    from hilmesh.stations.drivers import DriverError, driver_for_url
     url, gone = sys.argv[1], sys.argv[2]
     driver = driver_for_url(url)
     driver.open()

@@ -32,8 +32,8 @@ from hilmesh.emulators.can.socketcand import (
 )
 from hilmesh.errors import ConfigError
 from hilmesh.record.reader import iter_messages
-from hilmesh.stations.can.driver import CanDriver
-from hilmesh.stations.driver import DriverError
+from hilmesh.stations.drivers import DriverError
+from hilmesh.stations.drivers.can.driver import CanDriver
 from tests.conftest import REPO, Proc, Spawner, wait_until
 
 frames = st.builds(
@@ -219,7 +219,7 @@ def inverter(spawn: Spawner) -> tuple[int, Proc]:
 DRIVER = textwrap.dedent(
     """
     import json, os, sys, time
-    from hilmesh.stations.driver import DriverError, driver_for_url
+    from hilmesh.stations.drivers import DriverError, driver_for_url
     url, gone = sys.argv[1], sys.argv[2]
     driver = driver_for_url(url)
     driver.open()

@@ -14,8 +14,8 @@ import pytest
 
 from hilmesh.components import registry
 from hilmesh.errors import HilmeshError
-from hilmesh.stations import driver as drivers
-from hilmesh.stations.driver import Driver, driver_for_url, scheme_of, schemes
+from hilmesh.stations.drivers import Driver, driver_for_url, scheme_of, schemes
+from hilmesh.stations.drivers import registry as drivers
 
 
 class Minimal(Driver):
@@ -74,14 +74,14 @@ def test_backends_are_imported_only_when_named() -> None:
     code = textwrap.dedent(
         """
         import sys
-        from hilmesh.stations.driver import driver_for_url
+        from hilmesh.stations.drivers import driver_for_url
         driver_for_url("sim://battery?rating=odyssey-pc680")
-        names = ("pymodbus", "can", "cantools", "pyvisa", "hilmesh.stations.scpi",
-                 "hilmesh.stations.fuelcell", "hilmesh.stations.can")
+        names = ("pymodbus", "can", "cantools", "pyvisa", "hilmesh.stations.drivers.scpi",
+                 "hilmesh.stations.drivers.fuelcell", "hilmesh.stations.drivers.can")
         heavy = [m for m in names if m in sys.modules]
         print("loaded:", heavy)
         driver_for_url("scpi+tcp://127.0.0.1:5025")
-        print("scpi:", "hilmesh.stations.scpi" in sys.modules, "pyvisa" in sys.modules)
+        print("scpi:", "hilmesh.stations.drivers.scpi" in sys.modules, "pyvisa" in sys.modules)
         """
     )
     out = subprocess.run(
@@ -97,7 +97,7 @@ def plugin(tmp_path: Path) -> Iterator[Path]:
     (tmp_path / "labdrivers.py").write_text(
         textwrap.dedent(
             """
-            from hilmesh.stations.sim import SimDriver
+            from hilmesh.stations.drivers.sim import SimDriver
 
             def make(url, query):
                 rating = query.get("rating", "odyssey-pc680")

@@ -11,7 +11,7 @@ pytest.importorskip("pybamm")
 from hilmesh.components import registry
 from hilmesh.emulators.instrument import Instrument, plant_for
 from hilmesh.plants import plant_model
-from hilmesh.stations.scpi_profile import load_profile
+from hilmesh.stations.links.scpi_profile import load_profile
 
 
 class Clock:

@@ -24,7 +24,7 @@ from hilmesh.demo import INITIAL_OCV, PROTOTYPE, RunSpec, _instrument, rig_text,
 from hilmesh.demo_compare import difference
 from hilmesh.record.reader import iter_messages
 from hilmesh.rig import check, load_rig
-from hilmesh.stations.plan import plan
+from hilmesh.stations.daemon.plan import plan
 from tests.conftest import Spawner
 
 RIG = """\

@@ -18,8 +18,8 @@ from pymodbus.client import ModbusTcpClient
 from hilmesh.emulators.modbus import FOLLOW, RATIO_FEED, ModbusSim, Thermal
 from hilmesh.mesh.codec import Message, decode, encode
 from hilmesh.mesh.keys import Keys
-from hilmesh.stations.driver import DriverError, driver_for_url
-from hilmesh.stations.fuelcell import FuelCellDriver
+from hilmesh.stations.drivers import DriverError, driver_for_url
+from hilmesh.stations.drivers.fuelcell import FuelCellDriver
 from tests.conftest import READY_TIMEOUT, Inbox, Proc, Spawner, client_session, matching, wait_until
 
 READY = r"^hilmesh instrument-sim: tcp "

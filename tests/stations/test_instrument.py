@@ -16,7 +16,7 @@ import pytest
 from hilmesh.components import registry
 from hilmesh.emulators.instrument import Instrument, plant_for
 from hilmesh.emulators.instrument import scpi as scpi_parse
-from hilmesh.stations.scpi_profile import load_profile
+from hilmesh.stations.links.scpi_profile import load_profile
 from tests.conftest import Proc, Spawner
 
 RATING = "odyssey-pc680"

@@ -14,10 +14,10 @@ import pytest
 from hilmesh.components import registry
 from hilmesh.emulators.instrument.ak import AkDyno, parse
 from hilmesh.mesh.codec import Message, decode, encode
-from hilmesh.stations.ak import RPM, AkDriver
-from hilmesh.stations.core import FAULT, STANDBY, StationCore
-from hilmesh.stations.driver import DriverError, driver_for_url
-from hilmesh.stations.limits import Envelope
+from hilmesh.stations.daemon.core import FAULT, STANDBY, StationCore
+from hilmesh.stations.daemon.limits import Envelope
+from hilmesh.stations.drivers import DriverError, driver_for_url
+from hilmesh.stations.drivers.ak import RPM, AkDriver
 from tests.conftest import Proc, Spawner
 
 ENGINE = "toyota-1p8l-90kw"

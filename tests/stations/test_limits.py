@@ -9,14 +9,14 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.limits import (
+from hilmesh.similitude.envelope import rating_windows
+from hilmesh.stations.daemon.limits import (
     CommandLimiter,
     Envelope,
     clamp_value,
     first_non_finite,
     merge,
     outside,
-    rating_windows,
 )
 
 any_float = st.floats(allow_nan=True, allow_infinity=True)

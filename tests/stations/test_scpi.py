@@ -14,8 +14,8 @@ import time
 import pytest
 
 from hilmesh.components import registry
-from hilmesh.stations.driver import DriverError, driver_for_url
-from hilmesh.stations.scpi import ScpiDriver
+from hilmesh.stations.drivers import DriverError, driver_for_url
+from hilmesh.stations.drivers.scpi import ScpiDriver
 from tests.conftest import Proc, Spawner, wait_until
 
 RATING = "odyssey-pc680"

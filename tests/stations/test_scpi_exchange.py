@@ -13,8 +13,8 @@ import pytest
 
 from hilmesh.components import registry
 from hilmesh.errors import ConfigError
-from hilmesh.stations.driver import DriverError
-from hilmesh.stations.scpi_profile import load_profile
+from hilmesh.stations.drivers import DriverError
+from hilmesh.stations.links.scpi_profile import load_profile
 from tests.conftest import Spawner, wait_until
 from tests.stations.test_scpi import RATING, fake, received, scpi, sim, wait_received
 

@@ -9,9 +9,10 @@ from pathlib import Path
 import pytest
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.driver import driver_for_url
-from hilmesh.stations.scpi import ScpiDriver
-from hilmesh.stations.scpi_profile import builtin_profiles, load_profile, resolve
+from hilmesh.stations.drivers import driver_for_url
+from hilmesh.stations.drivers.scpi import ScpiDriver
+from hilmesh.stations.drivers.scpi_settings import resolve
+from hilmesh.stations.links.scpi_profile import builtin_profiles, load_profile
 from tests.conftest import Spawner
 
 MINIMAL = """

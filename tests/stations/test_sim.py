@@ -12,8 +12,8 @@ import pytest
 
 from hilmesh.components import registry
 from hilmesh.errors import ConfigError, HilmeshError
-from hilmesh.stations.driver import DriverError, driver_for_url, schemes
-from hilmesh.stations.sim import SimDriver
+from hilmesh.stations.drivers import DriverError, driver_for_url, schemes
+from hilmesh.stations.drivers.sim import SimDriver
 
 URL = "sim://battery?rating=odyssey-pc680"
 

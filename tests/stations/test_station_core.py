@@ -10,9 +10,9 @@ import pytest
 
 from hilmesh.components import registry
 from hilmesh.mesh.codec import Message, decode, encode, encode_obj
-from hilmesh.stations.core import ARMED, EVENT_INTERVAL, FAULT, STANDBY, StationCore
-from hilmesh.stations.driver import driver_for_url
-from hilmesh.stations.limits import Envelope
+from hilmesh.stations.daemon.core import ARMED, EVENT_INTERVAL, FAULT, STANDBY, StationCore
+from hilmesh.stations.daemon.limits import Envelope
+from hilmesh.stations.drivers import driver_for_url
 
 URL = "sim://battery?rating=odyssey-pc680"
 

@@ -9,10 +9,10 @@ from typing import Any
 import pytest
 
 from hilmesh.mesh.codec import Message, encode, encode_obj
-from hilmesh.stations.core import ARMED, CHECK_S, FAULT, PAUSE_S, STANDBY
-from hilmesh.stations.driver import DriverError
-from hilmesh.stations.events import EVENT_INTERVAL
-from hilmesh.stations.stream import MAX_GAP
+from hilmesh.stations.daemon.core import ARMED, CHECK_S, FAULT, PAUSE_S, STANDBY
+from hilmesh.stations.daemon.events import EVENT_INTERVAL
+from hilmesh.stations.daemon.stream import MAX_GAP
+from hilmesh.stations.drivers import DriverError
 from tests.stations.test_station_core import URL, Rig
 
 RATE = 1000.0  # A/s: 10 A per 10 ms step

@@ -26,7 +26,7 @@ import zenoh
 
 from hilmesh.mesh.codec import decode_obj, encode_obj
 from hilmesh.mesh.keys import Keys
-from hilmesh.stations.stream import MAX_GAP
+from hilmesh.stations.daemon.stream import MAX_GAP
 from tests.conftest import Spawner, client_session, wait_until
 from tests.stations.test_station import NAME, URL, Client, start_station, write_rig
 

@@ -11,7 +11,7 @@ import zenoh
 
 from hilmesh.mesh.codec import decode
 from hilmesh.mesh.keys import Keys
-from hilmesh.stations.driver import driver_for_url
+from hilmesh.stations.drivers import driver_for_url
 from tests.conftest import READY_TIMEOUT, Proc, Spawner, client_session, free_port, wait_until
 from tests.stations.test_station import NAME, URL, Client, ask, start_station, up, write_rig
 

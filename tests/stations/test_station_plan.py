@@ -8,8 +8,8 @@ import pytest
 
 from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.rig import load_rig
-from hilmesh.stations.driver import driver_for_url
-from hilmesh.stations.station import plan
+from hilmesh.stations.daemon import plan
+from hilmesh.stations.drivers import driver_for_url
 
 URL = "sim://battery?rating=odyssey-pc680"
 

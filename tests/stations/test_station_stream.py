@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hilmesh.stations.stream import MAX_GAP, Admitted, CommandStream, Refused
+from hilmesh.stations.daemon.stream import MAX_GAP, Admitted, CommandStream, Refused
 
 STEP = 0.01
 

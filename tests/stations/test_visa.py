@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from hilmesh.stations.driver import DriverError
-from hilmesh.stations.scpi import ScpiDriver
+from hilmesh.stations.drivers import DriverError
+from hilmesh.stations.drivers.scpi import ScpiDriver
 from tests.conftest import Spawner
 from tests.stations.test_scpi import CONNECT_GENERIC, scpi, sim, wait_received
 

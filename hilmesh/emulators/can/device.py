@@ -27,9 +27,9 @@ from typing import Any
 import can
 
 from hilmesh.components.base import Model
-from hilmesh.stations.can.bus import Inbox, Outbox
-from hilmesh.stations.can.frames import FrameCodec
-from hilmesh.stations.can.mapping import CanMap, bare_message
+from hilmesh.stations.drivers.can.bus import Inbox, Outbox
+from hilmesh.stations.drivers.can.frames import FrameCodec
+from hilmesh.stations.drivers.can.mapping import CanMap, bare_message
 
 log = logging.getLogger(__name__)
 

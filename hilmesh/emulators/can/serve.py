@@ -18,7 +18,7 @@ import can
 from hilmesh.emulators.can.device import CanDevice
 from hilmesh.emulators.can.socketcand import DEFAULT_CHANNEL, SocketcandBus
 from hilmesh.errors import ConfigError, HilmeshError
-from hilmesh.stations.can.mapping import load_map
+from hilmesh.stations.drivers.can.mapping import load_map
 
 DEFAULT_MAPS = {"motor": "motor-inverter", "battery": "bms-battery"}
 DEFAULT_CHANNELS = {

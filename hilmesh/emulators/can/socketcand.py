@@ -31,7 +31,7 @@ from typing import Any
 
 import can
 
-from hilmesh.stations.can.socketcand import DEFAULT_CHANNEL as DEFAULT_CHANNEL
+from hilmesh.stations.drivers.can.socketcand import DEFAULT_CHANNEL as DEFAULT_CHANNEL
 
 log = logging.getLogger(__name__)
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from hilmesh.emulators.instrument import scpi
 from hilmesh.emulators.instrument.plant import Drive, Plant, PlantTrip, Port
 from hilmesh.emulators.instrument.scpi import ScpiError
-from hilmesh.stations.scpi_profile import Emulation
+from hilmesh.stations.links.scpi_profile import Emulation
 
 QUEUE_SIZE = 10
 MAX_WALL_STEP = 0.05  # s; long silences are integrated in pieces no longer than this

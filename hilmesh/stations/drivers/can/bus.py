@@ -23,7 +23,7 @@ from typing import Any
 
 import can
 
-from hilmesh.stations.can.frames import STALE_COUNTER, WRONG_CHECKSUM, FrameCodec
+from hilmesh.stations.drivers.can.frames import STALE_COUNTER, WRONG_CHECKSUM, FrameCodec
 
 log = logging.getLogger(__name__)
 

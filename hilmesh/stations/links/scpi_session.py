@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import math
 
-from hilmesh.stations import scpi_line
-from hilmesh.stations.driver import DriverError
-from hilmesh.stations.scpi_profile import Profile
-from hilmesh.stations.transport import Lines
+from hilmesh.stations.drivers import DriverError
+from hilmesh.stations.links import scpi_line
+from hilmesh.stations.links.scpi_profile import Profile
+from hilmesh.stations.links.transport import Lines
 
 MAX_ERRORS = 32  # error-queue entries read before the queue counts as stuck
 

@@ -28,9 +28,9 @@ from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ModbusException
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.driver import Driver, DriverError, Window
-from hilmesh.stations.scpi import ScpiDriver
-from hilmesh.stations.scpi_profile import number_setting
+from hilmesh.stations.drivers import Driver, DriverError, Window
+from hilmesh.stations.drivers.scpi import ScpiDriver
+from hilmesh.stations.drivers.settings import number_setting
 
 if TYPE_CHECKING:
     from hilmesh.similitude.spec import Rating

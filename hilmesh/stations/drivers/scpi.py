@@ -35,11 +35,12 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations import scpi_line
-from hilmesh.stations.driver import Driver, DriverError, Window
-from hilmesh.stations.scpi_profile import PROTECTIONS, SIGNALS, resolve
-from hilmesh.stations.scpi_session import ScpiSession
-from hilmesh.stations.transport import (
+from hilmesh.stations.drivers import Driver, DriverError, Window
+from hilmesh.stations.drivers.scpi_settings import resolve
+from hilmesh.stations.links import scpi_line
+from hilmesh.stations.links.scpi_profile import PROTECTIONS, SIGNALS
+from hilmesh.stations.links.scpi_session import ScpiSession
+from hilmesh.stations.links.transport import (
     STREAMS,
     Lines,
     Link,
@@ -403,6 +404,6 @@ class ScpiDriver(ScpiSession, Driver):
 
 def factory(url: str, query: Mapping[str, str]) -> ScpiDriver:
     """`scpi+<transport>://...`: serial, tcp, visa or a pyserial URL handler."""
-    from hilmesh.stations.driver import scheme_of
+    from hilmesh.stations.drivers import scheme_of
 
     return ScpiDriver(url, query, scheme_of(url).partition("+")[2])

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hilmesh.errors import ConfigError
-from hilmesh.similitude.envelope import rating_windows as rating_windows
 
 Window = tuple[float, float]
 

@@ -35,7 +35,7 @@ from urllib.parse import urlsplit
 
 from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.plants import PlantTrip, plant_model
-from hilmesh.stations.driver import Driver, DriverError
+from hilmesh.stations.drivers import Driver, DriverError
 
 _INT_OPTIONS = ("seed", "fail_after", "freeze_after", "fail_measure_after", "fail_open")
 _FLOAT_OPTIONS = ("tau_cmd", "freeze_s")

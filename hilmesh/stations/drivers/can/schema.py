@@ -8,8 +8,8 @@ from collections.abc import Mapping
 from typing import Any
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.can.checksum import METHODS
-from hilmesh.stations.can.mapping import (
+from hilmesh.stations.drivers.can.checksum import METHODS
+from hilmesh.stations.drivers.can.mapping import (
     Faults,
     Handshake,
     MessageMap,

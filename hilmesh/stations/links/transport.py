@@ -22,7 +22,7 @@ from urllib.parse import urlsplit
 import serial
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.driver import DriverError
+from hilmesh.stations.errors import DriverError, LinkDown
 
 log = logging.getLogger(__name__)
 
@@ -37,10 +37,6 @@ except ImportError:  # pragma: no cover - not POSIX
 PORT_ERRORS = (serial.SerialException, OSError, _TermiosError)
 # Byte-stream transports: `serial` and `tcp` are ours, the rest are pyserial URL handlers.
 STREAMS = ("serial", "tcp", "socket", "loop", "spy", "rfc2217")
-
-
-class LinkDown(DriverError):
-    """The port itself failed (unplugged adapter, closed socket): nothing more will get through."""
 
 
 class Lines(Protocol):

@@ -31,10 +31,10 @@ from hilmesh.mesh.codec import encode_obj, make_event
 from hilmesh.mesh.keys import Keys
 from hilmesh.node import Node
 from hilmesh.rig import Rig
-from hilmesh.stations.core import StationCore
-from hilmesh.stations.driver import DriverError
-from hilmesh.stations.plan import Plan
-from hilmesh.stations.plan import plan as make_plan
+from hilmesh.stations.daemon.core import StationCore
+from hilmesh.stations.daemon.plan import Plan
+from hilmesh.stations.daemon.plan import plan as make_plan
+from hilmesh.stations.drivers import DriverError
 
 POLL_S = 0.02
 """How often the idle loop looks at the stop flag, the command timeout and the check (s)."""

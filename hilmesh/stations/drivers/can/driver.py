@@ -40,14 +40,14 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.can import fresh
-from hilmesh.stations.can.bus import Inbox, Outbox
-from hilmesh.stations.can.frames import FrameCodec
-from hilmesh.stations.can.mapping import bare_message, load_map
-from hilmesh.stations.can.socketcand import client_args, reachable
-from hilmesh.stations.can.states import DeviceStates
-from hilmesh.stations.driver import Driver, DriverError, Window, scheme_of
-from hilmesh.stations.scpi_profile import number_setting, seconds_setting
+from hilmesh.stations.drivers import Driver, DriverError, Window, scheme_of
+from hilmesh.stations.drivers.can import fresh
+from hilmesh.stations.drivers.can.bus import Inbox, Outbox
+from hilmesh.stations.drivers.can.frames import FrameCodec
+from hilmesh.stations.drivers.can.mapping import bare_message, load_map
+from hilmesh.stations.drivers.can.socketcand import client_args, reachable
+from hilmesh.stations.drivers.can.states import DeviceStates
+from hilmesh.stations.drivers.settings import number_setting, seconds_setting
 
 if TYPE_CHECKING:
     from hilmesh.similitude.spec import Rating

@@ -11,8 +11,8 @@ from typing import Any
 
 import can
 
-from hilmesh.stations.can.checksum import METHODS, counter_advanced, covered, next_counter
-from hilmesh.stations.can.mapping import MessageMap
+from hilmesh.stations.drivers.can.checksum import METHODS, counter_advanced, covered, next_counter
+from hilmesh.stations.drivers.can.mapping import MessageMap
 
 WRONG_CHECKSUM, STALE_COUNTER = "wrong checksum", "stale alive counter"
 

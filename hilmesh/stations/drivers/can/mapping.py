@@ -166,7 +166,7 @@ def load_map(name_or_path: str, dbc: str | None = None) -> CanMap:
 
 def map_from_dict(data: Mapping[str, Any], where: str, dbc: str | None = None) -> CanMap:
     from hilmesh.components import registry
-    from hilmesh.stations.can.schema import Checker, only, safe_steps, table_of
+    from hilmesh.stations.drivers.can.schema import Checker, only, safe_steps, table_of
 
     only(
         data, ("map", "settings", "commands", "measurements", "handshake", "safe", "faults"), where

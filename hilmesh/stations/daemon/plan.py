@@ -14,10 +14,11 @@ from dataclasses import dataclass
 from hilmesh.components import registry
 from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.rig import Rig, StationConfig
+from hilmesh.similitude.envelope import rating_windows
 from hilmesh.similitude.law import ScalingLaw
 from hilmesh.similitude.spec import Rating, Spec
-from hilmesh.stations.driver import Driver, driver_for_url
-from hilmesh.stations.limits import Envelope, limit_signals, merge, rating_windows
+from hilmesh.stations.daemon.limits import Envelope, limit_signals, merge
+from hilmesh.stations.drivers import Driver, driver_for_url
 
 
 @dataclass(frozen=True)

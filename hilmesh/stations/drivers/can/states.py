@@ -10,9 +10,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from hilmesh.stations.can.bus import Inbox, Outbox
-from hilmesh.stations.can.mapping import CanMap
-from hilmesh.stations.driver import DriverError
+from hilmesh.stations.drivers import DriverError
+from hilmesh.stations.drivers.can.bus import Inbox, Outbox
+from hilmesh.stations.drivers.can.mapping import CanMap
 
 log = logging.getLogger(__name__)
 

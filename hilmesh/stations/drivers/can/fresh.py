@@ -12,8 +12,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from hilmesh.stations.can.bus import Inbox, Outbox
-from hilmesh.stations.can.mapping import CanMap, MessageMap
+from hilmesh.stations.drivers.can.bus import Inbox, Outbox
+from hilmesh.stations.drivers.can.mapping import CanMap, MessageMap
 
 
 def since(canmap: CanMap, inbox: Inbox, outbox: Outbox, generation: int) -> float:

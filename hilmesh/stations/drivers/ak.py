@@ -30,9 +30,10 @@ from collections.abc import Mapping
 from typing import Any
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.driver import Driver, DriverError, scheme_of
-from hilmesh.stations.scpi_profile import DEFAULT_NUMBER, number_setting, seconds_setting
-from hilmesh.stations.transport import (
+from hilmesh.stations.drivers import Driver, DriverError, scheme_of
+from hilmesh.stations.drivers.settings import number_setting, seconds_setting
+from hilmesh.stations.links.scpi_profile import DEFAULT_NUMBER
+from hilmesh.stations.links.transport import (
     STREAMS,
     Link,
     LinkDown,

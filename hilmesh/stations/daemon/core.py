@@ -13,7 +13,7 @@ Lifecycle (explicit, like a ros2_control hardware component; one table of transi
 Everything that arrives is checked before the driver sees it: a payload that does not decode,
 names an unknown signal or carries a non-finite value is counted and reported as a
 "malformed" event; a k that does not advance or a t off the station's own clock is counted
-and reported as "k_refused" / "t_refused" (hilmesh.stations.stream). While no commands flow
+and reported as "k_refused" / "t_refused" (hilmesh.stations.daemon.stream). While no commands flow
 the instrument is checked at least every CHECK_S, so an unplugged instrument is a fault within
 a second, not at the next arm. The caller serialises every call (one lock), so the driver is
 used by one thread at a time.
@@ -32,16 +32,16 @@ from hilmesh import steptrace
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, Message, decode, decode_obj, encode, make_event
 from hilmesh.similitude.spec import Rating
-from hilmesh.stations.driver import Driver, DriverError
-from hilmesh.stations.events import EVENT_INTERVAL, EventGate
-from hilmesh.stations.limits import (
+from hilmesh.stations.daemon.events import EVENT_INTERVAL, EventGate
+from hilmesh.stations.daemon.limits import (
     CommandLimiter,
     Envelope,
     clamp_detail,
     first_non_finite,
     outside,
 )
-from hilmesh.stations.stream import MAX_GAP, CommandStream, Refused
+from hilmesh.stations.daemon.stream import MAX_GAP, CommandStream, Refused
+from hilmesh.stations.drivers import Driver, DriverError
 
 
 class StationState(enum.StrEnum):

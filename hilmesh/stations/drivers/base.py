@@ -1,0 +1,106 @@
+"""Driver: the one small abstract base every instrument backend subclasses.
+
+Backends are chosen by URL (see registry): `sim://battery?rating=odyssey-pc680`,
+`scpi+serial:///dev/ttyUSB0?baud=115200`, `scpi+tcp://10.0.0.5:5025`, `can+socketcan://can0`.
+
+The station calls a driver in this order, from one thread:
+
+    configure(limits, rating)   at start, before open: take what it needs, ConfigError if not
+    min_step()                  the shortest step it can keep, or None
+    open()                      connect, identify, arm protections (again after a close)
+    exchange(setpoints, t)      once per step: apply and measure in one go
+    check()                     about once a second while no commands flow
+    safe()                      whenever the station goes safe
+    close()                     safe(), then release; open() may follow
+    reset_fault()               at an operator's reset, on the closed driver, before open()
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+from hilmesh.stations.errors import DriverError as DriverError
+
+if TYPE_CHECKING:
+    from hilmesh.similitude.spec import Rating
+
+Window = tuple[float, float]
+
+
+class Driver(abc.ABC):
+    """One instrument. Setpoints and measurements are hardware-domain SI values by signal name."""
+
+    url: str = ""
+
+    def configure(self, limits: Mapping[str, Window], rating: Rating) -> None:
+        """Take what the driver needs from the station's limits (SI windows by signal, the
+        station's own merged with its rating's) and rating, before `open()`; raise ConfigError
+        (one line) for whatever is still missing, so a station refuses at start, not at step 100.
+        The default needs nothing."""
+        return None
+
+    def min_step(self) -> float | None:
+        """The shortest step (s) this driver can keep, when it knows one (command spacing times
+        exchanges per step, wire time); None when it cannot tell. The station refuses a rig
+        whose step is shorter, naming 1 / min_step() as the highest rate."""
+        return None
+
+    @abc.abstractmethod
+    def open(self) -> None:
+        """Connect, identify, arm protections; raise DriverError when that fails. Works again
+        after `close()`: an instrument back on the same URL is used again."""
+
+    def reset_fault(self) -> None:
+        """Clear the instrument's own latched protection (a dyno controller's fault, a supply's
+        over-voltage trip): called only at an operator's reset, on the closed driver, which
+        connects for it if it must. Raise DriverError if the instrument refuses. The default
+        has nothing to clear."""
+        return None
+
+    @abc.abstractmethod
+    def apply(self, setpoints: Mapping[str, float], t: float) -> None:
+        """Command setpoints at hardware time t (s). Limits were checked by the station."""
+
+    @abc.abstractmethod
+    def measure(self) -> dict[str, float]:
+        """Read the instrument's outputs now."""
+
+    def exchange(self, setpoints: Mapping[str, float], t: float) -> dict[str, float]:
+        """One step: command the setpoints at time t and return the measurement that follows.
+
+        Backends that can do both in one round trip (SCPI's compound lines) override this;
+        the result is the same as `apply(setpoints, t)` then `measure()`."""
+        self.apply(setpoints, t)
+        return self.measure()
+
+    def check(self) -> None:
+        """A cheap health query while idle; DriverError when the instrument is gone or faulted.
+        The station calls it about once a second when no commands flow. Default: nothing."""
+        return None
+
+    @abc.abstractmethod
+    def safe(self) -> None:
+        """Put the instrument in its safe state (e.g. current to zero, output off)."""
+
+    def info(self) -> dict[str, Any]:
+        """What the station reports about its instrument (identity, firmware, state)."""
+        return {"url": self.url}
+
+    def close(self) -> None:
+        """Release the instrument after putting it in its safe state."""
+        self.safe()
+
+    def __enter__(self) -> Driver:
+        self.open()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
