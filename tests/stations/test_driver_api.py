@@ -146,3 +146,22 @@ def test_registered_backend_wins() -> None:
     finally:
         drivers._REGISTERED.pop("sim")
     assert not isinstance(driver_for_url("sim://battery?rating=odyssey-pc680"), Minimal)
+
+
+def test_a_backend_that_makes_no_driver_is_refused_at_once() -> None:
+    """The station relies on the Driver contract alone, so the registry checks it."""
+    drivers.register("duck", lambda url, query: object())  # type: ignore[arg-type,return-value]
+    try:
+        with pytest.raises(HilmeshError, match=r"'duck' backend made a object, not a Driver"):
+            driver_for_url("duck://x")
+    finally:
+        drivers._REGISTERED.pop("duck")
+
+
+def test_the_contract_declares_what_the_station_reads() -> None:
+    """component and rating are the base's, with defaults: nothing is probed."""
+    d = Minimal()
+    assert d.component is None and d.rating is None and d.url == ""
+    sim = driver_for_url("sim://battery?rating=odyssey-pc680")
+    assert sim.component == "battery" and sim.rating is not None
+    assert sim.rating.name == "odyssey-pc680"

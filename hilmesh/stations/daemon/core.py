@@ -129,10 +129,6 @@ class StationCore:
         self.counters: dict[str, int] = dict.fromkeys(COUNTERS, 0)
         self._last_cmd: float | None = None  # station time of the last command applied since arm
         self._last_io = clock()  # station time the instrument was last talked to
-        exchange = getattr(driver, "exchange", None)
-        self._exchange: Callable[[Mapping[str, float], float], dict[str, float]] = (
-            exchange if callable(exchange) else self._apply_measure
-        )
         self._trace = steptrace.TRACE
         self._points = (
             tuple(self._trace.point(f"station.{name}.{p}") for p in ("cmd", "driver", "sent"))
@@ -173,7 +169,7 @@ class StationCore:
             trace.mark(msg.k, self._points[0], arrived)
             trace.mark(msg.k, self._points[1])
         try:
-            measured = self._exchange(setpoints, verdict.t)
+            measured = self.driver.exchange(setpoints, verdict.t)
         except Exception as exc:  # any driver failure latches a fault, whatever its type
             self.latch(f"driver: {type(exc).__name__}: {exc}", msg.k)
             return
@@ -347,18 +343,11 @@ class StationCore:
             raise HilmeshError(f"station {self.name}: cannot go from {self.state} to {new}")
         self.state = new
 
-    def _apply_measure(self, setpoints: Mapping[str, float], t: float) -> dict[str, float]:
-        self.driver.apply(setpoints, t)
-        return self.driver.measure()
-
     def _check(self, now: float) -> None:
         self._last_io = now
-        check = getattr(self.driver, "check", None)
-        if not callable(check):
-            return
         self.counters["checks"] += 1
         try:
-            check()
+            self.driver.check()
         except DriverError as exc:
             self.latch(f"LinkDown: {exc}", None, cause="LinkDown")
         except Exception as exc:  # a driver bug is a fault too, never a dead station
@@ -375,7 +364,7 @@ class StationCore:
             self.driver.open()
         except Exception as exc:  # reported to the operator; the fault stays latched
             what = str(exc) if isinstance(exc, DriverError) else f"{type(exc).__name__}: {exc}"
-            return f"{getattr(self.driver, 'url', '') or 'driver'}: {what}"
+            return f"{self.driver.url or 'driver'}: {what}"
         self._last_io = self._clock()
         return self._to_safe()
 

@@ -49,14 +49,14 @@ def plan(rig: Rig, name: str, driver_url: str | None = None) -> Plan:
     spec = registry.spec(cfg.component)
     url = driver_url or cfg.driver
     driver = driver_for_url(url)
-    drv_component = getattr(driver, "component", None)
+    drv_component = driver.component
     if drv_component is not None and drv_component != cfg.component:
         raise ConfigError(
             rig.path,
             f"driver {url!r} simulates a {drv_component}, the station is a {cfg.component}",
             f"{at}.driver",
         )
-    drv_rating: Rating | None = getattr(driver, "rating", None)
+    drv_rating = driver.rating
     if cfg.rating is not None:
         rating = registry.rating(cfg.rating, kind=cfg.component)
         if drv_rating is not None and drv_rating.name != rating.name:
@@ -125,11 +125,8 @@ def _configure(
     rig: Rig, at: str, driver: Driver, url: str, envelope: Envelope, rating: Rating
 ) -> None:
     """Hand the driver the station's windows and rating; what it still lacks is a refusal."""
-    configure = getattr(driver, "configure", None)
-    if not callable(configure):
-        return
     try:
-        configure(dict(envelope.limits), rating)
+        driver.configure(dict(envelope.limits), rating)
     except ConfigError:
         raise
     except HilmeshError as exc:
@@ -137,10 +134,7 @@ def _configure(
 
 
 def _check_min_step(rig: Rig, driver: Driver, url: str, step: float, factor: float) -> None:
-    min_step = getattr(driver, "min_step", None)
-    if not callable(min_step):
-        return
-    need = min_step()
+    need = driver.min_step()
     if need is None or not (isinstance(need, int | float) and math.isfinite(need) and need > 0):
         return
     if need <= step * (1.0 + 1e-9):

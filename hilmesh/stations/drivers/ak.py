@@ -93,7 +93,7 @@ class AkDriver(Driver):
         for key in query:
             if key not in SETTINGS:
                 raise ConfigError(url, f"unknown setting (known: {', '.join(SETTINGS)})", key)
-        self.component = query.get("component", "engine")
+        self.component: str = query.get("component", "engine")
         if self.component not in CODES:
             raise ConfigError(url, f"must be one of {', '.join(CODES)}", "component")
         self.baud = int(number_setting(url, "baud", query.get("baud", 9600), 1, 10_000_000))

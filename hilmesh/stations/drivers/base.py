@@ -3,6 +3,16 @@
 Backends are chosen by URL (see registry): `sim://battery?rating=odyssey-pc680`,
 `scpi+serial:///dev/ttyUSB0?baud=115200`, `scpi+tcp://10.0.0.5:5025`, `can+socketcan://can0`.
 
+Everything the station uses is declared here, and only here: a backend must give the four
+abstract methods; every other member has a documented default a backend overrides when it
+knows better. The station never probes a driver for what it may have.
+
+What the station reads before anything opens (hilmesh.stations.daemon.plan):
+
+    url          the URL it was built from (messages name it)
+    component    the component kind the driver is bound to, or None when any fits
+    rating       the rating the driver embodies (a simulated unit), or None
+
 The station calls a driver in this order, from one thread:
 
     configure(limits, rating)   at start, before open: take what it needs, ConfigError if not
@@ -34,6 +44,13 @@ class Driver(abc.ABC):
     """One instrument. Setpoints and measurements are hardware-domain SI values by signal name."""
 
     url: str = ""
+    """The URL the driver was built from; messages name the instrument by it."""
+    component: str | None = None
+    """The component kind this driver can only be (a `sim://battery`, a motor dyno, a CAN map's
+    kind): a station of another kind refuses it at start. None: the driver fits any kind."""
+    rating: Rating | None = None
+    """The rating this driver embodies (a simulated unit): the station takes it when the rig
+    names none, and refuses a rig that names another. None: the rig must name one."""
 
     def configure(self, limits: Mapping[str, Window], rating: Rating) -> None:
         """Take what the driver needs from the station's limits (SI windows by signal, the

@@ -122,4 +122,10 @@ def driver_for_url(url: str) -> Driver:
     if factory is None:
         known = ", ".join(schemes()) or "none"
         raise HilmeshError(f"driver URL {url!r}: unknown scheme {scheme!r} (known: {known})")
-    return factory(url, query_of(url))
+    driver = factory(url, query_of(url))
+    if not isinstance(driver, Driver):
+        raise HilmeshError(
+            f"driver URL {url!r}: the {scheme!r} backend made a {type(driver).__name__}, "
+            "not a Driver (subclass hilmesh.stations.drivers.Driver)"
+        )
+    return driver

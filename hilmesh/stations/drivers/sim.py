@@ -30,12 +30,15 @@ import random
 import threading
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlsplit
 
 from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.plants import PlantTrip, plant_model
 from hilmesh.stations.drivers import Driver, DriverError
+
+if TYPE_CHECKING:
+    from hilmesh.similitude.spec import Rating
 
 _INT_OPTIONS = ("seed", "fail_after", "freeze_after", "fail_measure_after", "fail_open")
 _FLOAT_OPTIONS = ("tau_cmd", "freeze_s")
@@ -57,8 +60,8 @@ class SimDriver(Driver):
         if not rating_name:
             raise ConfigError(where, "needs ?rating=NAME", "rating")
         self.spec = registry.spec(component)
-        self.component = component
-        self.rating = registry.rating(rating_name, kind=component)
+        self.component: str = component
+        self.rating: Rating = registry.rating(rating_name, kind=component)
         plant = query.get("plant", "1rc")
         self.plant = plant
         try:
