@@ -16,7 +16,8 @@ import pytest
 
 from hilmesh.errors import ConfigError
 from hilmesh.stations.drivers import DriverError, driver_for_url
-from hilmesh.stations.links.transport import Link, LinkDown, address_of, open_port, port_url
+from hilmesh.stations.errors import LinkDown
+from hilmesh.stations.links.transport import Link, address_of, open_port, port_url
 from tests.conftest import Spawner
 from tests.stations.test_scpi import received, scpi, sim, wait_received
 

@@ -32,11 +32,11 @@ from typing import Any
 from hilmesh.errors import ConfigError
 from hilmesh.stations.drivers import Driver, DriverError, scheme_of
 from hilmesh.stations.drivers.settings import number_setting, seconds_setting
+from hilmesh.stations.errors import LinkDown
 from hilmesh.stations.links.scpi_profile import DEFAULT_NUMBER
 from hilmesh.stations.links.transport import (
     STREAMS,
     Link,
-    LinkDown,
     address_of,
     open_port,
     port_url,

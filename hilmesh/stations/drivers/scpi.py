@@ -37,21 +37,20 @@ from typing import TYPE_CHECKING, Any
 from hilmesh.errors import ConfigError
 from hilmesh.stations.drivers import Driver, DriverError, Window
 from hilmesh.stations.drivers.scpi_settings import resolve
+from hilmesh.stations.errors import LinkDown
 from hilmesh.stations.links import scpi_line
+from hilmesh.stations.links.line import LineLink
 from hilmesh.stations.links.scpi_profile import PROTECTIONS, SIGNALS
 from hilmesh.stations.links.scpi_session import ScpiSession
 from hilmesh.stations.links.transport import (
     STREAMS,
-    Lines,
     Link,
-    LinkDown,
-    VisaLink,
     address_of,
     open_port,
-    open_visa,
     port_url,
     wire_time,
 )
+from hilmesh.stations.links.visa import VisaLink, open_visa
 
 if TYPE_CHECKING:
     from hilmesh.similitude.spec import Rating
@@ -77,7 +76,7 @@ class ScpiDriver(ScpiSession, Driver):
         )
         self.vmin = self.settings.vmin if self.settings.vmin is not None else 0.0
         self.vmax = self.settings.vmax
-        self.link: Lines | None = None
+        self.link: LineLink | None = None
         self.identity = ""
         self.protections: dict[str, float] = {}
         self.safe_errors: list[str] = []
@@ -150,7 +149,7 @@ class ScpiDriver(ScpiSession, Driver):
             self._drop_link()
             raise
 
-    def _connect(self) -> Lines:
+    def _connect(self) -> LineLink:
         s = self.settings
         if self._target is None:
             resource = open_visa(self.url, self.address, s.backend, s.timeout)

@@ -8,8 +8,8 @@ import math
 
 from hilmesh.stations.drivers import DriverError
 from hilmesh.stations.links import scpi_line
+from hilmesh.stations.links.line import LineLink
 from hilmesh.stations.links.scpi_profile import Profile
-from hilmesh.stations.links.transport import Lines
 
 MAX_ERRORS = 32  # error-queue entries read before the queue counts as stuck
 
@@ -19,7 +19,7 @@ class ScpiSession:
 
     url: str
     profile: Profile
-    link: Lines | None
+    link: LineLink | None
     _written: dict[str, float]
 
     def read_number(self, operation: str) -> float:
@@ -43,7 +43,7 @@ class ScpiSession:
             return 0.0 - value  # battery convention: + = discharge = the instrument sinks
         return value
 
-    def _link(self) -> Lines:
+    def _link(self) -> LineLink:
         if self.link is None:
             raise DriverError(f"{self.url}: not open")
         return self.link

@@ -1,5 +1,5 @@
-"""Line transports shared by the SCPI and AK drivers: pyserial for every byte stream, PyVISA for
-message-based instruments (USB-TMC, GPIB, VXI-11, HiSLIP, raw sockets through VISA).
+"""The pyserial link shared by the SCPI and AK drivers, for every byte stream (message-based
+instruments through PyVISA are hilmesh.stations.links.visa).
 
 Every port is opened with `serial.serial_for_url`, so a driver's transport is a pyserial URL:
 `scpi+serial:///dev/ttyUSB0` opens the device (exclusive), `scpi+tcp://host:5025` is
@@ -16,13 +16,14 @@ from __future__ import annotations
 import logging
 import socket
 import time
-from typing import Any, Protocol
+from typing import Any
 from urllib.parse import urlsplit
 
 import serial
 
 from hilmesh.errors import ConfigError
 from hilmesh.stations.errors import DriverError, LinkDown
+from hilmesh.stations.links.line import LineLink
 
 log = logging.getLogger(__name__)
 
@@ -39,29 +40,9 @@ PORT_ERRORS = (serial.SerialException, OSError, _TermiosError)
 STREAMS = ("serial", "tcp", "socket", "loop", "spy", "rfc2217")
 
 
-class Lines(Protocol):
-    """What a line protocol driver talks through (a pyserial Link or a VISA link)."""
-
-    timeout: float
-    spacing: float
-    garbage: int
-
-    def send(self, line: str) -> None: ...
-
-    def query(self, line: str, retry: str | None = None) -> str: ...
-
-    def counters(self) -> dict[str, int]: ...
-
-    def close(self) -> None: ...
-
-
-class Link:
-    """Lines over a pyserial port: one write per line, a minimum spacing, strict reply reading.
-
-    A dead port raises at once; a silent one times out per read, and `max_timeouts` consecutive
-    timeouts make the instrument frozen. Input is flushed before each query so a late reply can
-    never answer the next question; after a timeout the next success also drains the line once.
-    """
+class Link(LineLink):
+    """Lines over a pyserial port: one write per line, strict reply reading (the query loop is
+    LineLink's). A dead port raises at once; input is flushed before each query."""
 
     MAX_REPLY = 4096
 
@@ -75,89 +56,29 @@ class Link:
         where: str,
         start: str = "",
     ) -> None:
+        super().__init__(terminator, timeout, spacing, max_timeouts, where)
         self.port = port
-        self.end = terminator.encode()
         self.start = start.encode()  # a frame's first byte (STX), when the protocol has one
         self._split = self.end[-1:]
-        self.timeout = timeout
-        self.spacing = spacing
-        self.max_timeouts = max_timeouts
-        self.where = where
-        self.sent = self.queries = self.timeouts = self.garbage = 0
-        self._consecutive = 0
-        self._last = 0.0
         self._buffer = bytearray()
 
-    def counters(self) -> dict[str, int]:
-        return {
-            "sent": self.sent,
-            "queries": self.queries,
-            "timeouts": self.timeouts,
-            "garbage": self.garbage,
-        }
-
-    def send(self, line: str) -> None:
-        if self.spacing > 0:
-            wait = self._last + self.spacing - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)  # real units drop commands that come too close together
+    def _write(self, line: bytes) -> None:
         try:
-            self.port.write(self.start + line.encode("ascii") + self.end)
+            self.port.write(self.start + line + self.end)
         except PORT_ERRORS as exc:
             raise LinkDown(f"{self.where}: instrument unreachable on write: {exc}") from None
-        self.sent += 1
-        self._last = time.monotonic()
 
-    def query(self, line: str, retry: str | None = None) -> str:
-        """Send a line and read its one reply line. After a timeout the query is repeated,
-        as `retry` when given (the part of a compound line that is safe to repeat)."""
-        self.queries += 1
-        if self._consecutive:
-            self._quiet()  # the last query timed out: its reply may still be on its way
-        while True:
-            self._flush()
-            self.send(line)
-            reply = self._readline()
-            self._last = time.monotonic()
-            if reply is not None:
-                break
-            self.timeouts += 1
-            self._consecutive += 1
-            if self._consecutive >= self.max_timeouts:
-                raise DriverError(
-                    f"{self.where}: no reply to {line!r}: {self._consecutive} "
-                    f"consecutive timeouts of {self.timeout:g} s (frozen?)"
-                )
-            if retry is not None:
-                line = retry
-        if self._consecutive:
-            self._consecutive = 0
-            self._quiet()  # late replies to the repeated attempts of this same query
-        if self.start:
-            begin = reply.find(self.start)
-            reply = reply[begin + len(self.start) :] if begin >= 0 else b"\x00" + reply
-        try:
-            text = reply.decode("ascii")
-        except UnicodeDecodeError:
-            text = ""
-        if not text.isprintable() or not text:
-            self.garbage += 1
-            raise DriverError(f"{self.where}: garbage reply to {line!r}: {reply[:60]!r}")
-        return text
+    def _unframe(self, reply: bytes) -> bytes:
+        if not self.start:
+            return reply
+        begin = reply.find(self.start)
+        return reply[begin + len(self.start) :] if begin >= 0 else b"\x00" + reply
 
     def close(self) -> None:
         try:
             self.port.close()
         except PORT_ERRORS as exc:
             log.debug("%s: close: %s", self.where, exc)
-
-    def _quiet(self) -> None:
-        """Read and drop lines until the instrument stays silent for one timeout."""
-        for _ in range(64):
-            if self._readline() is None:
-                return
-        self.garbage += 1
-        raise DriverError(f"{self.where}: the instrument does not stop talking")
 
     def _flush(self) -> None:
         self._buffer.clear()
@@ -166,7 +87,7 @@ class Link:
         except PORT_ERRORS as exc:
             raise LinkDown(f"{self.where}: instrument unreachable: {exc}") from None
 
-    def _readline(self) -> bytes | None:
+    def _read(self) -> bytes | None:
         """One reply line without its terminator, or None when none came within the timeout."""
         deadline = time.monotonic() + self.timeout
         buffer = self._buffer
@@ -250,131 +171,3 @@ def wire_time(nbytes: int, baud: int, transport: str) -> float:
     if transport not in ("serial", "spy") or baud <= 0:
         return 0.0
     return nbytes * 10.0 / baud
-
-
-class VisaLink:
-    """Lines through a PyVISA resource (USB-TMC, GPIB, VXI-11, HiSLIP, `::SOCKET`): the same
-    contract as Link (spacing, consecutive timeouts make it frozen, late replies drained, a
-    dead connection is LinkDown), for instruments pyserial cannot reach. Message-based buses
-    end a reply with their own END; on raw sockets the profile's terminator ends it."""
-
-    def __init__(
-        self,
-        resource: Any,
-        terminator: str,
-        timeout: float,
-        spacing: float,
-        max_timeouts: int,
-        where: str,
-    ) -> None:
-        import pyvisa
-
-        self.resource = resource
-        self._errors = (pyvisa.errors.VisaIOError, pyvisa.errors.InvalidSession)
-        self._timeout_code = pyvisa.constants.StatusCode.error_timeout
-        self.end = terminator.encode()
-        self.timeout = timeout
-        self.spacing = spacing
-        self.max_timeouts = max_timeouts
-        self.where = where
-        self.sent = self.queries = self.timeouts = self.garbage = 0
-        self._consecutive = 0
-        self._last = 0.0
-        resource.timeout = max(1.0, timeout * 1000.0)  # ms
-        resource.read_termination = terminator
-        resource.write_termination = ""
-
-    def counters(self) -> dict[str, int]:
-        return {
-            "sent": self.sent,
-            "queries": self.queries,
-            "timeouts": self.timeouts,
-            "garbage": self.garbage,
-        }
-
-    def send(self, line: str) -> None:
-        if self.spacing > 0:
-            wait = self._last + self.spacing - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
-        try:
-            self.resource.write_raw(line.encode("ascii") + self.end)
-        except (*self._errors, OSError) as exc:
-            raise LinkDown(f"{self.where}: instrument unreachable on write: {exc}") from None
-        self.sent += 1
-        self._last = time.monotonic()
-
-    def query(self, line: str, retry: str | None = None) -> str:
-        self.queries += 1
-        if self._consecutive:
-            self._quiet()
-        while True:
-            self.send(line)
-            reply = self._read()
-            self._last = time.monotonic()
-            if reply is not None:
-                break
-            self.timeouts += 1
-            self._consecutive += 1
-            if self._consecutive >= self.max_timeouts:
-                raise DriverError(
-                    f"{self.where}: no reply to {line!r}: {self._consecutive} "
-                    f"consecutive timeouts of {self.timeout:g} s (frozen?)"
-                )
-            if retry is not None:
-                line = retry
-        if self._consecutive:
-            self._consecutive = 0
-            self._quiet()
-        try:
-            text = reply.decode("ascii")
-        except UnicodeDecodeError:
-            text = ""
-        if not text.isprintable() or not text:
-            self.garbage += 1
-            raise DriverError(f"{self.where}: garbage reply to {line!r}: {reply[:60]!r}")
-        return text
-
-    def close(self) -> None:
-        try:
-            self.resource.close()
-        except (*self._errors, OSError) as exc:
-            log.debug("%s: close: %s", self.where, exc)
-
-    def _read(self) -> bytes | None:
-        try:
-            raw = bytes(self.resource.read_raw())
-        except self._errors as exc:
-            if getattr(exc, "error_code", None) == self._timeout_code:
-                return None
-            raise LinkDown(f"{self.where}: instrument unreachable on read: {exc}") from None
-        except OSError as exc:
-            raise LinkDown(f"{self.where}: instrument unreachable on read: {exc}") from None
-        if raw.endswith(self.end):
-            raw = raw[: -len(self.end)]
-        return raw.rstrip(b"\r\n")
-
-    def _quiet(self) -> None:
-        for _ in range(64):
-            if self._read() is None:
-                return
-        self.garbage += 1
-        raise DriverError(f"{self.where}: the instrument does not stop talking")
-
-
-def open_visa(url: str, resource_name: str, backend: str | None, timeout: float) -> Any:
-    """A PyVISA resource (pyvisa-py with `backend=@py`, else PyVISA's default library, which is
-    a vendor VISA when one is installed); DriverError names what is missing."""
-    try:
-        import pyvisa
-    except ImportError:
-        raise DriverError(f"{url}: VISA needs PyVISA (pip install pyvisa pyvisa-py)") from None
-    try:
-        manager = pyvisa.ResourceManager(backend) if backend else pyvisa.ResourceManager()
-    except (OSError, ValueError, pyvisa.errors.Error) as exc:
-        raise DriverError(f"{url}: no VISA library ({backend or 'default'}): {exc}") from None
-    try:
-        return manager.open_resource(resource_name, timeout=max(1.0, timeout * 1000.0))
-    except (OSError, ValueError, pyvisa.errors.Error) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise DriverError(f"{url}: cannot open instrument {resource_name}: {first}") from None
