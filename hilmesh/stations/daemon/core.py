@@ -22,7 +22,6 @@ used by one thread at a time.
 from __future__ import annotations
 
 import contextlib
-import enum
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -40,23 +39,9 @@ from hilmesh.stations.daemon.limits import (
     first_non_finite,
     outside,
 )
+from hilmesh.stations.daemon.state import ARMED, FAULT, STANDBY, TRANSITIONS, StationState
 from hilmesh.stations.daemon.stream import MAX_GAP, CommandStream, Refused
 from hilmesh.stations.drivers import Driver, DriverError
-
-
-class StationState(enum.StrEnum):
-    STANDBY = "standby"
-    ARMED = "armed"
-    FAULT = "fault"
-
-
-STANDBY, ARMED, FAULT = StationState.STANDBY, StationState.ARMED, StationState.FAULT
-TRANSITIONS: Mapping[StationState, frozenset[StationState]] = {
-    STANDBY: frozenset({ARMED, FAULT}),
-    ARMED: frozenset({STANDBY, FAULT}),
-    FAULT: frozenset({STANDBY}),
-}
-"""The only state changes a station makes; anything else is a bug, raised at once."""
 
 __all__ = ["ARMED", "EVENT_INTERVAL", "FAULT", "STANDBY", "StationCore", "StationState"]
 

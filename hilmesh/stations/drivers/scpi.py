@@ -30,12 +30,12 @@ for pyvisa-py; default PyVISA's choice, a vendor VISA when installed).
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 from hilmesh.errors import ConfigError
 from hilmesh.stations.drivers import Driver, DriverError, Window
+from hilmesh.stations.drivers.scpi_direction import CURRENTS, direction_plan, validate
 from hilmesh.stations.drivers.scpi_settings import resolve
 from hilmesh.stations.errors import LinkDown
 from hilmesh.stations.links import scpi_line
@@ -58,7 +58,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 TRANSPORTS = (*STREAMS, "visa")
-CURRENTS = ("source_current", "sink_current")
 
 
 class ScpiDriver(ScpiSession, Driver):
@@ -199,13 +198,13 @@ class ScpiDriver(ScpiSession, Driver):
 
     # -- the step ----------------------------------------------------------------------------
     def apply(self, setpoints: Mapping[str, float], t: float) -> None:
-        self._validate(setpoints)
+        validate(self.url, setpoints)
         try:
             if self.settings.clock == "command":
                 step = self._step_unit(t)
                 if step is not None:
                     self._link().send(step)
-            for name, value in self._plan(setpoints):
+            for name, value in direction_plan(self.url, setpoints, self.vmin, self.vmax):
                 self._set(name, value)
             if not self._output:
                 self._send("output_on")
@@ -222,13 +221,13 @@ class ScpiDriver(ScpiSession, Driver):
         if not self.settings.compound or not self._output:
             self.apply(setpoints, t)
             return self.measure()
-        self._validate(setpoints)
+        validate(self.url, setpoints)
         try:
             step = self._step_unit(t) if self.settings.clock == "command" else None
             fmt = self.profile.format
             writes = [
                 (name, fmt(value))
-                for name, value in self._plan(setpoints)
+                for name, value in direction_plan(self.url, setpoints, self.vmin, self.vmax)
                 if self._written.get(name) != float(fmt(value))
             ]
             first = writes[0] if len(writes) > 1 else None
@@ -321,39 +320,6 @@ class ScpiDriver(ScpiSession, Driver):
             "counters": counters,
             "safe_errors": list(self.safe_errors),
         }
-
-    def _validate(self, setpoints: Mapping[str, float]) -> None:
-        for name, value in setpoints.items():
-            if name not in ("I", "P_ref"):
-                raise DriverError(f"{self.url}: no setpoint {name!r} (this driver takes I, P_ref)")
-            if not math.isfinite(value):
-                raise DriverError(f"{self.url}: setpoint {name} = {value!r} is not finite")
-        if setpoints.get("P_ref", 0.0) < 0:
-            raise DriverError(f"{self.url}: a load cannot source P_ref < 0")
-
-    def _plan(self, setpoints: Mapping[str, float]) -> list[tuple[str, float]]:
-        """The setpoints to hold, in order: the opposite direction zeroed first."""
-        plan: list[tuple[str, float]] = []
-        if "I" in setpoints:
-            current = float(setpoints["I"])
-            if current > 0:
-                plan += [("source_current", 0.0), ("voltage", self.vmin), ("sink_current", current)]
-            elif current < 0:
-                if self.vmax is None:
-                    raise DriverError(
-                        f"{self.url}: charging (I < 0) needs a charge voltage limit: "
-                        "add vmax=<volts> to the driver URL"
-                    )
-                plan += [
-                    ("sink_current", 0.0),
-                    ("voltage", self.vmax),
-                    ("source_current", -current),
-                ]
-            else:
-                plan += [("source_current", 0.0), ("sink_current", 0.0)]
-        if "P_ref" in setpoints:
-            plan.append(("sink_power", float(setpoints["P_ref"])))
-        return plan
 
     def _line(
         self, writes: list[tuple[str, str]], step: str | None, measure: bool
