@@ -34,7 +34,6 @@ from hilmesh.stations.drivers.can.mapping import CanMap, bare_message
 log = logging.getLogger(__name__)
 
 MAX_WALL_STEP = 0.05  # s; a long silence is integrated in pieces no longer than this
-FAULT_CODES = ("BAD_FRAMES", "COMMAND_TIMEOUT")
 
 
 class CanDevice:

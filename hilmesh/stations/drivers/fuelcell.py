@@ -38,8 +38,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 VALVE_COIL = 0
-TEMPERATURE_REGISTER = 0  # holding, 0.1 degC
-PRESSURE_REGISTER = 1  # holding, 0.01 bar
+TEMPERATURE_REGISTER = 0  # holding, 0.1 degC; the H2 pressure (0.01 bar) follows it
 OWN_SETTINGS = ("modbus", "unit", "temp_max", "modbus_timeout")
 
 
