@@ -1,5 +1,5 @@
 """AK-protocol dyno driver over pyserial: `ak+serial:///dev/ttyS0?component=engine` and `ak+tcp://`
-(or any pyserial URL handler, see transport).
+(or any pyserial URL handler, see links.transport).
 
 Dyno controllers speak the AK protocol: STX, a don't-care byte, a
 4-letter function code, ` K0`, optional data, ETX; every command is answered with the code and

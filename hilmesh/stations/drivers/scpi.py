@@ -3,10 +3,10 @@ resources `scpi+visa://TCPIP0::10.0.0.5::inst0::INSTR` (USB-TMC, GPIB, VXI-11, H
 
 A battery or ultracapacitor cycler is a bidirectional supply: the sign of the hardware-domain
 current decides whether it sinks (I > 0, battery discharges) or sources (I < 0, charges), and
-the voltage setpoint is the discharge (`vmin`) or charge (`vmax`) limit of that direction. The
-command strings come from a profile (see scpi_profile). Every setpoint written is read back and
-compared, and the error queue is read after every change: supplies may ignore an out-of-range
-value silently. Protections are armed and read back on every
+the voltage setpoint is the discharge (`vmin`) or charge (`vmax`) limit of that direction (see
+scpi_direction). The command strings come from a profile (see links.scpi_profile). Every
+setpoint written is read back and compared, and the error queue is read after every change:
+supplies may ignore an out-of-range value silently. Protections are armed and read back on every
 connect. Every failure of the instrument (unplugged, frozen, refusing, babbling) is one
 DriverError; `safe()` never raises, because it runs on every exit path.
 

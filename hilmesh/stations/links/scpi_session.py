@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from hilmesh.stations.drivers import DriverError
+from hilmesh.stations.errors import DriverError
 from hilmesh.stations.links import scpi_line
 from hilmesh.stations.links.line import LineLink
 from hilmesh.stations.links.scpi_profile import Profile
