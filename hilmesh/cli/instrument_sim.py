@@ -20,7 +20,7 @@ from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.plants import FORMS, PLANTS  # PyBaMM itself is imported only for --plant pybamm
 
 if TYPE_CHECKING:
-    from hilmesh.stations.instrument import Server
+    from hilmesh.emulators.instrument import Server
 
 MODELS = ("battery", "ultracap", "fuelcell", "engine", "motor")
 DYNO = ("engine", "motor")  # on a dyno controller speaking the AK protocol (STX ... ETX)
@@ -46,11 +46,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--can",
         metavar="INTERFACE",
         help="a CAN device (motor: inverter on a dyno, battery: behind a BMS) on a python-can "
-        "interface: udp_multicast (across processes, inside a network namespace), virtual "
+        "interface: socketcand (served on 127.0.0.1, --bus-option port=N, default a free one), "
+        "udp_multicast (across processes, inside a network namespace), virtual "
         "(this process only), socketcan ...",
     )
     can = parser.add_argument_group("CAN device (--can)")
-    can.add_argument("--channel", help="bus channel (udp_multicast: 239.74.163.2)")
+    can.add_argument(
+        "--channel", help="bus channel (udp_multicast: 239.74.163.2, socketcand: can0)"
+    )
     can.add_argument("--can-map", metavar="NAME", help="CAN map: built-in name or TOML path")
     can.add_argument("--dbc", metavar="FILE", help="DBC file instead of the map's")
     can.add_argument(
@@ -105,7 +108,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--plant-model",
         choices=FORMS,
-        help="PyBaMM's lead-acid model for --plant pybamm (default loqs)",
+        help="PyBaMM's lead-acid model for --plant pybamm (default: fitted if shipped, else loqs)",
     )
     parser.add_argument(
         "--initial",
@@ -147,9 +150,9 @@ def _conditions(args: argparse.Namespace) -> dict[str, float]:
 
 
 def _scpi_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> Server:
+    from hilmesh.emulators.instrument import Instrument, Server, plant_for
     from hilmesh.plants import plant_model
-    from hilmesh.stations.instrument import Instrument, Server, plant_for
-    from hilmesh.stations.scpi_profile import load_profile
+    from hilmesh.stations.links.scpi_profile import load_profile
 
     profile = load_profile(args.profile)
     model = plant_model(rating, args.plant, args.plant_model)
@@ -176,8 +179,8 @@ def _scpi_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) ->
 
 def _ak_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> Server:
     from hilmesh.components import registry
-    from hilmesh.stations.instrument import Server
-    from hilmesh.stations.instrument.ak import AkDyno
+    from hilmesh.emulators.instrument import Server
+    from hilmesh.emulators.instrument.ak import AkDyno
 
     if args.plant != "1rc" or args.plant_model is not None:
         raise ConfigError("instrument-sim", f"the {args.model} dyno has no --plant choice")
@@ -193,7 +196,7 @@ def _ak_server(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> S
 def _can_device(args: argparse.Namespace, rating: Any, trace: TextIO | None) -> int:
     import threading
 
-    from hilmesh.stations.can.serve import serve
+    from hilmesh.emulators.can.serve import serve
 
     if args.plant != "1rc" or args.plant_model is not None or args.clock != "wall":
         raise ConfigError("instrument-sim", "a CAN device takes no --plant or --clock")

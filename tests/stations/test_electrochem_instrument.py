@@ -9,9 +9,9 @@ import pytest
 pytest.importorskip("pybamm")
 
 from hilmesh.components import registry
+from hilmesh.emulators.instrument import Instrument, plant_for
 from hilmesh.plants import plant_model
-from hilmesh.stations.instrument import Instrument, plant_for
-from hilmesh.stations.scpi_profile import load_profile
+from hilmesh.stations.links.scpi_profile import load_profile
 
 
 class Clock:
