@@ -30,6 +30,7 @@ import pytest
 
 from tests.conftest import Spawner
 
+pytestmark = pytest.mark.xdist_group("wheel")  # one worker builds the wheel, once
 REPO = Path(__file__).resolve().parent.parent
 RIGS = sorted(p.stem for p in (REPO / "deploy" / "rigs").glob("*.toml"))
 UP_STEPS = 50

@@ -44,6 +44,7 @@ def _start(spawn, rig):  # type: ignore[no-untyped-def]
     return station, coord, host
 
 
+@pytest.mark.alone  # the fall-back latency is measured against a bound of a few steps
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("how", ["kill", "stop"])
 def test_station_lost_or_frozen_falls_back_to_model(spawn, router, tmp_path, how) -> None:  # type: ignore[no-untyped-def]

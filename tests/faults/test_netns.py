@@ -29,6 +29,7 @@ from hilmesh import certs
 from tests.conftest import READY_TIMEOUT, Proc, Spawner, wait_until
 from tests.coordinator.rigs import battery_rig
 
+pytestmark = pytest.mark.xdist_group("netns")  # one set of namespaces and keys, one worker
 DELAY_MS = 20
 PORT = 7447
 RELAY_PORT = 7448

@@ -60,8 +60,13 @@ def test_hostile_steps_never_reach_the_shadow_the_station_or_the_vehicle(
     spawn, router, tmp_path
 ) -> None:  # type: ignore[no-untyped-def]
     marker = tmp_path / "driver.log"
-    rig = battery_rig(
-        tmp_path, router, sync="realtime", duration=8.0, driver_extra=f"&marker={marker}"
+    rig = battery_rig(  # miss_limit: about hostile steps, not staleness on a loaded machine
+        tmp_path,
+        router,
+        sync="realtime",
+        duration=8.0,
+        driver_extra=f"&marker={marker}",
+        miss_limit=50,
     )
     with client_session(router) as s:
         outs, models, evs = Inbox(), Inbox(), Inbox()

@@ -26,6 +26,7 @@ from hilmesh.mesh.session import MeshError, open_session
 from tests.conftest import READY_TIMEOUT, Inbox, Proc, Spawner, free_port, wait_until
 from tests.coordinator.rigs import battery_rig
 
+pytestmark = pytest.mark.xdist_group("pki")  # the CAs and keys are made once, on one worker
 REPO = Path(__file__).resolve().parents[2]
 DAEMONS = ("router", "cycler", "ucap", "coordinator", "simhost", "recorder", "operator")
 

@@ -98,6 +98,7 @@ def test_a_rig_records_the_same_steps_with_real_time_on_and_off(spawn, tmp_path)
 
 
 @pytest.mark.slow
+@pytest.mark.alone  # 1 kHz on one CPU: at least half the steps in time
 @pytest.mark.timeout(200)
 @pytest.mark.skipif(not FIFO_OK, reason="SCHED_FIFO needs root or CAP_SYS_NICE here")
 def test_pinned_to_one_cpu_under_fifo_the_rig_answers_its_steps(spawn, tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -166,6 +167,7 @@ print("stopped after", round(time.monotonic() - t0, 3), "tripped", dog.tripped =
 """
 
 
+@pytest.mark.alone  # a SCHED_FIFO thread that spins: it would starve a neighbour's CPU
 @pytest.mark.timeout(60)
 @pytest.mark.skipif(not FIFO_OK, reason="SCHED_FIFO needs root or CAP_SYS_NICE here")
 def test_a_real_time_thread_that_never_yields_is_demoted_and_the_rig_stopped(spawn) -> None:  # type: ignore[no-untyped-def]

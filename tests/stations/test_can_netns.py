@@ -31,7 +31,7 @@ from hilmesh.components import registry
 from hilmesh.record.reader import iter_messages
 from tests.conftest import Proc, Spawner
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("can-netns")]  # one namespace, one worker
 REPO = Path(__file__).resolve().parents[2]
 ROUTER = "tcp/127.0.0.1:7447"  # inside the namespace: its own loopback, its own ports
 
@@ -228,6 +228,7 @@ def test_rig_through_can_in_lockstep_recorded_and_analysed(
     assert re.search(rf"motor\.T \(shaft torque, N\*m\): n={steps - 1} ", analysis.stdout)
 
 
+@pytest.mark.alone  # 90 % of the steps answered in time
 @pytest.mark.timeout(300)
 def test_rig_through_can_in_real_time(lab: Lab, spawn: Spawner, tmp_path: Path) -> None:
     path = rig(tmp_path, lab, "realtime", "10 ms", "latest")

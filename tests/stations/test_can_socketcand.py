@@ -269,6 +269,7 @@ def test_driver_and_device_in_two_processes(spawn: Spawner, tmp_path: Path) -> N
 
 
 @pytest.mark.slow
+@pytest.mark.alone  # a real-time rig: 90 % of the steps answered in time
 @pytest.mark.timeout(180)
 def test_motor_can_rig_comes_up_as_shipped(spawn: Spawner, tmp_path: Path) -> None:
     """`hilmesh up deploy/rigs/motor-can.toml`: its simulator, the socketcand driver, steps
