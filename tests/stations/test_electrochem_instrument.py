@@ -25,7 +25,7 @@ class Clock:
 def make(clock: str, soc: float = 0.5) -> tuple[Instrument, Clock]:
     now = Clock()
     prof = load_profile("generic")
-    model = plant_model(registry.rating("odyssey-pc680"), "pybamm")
+    model = plant_model(registry.rating("odyssey-pc680"), "pybamm", "loqs")  # the bare plant
     inst = Instrument(
         plant_for(model, SOC=soc),
         prof.emulation,
