@@ -415,6 +415,21 @@ def start_router(spawn: Spawner, *extra: str, attempts: int = 3) -> tuple[str, P
     raise AssertionError("unreachable")
 
 
+@pytest.fixture(scope="module")
+def module_router() -> Iterator[str]:
+    """The endpoint of one `hilmesh router` child for a module's tests, stopped after the last.
+
+    A module whose tests stop no router, and leave on it only what their own children (stopped
+    at each test's teardown) declared, overrides `router` with a module-scoped fixture that
+    returns this one: a router start saved per test.
+    """
+    spawner = Spawner()
+    try:
+        yield start_router(spawner)[0]
+    finally:
+        spawner.close()
+
+
 @pytest.fixture
 def router_proc(spawn: Spawner) -> tuple[str, Proc]:
     """(endpoint, Proc) of a real `hilmesh router` child, stopped at teardown."""

@@ -18,6 +18,12 @@ from tests.conftest import Spawner, client_session, free_port, wait_until
 CHILD = ("-m", "tests.mesh.child")
 
 
+@pytest.fixture(scope="module")
+def router(module_router: str) -> str:
+    """One router for the module: no test stops it; each child goes with its test."""
+    return module_router
+
+
 def test_unreachable_router_is_a_clear_error() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     start = time.monotonic()

@@ -161,7 +161,10 @@ def rig(tmp_path: Path, lab: Lab, sync: str, step: str, wait: str) -> Path:
     # udp_multicast inside the namespace, with its inverter and each daemon started by the test.
     text = re.sub(r'(?m)^driver = "can\+socketcand://[^"]*"$', UDP_DRIVER, text)
     text = re.sub(r"(?m)^simulator = .*\n", "", text)
-    text = text[: text.index("[processes]")]
+    # [processes] starts daemons this test starts itself; a real-time run keeps the shipped
+    # rig's [realtime] table (the step path at SCHED_FIFO), as `hilmesh up` would run it.
+    kept = text[text.index("[realtime]") :] if sync == "realtime" else ""
+    text = text[: text.index("[processes]")] + kept
     text = text.replace("wait=latest", f"wait={wait}&bus_port={lab.port}&timeout=0.25")
     text = text.replace("miss_limit = 5", "miss_limit = 25")
     text = text.replace('lease = "1 s"', 'lease = "1 s"\nmode = "peer"')

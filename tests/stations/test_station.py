@@ -25,6 +25,12 @@ URL = "sim://battery?rating=odyssey-pc680"
 READY = r"^hilmesh station cycler: ready \(driver sim://battery\S*, state (standby|armed)\)$"
 
 
+@pytest.fixture(scope="module")
+def router(module_router: str) -> str:
+    """One router for the module: each test's station and session go with the test."""
+    return module_router
+
+
 def write_rig(
     tmp_path: Path,
     endpoint: str,
