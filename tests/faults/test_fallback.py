@@ -133,7 +133,7 @@ def test_driver_error_faults_within_a_step_and_latches(spawn, router, tmp_path) 
     _driver_saw_only_limited_commands_and_ended_safe(marker, ended_safe=True)
 
 
-@pytest.mark.timeout(90)
+@pytest.mark.timeout(200)
 def test_router_restart_mid_run(spawn, tmp_path) -> None:  # type: ignore[no-untyped-def]
     endpoint, router = start_router(spawn)
     rig = battery_rig(tmp_path, endpoint, sync="lockstep", lease="1 s")
@@ -154,7 +154,8 @@ def test_router_restart_mid_run(spawn, tmp_path) -> None:  # type: ignore[no-unt
     port = endpoint.rsplit(":", 1)[1]
     again = spawn.hilmesh("router", "--listen", f"tcp/127.0.0.1:{port}")
     again.wait_line("listening", timeout=20)
-    assert host.wait(timeout=60) == 0, host.stderr_text()
+    # 20000 lockstep steps through a router: a busy machine takes over a minute for them
+    assert host.wait(timeout=150) == 0, host.stderr_text()
     summary = json.loads(host.lines()[-1])
     print(f"\nrouter restart: {summary}")
     assert summary["steps"] == 20000

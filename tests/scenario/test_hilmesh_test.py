@@ -25,6 +25,7 @@ def _test(*args: str, timeout: float = 150) -> subprocess.CompletedProcess[str]:
     )
 
 
+@pytest.mark.alone  # real-time scenarios: "late <= 5 %", "every step on the hardware"
 @pytest.mark.timeout(400)
 def test_shipped_scenarios_pass_fail_and_replay(tmp_path: Path) -> None:
     junit = tmp_path / "j.xml"
