@@ -39,7 +39,8 @@ def _start_view(spawn: Spawner, rig: Path, *extra: str) -> tuple[Proc, int]:
 def test_view_shows_the_rig_and_switches_a_binding(
     spawn: Spawner, router: str, tmp_path: Path
 ) -> None:
-    rig = battery_rig(tmp_path, router, name=RIG, sync="realtime", duration=60.0)
+    # miss_limit: about the view, not staleness (5 missed steps trip a binding on a busy machine)
+    rig = battery_rig(tmp_path, router, name=RIG, sync="realtime", duration=60.0, miss_limit=50)
     station = spawn.hilmesh("station", "cycler", "--rig", str(rig))
     coord = spawn.hilmesh("coordinator", "--rig", str(rig))
     station.wait_line("ready", timeout=30)
