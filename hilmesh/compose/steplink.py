@@ -9,18 +9,14 @@ so a recording is the same as a distributed rig's.
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import zenoh
-
 from hilmesh.coordinator.binding import Output
 from hilmesh.coordinator.node import CoordinatorNode
-from hilmesh.mesh.codec import Message, encode
 from hilmesh.mesh.keys import Keys
 from hilmesh.node import Declarations
-from hilmesh.simhost.link import Answer, Answers
+from hilmesh.simhost.link import Answer, Answers, put_inputs
 
 
 class LocalLink:
@@ -54,9 +50,7 @@ class LocalLink:
     def publish(
         self, k: int, t: float, inputs: Mapping[str, dict[str, float]], source: str
     ) -> dict[str, str]:
-        for name, signals in inputs.items():
-            with contextlib.suppress(zenoh.ZError):
-                self._pubs[name].put(encode(Message(k, t, signals, source)))
+        put_inputs(self._pubs, k, t, inputs, source)
         return {}
 
 

@@ -94,9 +94,17 @@ class MeshLink:
     def send(
         self, k: int, t: float, inputs: Mapping[str, dict[str, float]], source: str
     ) -> dict[str, str]:
-        for name, signals in inputs.items():
-            with contextlib.suppress(zenoh.ZError):
-                self._pubs[name].put(encode(Message(k, t, signals, source)))
+        put_inputs(self._pubs, k, t, inputs, source)
         return {}
 
     publish = send
+
+
+def put_inputs(
+    pubs: Mapping[str, Any], k: int, t: float, inputs: Mapping[str, dict[str, float]], source: str
+) -> None:
+    """Step k's inputs on each binding's `sim/<b>/in` publisher (a congested link drops, never
+    stops the step)."""
+    for name, signals in inputs.items():
+        with contextlib.suppress(zenoh.ZError):
+            pubs[name].put(encode(Message(k, t, signals, source)))
