@@ -29,6 +29,7 @@ from typing import Any, Protocol
 
 from hilmesh.errors import HilmeshError
 from hilmesh.launch import Child, Launcher
+from hilmesh.realtime import grant
 from hilmesh.rig import Rig
 
 RANK = {"station": 0, "recorder": 1, "coordinator": 2, "view": 3, "simhost": 4}
@@ -134,7 +135,7 @@ class Up:
         self._gone: set[str] = set()
         # A simulator stands in for an instrument with a real-time controller of its own: under
         # [realtime] it runs at the rig's priority, so it answers like one on a busy machine.
-        self._sim_priority = rig.realtime.priority if rig.realtime.enabled else None
+        self._sim_priority = grant.priority(rig.realtime) if rig.realtime.enabled else None
 
     # -- start ----------------------------------------------------------------------------------
     def _stations(self) -> list[str]:

@@ -359,8 +359,12 @@ _NEIGHBOURS: Neighbours | None = None
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """In an xdist worker, open the run's `Neighbours` locks (its basetemp is RUN/gwN)."""
+    """In an xdist worker, open the run's `Neighbours` locks (its basetemp is RUN/gwN).
+
+    The rigs a test starts run real time at SCHED_FIFO 10 at most, below the shipped 50: a test
+    run beside a benchmark or a bench's rig does not compete with it at its own priority."""
     global _NEIGHBOURS
+    os.environ.setdefault("HILMESH_RT_PRIORITY_MAX", "10")
     basetemp = config.option.basetemp
     if hasattr(config, "workerinput") and basetemp:
         _NEIGHBOURS = Neighbours(Path(basetemp).parent)

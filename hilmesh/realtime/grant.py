@@ -18,7 +18,8 @@ import ctypes
 import ctypes.util
 import gc
 import os
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -125,12 +126,26 @@ def granted() -> Granted | None:
     return _GRANTED
 
 
+CAP_ENV = "HILMESH_RT_PRIORITY_MAX"
+"""The highest SCHED_FIFO priority any rig on this machine may take: a test run sets it low, so
+its rigs never compete with a benchmark or a bench's rig at the shipped priority."""
+
+
+def priority(rt: RealtimeConfig, environ: Mapping[str, str] = os.environ) -> int:
+    """The rig's priority, under the machine's cap (`HILMESH_RT_PRIORITY_MAX`) if one is set."""
+    cap = environ.get(CAP_ENV, "").strip()
+    if cap.isdigit() and 1 <= int(cap) < rt.priority:
+        return int(cap)
+    return rt.priority
+
+
 def apply(rt: RealtimeConfig, process: str, sys_: Syscalls = SYSCALLS) -> Granted:
     """Ask for `rt` on the calling thread (the main one, before any session opens)."""
     global _GRANTED
     g = Granted(process)
     if not rt.enabled:
         return g
+    rt = replace(rt, priority=priority(rt))
     cpus = rt.cpus.get(process)
     if cpus:
         have = sys_.available_cpus()

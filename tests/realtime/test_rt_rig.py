@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from hilmesh.realtime import grant
+from hilmesh.realtime.config import RealtimeConfig
 from hilmesh.record.info import log_info
 from hilmesh.record.reader import iter_messages
 from tests.conftest import Spawner
@@ -81,7 +83,8 @@ def test_a_rig_records_the_same_steps_with_real_time_on_and_off(spawn, tmp_path)
         assert result["steps"] == 400, result
         if name == "rt-on":
             assert result["realtime"]["fifo"] is True, result
-            assert result["realtime"]["priority"] == 50 and not result["realtime"]["refused"]
+            assert result["realtime"]["priority"] == grant.priority(RealtimeConfig(enabled=True))
+            assert not result["realtime"]["refused"]
         else:
             assert result["realtime"] is None, result
         assert answered_steps(recording) == list(range(400)), name

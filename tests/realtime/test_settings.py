@@ -60,6 +60,26 @@ class FakeOS(grant.Syscalls):
 WHERE = "rig.toml"
 
 
+@pytest.fixture(autouse=True)
+def _no_machine_cap(monkeypatch: pytest.MonkeyPatch) -> None:
+    """These tests read the rig's own priority; the suite's cap is tested on its own below."""
+    monkeypatch.delenv(grant.CAP_ENV, raising=False)
+
+
+def test_the_machine_cap_lowers_the_priority_never_raises_it() -> None:
+    rt = RealtimeConfig(enabled=True, priority=50)
+    assert grant.priority(rt, {}) == 50
+    assert grant.priority(rt, {grant.CAP_ENV: "10"}) == 10
+    assert grant.priority(rt, {grant.CAP_ENV: "80"}) == 50
+    assert grant.priority(rt, {grant.CAP_ENV: "x"}) == 50
+    fake = FakeOS()
+    os.environ[grant.CAP_ENV] = "7"
+    try:
+        assert grant.apply(rt, "host", fake).priority == 7
+    finally:
+        del os.environ[grant.CAP_ENV]
+
+
 def test_defaults_ask_nothing_of_the_os() -> None:
     rt = realtime_entry({}, WHERE)
     assert rt == RealtimeConfig() and not rt.enabled
