@@ -109,11 +109,16 @@ class Node(abc.ABC):
     Subclasses implement `on_activate`, `run` and, where they hold hardware or pending work,
     `on_deactivate`; the base class keeps the transitions honest and the declarations in one
     holder. `ends_run` marks the node whose end is the end of the run (the sim host): when its
-    `run` returns, the process stops its neighbours.
+    `run` returns, the process stops its neighbours. `paces_steps` marks the node whose `run`
+    is on the step path (the sim host's pacer): under real time only that thread keeps the
+    rig's priority; every other node's `run` (a station's idle loop, the coordinator's
+    watchdog, the recorder, the view) goes back to normal priority, since their step work runs
+    in Zenoh's callbacks, which keep it.
     """
 
     kind: str = "node"
     ends_run: bool = False
+    paces_steps: bool = False
 
     def __init__(self, name: str) -> None:
         self.name = name

@@ -6,8 +6,11 @@ host and a coordinator of the same process are wired by the in-process step link
 
 With the rig's `[realtime]` on, the process asks the OS for it before the session opens (so
 Zenoh's threads inherit the priority and affinity), freezes the collector once every node is
-active, runs the recorder's and the view's threads at normal priority, and a watchdog at normal
-priority stops the rig if a real-time thread stops yielding.
+active, and keeps the rig's priority only on the step path: Zenoh's threads (the callbacks that
+carry commands, measurements and outputs) and the sim host's pacer. Every other node's `run`
+thread (a station's idle loop, the coordinator's watchdog, the recorder, the view) and the
+process's own waiting thread go back to normal priority, and a watchdog at normal priority
+stops the rig if a real-time thread stops yielding.
 
 A node that raises is closed at once, as a crash would end it
 (its liveliness token disappears, so the coordinator falls back to the model or the sim host to
@@ -39,8 +42,6 @@ ORDER = {"station": 0, "recorder": 1, "coordinator": 2, "view": 3, "simhost": 4}
 """Activation order by node kind; deactivation runs in reverse."""
 JOIN_S = 10.0
 """How long a node's thread may take to return after the stop event."""
-BACKGROUND = frozenset({"recorder", "view"})
-"""Node kinds off the step path: their threads run at normal priority under real time."""
 
 Log = Callable[[str], None]
 
@@ -128,7 +129,12 @@ class Process:
             ]
             for t in threads:
                 t.start()
+            grant.background()  # this thread only waits for the end
+            counted = not self.granted.fifo
             while not stop.wait(0.05):
+                if not counted and len(self.granted.threads) == len(threads):
+                    self.granted.fifo_threads = grant.fifo_thread_count()
+                    counted = True
                 if not any(t.is_alive() for t in threads):
                     break
             stop.set()
@@ -146,8 +152,10 @@ class Process:
         return max((n.exit_status for n in self.nodes), default=0)
 
     def _run(self, node: Node, stop: threading.Event) -> None:
-        if node.kind in BACKGROUND:
-            grant.background()
+        if not node.paces_steps:
+            grant.background()  # the step work of this node runs in Zenoh's callbacks
+        if self.granted is not None:
+            self.granted.note_thread(f"node-{node.name}")
         try:
             node.run(stop)
         except Exception as exc:  # a crash of one node: closed as if its process had died

@@ -324,6 +324,7 @@ class Up:
                     "exit": g.status,
                     **({"error": r["error"]} if r.get("error") else {}),
                     **({"lost": True} if g.lost else {}),
+                    **({"realtime": r["realtime"]} if r.get("realtime") else {}),
                 }
                 if name == "simhost":
                     out.update({k: v for k, v in r.items() if k not in ("status", "error")})

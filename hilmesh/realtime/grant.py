@@ -106,6 +106,8 @@ class Granted:
     gc_frozen: bool = False
     lines: list[str] = field(default_factory=list)
     refused: list[str] = field(default_factory=list)
+    threads: dict[str, str] = field(default_factory=dict)  # node thread -> "fifo" | "other"
+    fifo_threads: int = 0  # of the process's threads, once every node runs
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -115,7 +117,27 @@ class Granted:
             "locked": self.locked,
             "gc_frozen": self.gc_frozen,
             "refused": list(self.refused),
+            "threads": dict(self.threads),
+            "fifo_threads": self.fifo_threads,
         }
+
+    def note_thread(self, name: str, sys_: Syscalls = SYSCALLS) -> None:
+        """Say at what policy the calling thread runs (for the process's summary)."""
+        try:
+            self.threads[name] = "fifo" if sys_.policy(0) == os.SCHED_FIFO else "other"
+        except OSError:
+            self.threads[name] = "unknown"
+
+
+def fifo_thread_count() -> int:
+    """How many threads of this process run at SCHED_FIFO now (Zenoh's among them)."""
+    count = 0
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            count += os.sched_getscheduler(int(task.name)) == os.SCHED_FIFO
+        except (OSError, ValueError):
+            continue
+    return count
 
 
 _GRANTED: Granted | None = None

@@ -61,6 +61,7 @@ class SimHostNode(Node):
 
     kind = NAME
     ends_run = True
+    paces_steps = True
 
     def __init__(
         self,

@@ -85,6 +85,16 @@ def test_a_rig_records_the_same_steps_with_real_time_on_and_off(spawn, tmp_path)
             assert result["realtime"]["fifo"] is True, result
             assert result["realtime"]["priority"] == grant.priority(RealtimeConfig(enabled=True))
             assert not result["realtime"]["refused"]
+            # Only the step path keeps the priority: the sim host's pacer and Zenoh's threads.
+            host = result["nodes"]["simhost"]["realtime"]
+            station = result["nodes"]["station:cycler"]["realtime"]
+            assert host["threads"] == {
+                "node-simhost": "fifo",
+                "node-coordinator": "other",
+                "node-recorder": "other",
+            }, host
+            assert station["threads"] == {"node-cycler": "other"}, station
+            assert station["fifo_threads"] >= 1 and host["fifo_threads"] >= 2, (host, station)
         else:
             assert result["realtime"] is None, result
         assert answered_steps(recording) == list(range(400)), name
