@@ -83,6 +83,7 @@ class Process:
         self.realtime = realtime if realtime is not None else rig.realtime
         self.name = process_name(rig, [n.name for n in self.nodes], [_spec(n) for n in self.nodes])
         self.granted: grant.Granted | None = None
+        self.group: Any = None  # a StationGroup, when the layout puts stations together here
         for node in self.nodes:
             if log is not None:
                 node.log = log
@@ -120,6 +121,7 @@ class Process:
                     return 2
                 active.append(node)
                 self._say(node.ready_line())
+            self._open_group(session)
             grant.freeze_gc(self.realtime, self.granted)
             if self.granted.fifo:
                 SpinWatchdog(stop, self.err).start()
@@ -141,6 +143,8 @@ class Process:
             urgent = getattr(stop, "urgent", None)
             if urgent is not None and urgent.is_set():
                 self._urgent_exit()
+            if self.group is not None:
+                self.group.close()
             for node in reversed(self.nodes):
                 self._deactivate(node)
             for t in threads:
@@ -150,6 +154,21 @@ class Process:
             for node in reversed(self.nodes):
                 self._close(node)
         return max((n.exit_status for n in self.nodes), default=0)
+
+    def _open_group(self, session: Any) -> None:
+        """Stations the layout puts together in this process take one batch a step."""
+        stations = self.rig.station_groups().get(self.name)
+        if not stations:
+            return
+        from hilmesh.mesh.keys import Keys
+        from hilmesh.stations.daemon.group import StationGroup
+        from hilmesh.stations.daemon.node import StationNode
+
+        nodes = [n for n in self.nodes if isinstance(n, StationNode) and n.name in stations]
+        if len(nodes) == len(stations):
+            self.group = StationGroup(self.name, nodes, Keys(self.rig.name))
+            self.group.log = self._say
+            self.group.open(session)
 
     def _run(self, node: Node, stop: threading.Event) -> None:
         if not node.paces_steps:
@@ -201,8 +220,15 @@ class Process:
 
     def summaries(self) -> dict[str, dict[str, Any]]:
         rt = self.granted.summary() if self.granted is not None and self.realtime.enabled else None
+        group = {"group": dict(self.group.counters)} if self.group is not None else {}
         return {
-            n.name: {"status": n.exit_status, "error": n.error, "realtime": rt, **n.summary()}
+            n.name: {
+                "status": n.exit_status,
+                "error": n.error,
+                "realtime": rt,
+                **n.summary(),
+                **(group if n.kind == "station" else {}),
+            }
             for n in self.nodes
         }
 

@@ -89,6 +89,16 @@ class Rig:
                 out[node.replace(":", "-")] = (node,)
         return out
 
+    def station_groups(self) -> dict[str, tuple[str, ...]]:
+        """Process name -> its stations, for every process of the layout that runs two or more:
+        their commands and measurements travel together, one message a step (`group/<p>/*`)."""
+        out: dict[str, tuple[str, ...]] = {}
+        for process, nodes in self.layout().items():
+            stations = tuple(n.split(":", 1)[1] for n in nodes if n.startswith("station:"))
+            if len(stations) >= 2:
+                out[process] = stations
+        return out
+
     def session_args(self) -> dict[str, Any]:
         """Keyword arguments of `hilmesh.mesh.config.session_config` for a daemon of this rig.
 

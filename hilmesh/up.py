@@ -325,6 +325,7 @@ class Up:
                     **({"error": r["error"]} if r.get("error") else {}),
                     **({"lost": True} if g.lost else {}),
                     **({"realtime": r["realtime"]} if r.get("realtime") else {}),
+                    **({"group": r["group"]} if r.get("group") else {}),
                 }
                 if name == "simhost":
                     out.update({k: v for k, v in r.items() if k not in ("status", "error")})

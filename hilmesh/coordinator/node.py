@@ -13,6 +13,9 @@ Faults come from five places: the station's liveliness token (killed process), s
 measurements (frozen process or link), its own fault events (driver errors, envelope, link
 down), garbage or out-of-envelope measurements, and a diverged shadow model; each latches,
 falls back to the model bumplessly and commands the station safe.
+
+Beside this module: `stationlink` (its queries to stations), `runs` (runs and the watchdog),
+`groups` (one batch a step to a process of several stations), `heard` (events and liveliness).
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from hilmesh import steptrace
 from hilmesh.components import registry
 from hilmesh.coordinator.binding import Binding, Output, Result
 from hilmesh.coordinator.events import EventStream
+from hilmesh.coordinator.groups import StationGroups
+from hilmesh.coordinator.heard import MeshHeard
 from hilmesh.coordinator.links import LinkStats
 from hilmesh.coordinator.runs import RunWatch
 from hilmesh.coordinator.states import State
@@ -37,7 +42,6 @@ from hilmesh.mesh.codec import (
     CodecError,
     Message,
     decode,
-    decode_obj,
     encode,
     encode_obj,
 )
@@ -53,7 +57,7 @@ LOCKSTEP_STALE_S = 0.5
 Listener = Callable[[str, Output], None]
 
 
-class CoordinatorNode(RunWatch, StationQueries, Node):
+class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
     """Owns the bindings of one rig and moves every step's signals between the two domains."""
 
     kind = NAME
@@ -113,6 +117,7 @@ class CoordinatorNode(RunWatch, StationQueries, Node):
                 # taken for a frozen station: at least LOCKSTEP_STALE_S.
                 floor = LOCKSTEP_STALE_S if rig.sync == "lockstep" else 0.02
                 self._timeouts[cfg.name] = max(floor, st.miss_limit * rig.step)
+        self._init_groups(set(self.by_station))
 
     # -- activation -----------------------------------------------------------------------------
     def on_activate(self, session: zenoh.Session) -> None:
@@ -133,6 +138,7 @@ class CoordinatorNode(RunWatch, StationQueries, Node):
         if self._listener is None:  # an in-process step link hands the inputs over itself
             d.subscriber(k.sim_in_all(), on("in", self._on_input))
         d.subscriber(k.meas_all(), on("meas", self._on_meas))
+        self._declare_groups(d, on)
         d.subscriber(k.events(), on("event", self._on_event))
         d.liveliness_subscriber(k.alive_all(), on("alive", self._on_alive), history=True)
         d.queryable(k.ctl(), self._on_ctl)
@@ -176,11 +182,14 @@ class CoordinatorNode(RunWatch, StationQueries, Node):
         now = time.monotonic()
         with self._lock:
             results = []
+            batches: dict[str, dict[str, bytes]] = {}
             for name, signals in inputs.items():
                 b = self.bindings[name]
                 r = b.on_input(k, t, signals, now)
-                self._command(b, k, r)
+                self._command(b, k, r, batches)
                 results.append((b, r))
+            if batches:
+                self._send_batches(batches)
             refused: dict[str, str] = {}
             for b, r in results:
                 if r.refused is not None:
@@ -220,28 +229,43 @@ class CoordinatorNode(RunWatch, StationQueries, Node):
         self._publish(b, result)
         self._check_stale(time.monotonic())
 
-    def _command(self, b: Binding, k: int, result: Result) -> None:
+    def _command(
+        self, b: Binding, k: int, result: Result, batches: dict[str, dict[str, bytes]] | None = None
+    ) -> None:
+        """The binding's command on its station's key, or into `batches` when its station
+        takes it with the rest of its process's stations (sent once every binding is done)."""
         cmd_pub = self._pubs[b.name][2]
         if result.command is not None and cmd_pub is not None:
             payload = encode(Message(k, result.t_hw, result.command, NAME))
             if self._trace is not None:
                 self._trace.mark(k, self._points[b.name][0])
-            cmd_pub.put(payload)
+            group = self._group(b.config.station) if batches is not None else None
+            if group is None:
+                cmd_pub.put(payload)
+            else:
+                batches.setdefault(group, {})[b.config.station] = payload  # type: ignore[union-attr,index]
+
+    def _arrival(self) -> int:
+        return time.monotonic_ns() if self._trace is not None else 0
 
     def _on_meas(self, smp: Any) -> None:
-        arrived = time.monotonic_ns() if self._trace is not None else 0
+        arrived = self._arrival()
         try:
             station = parse_key(smp.key_expr).name
         except InvalidKey:
             return
+        self._meas(station, smp.payload.to_bytes(), smp.timestamp, arrived)
+
+    def _meas(self, station: str, payload: bytes, stamp: Any, arrived: int) -> None:
+        """One station's measurement (alone on its key, or a part of its group's batch)."""
         b = self.by_station.get(station)
         if b is None:
             return
         link = self.links.get(station)
-        if link is not None and smp.timestamp is not None:
-            link.add(time.time() - smp.timestamp.get_time().timestamp())
+        if link is not None and stamp is not None:
+            link.add(time.time() - stamp.get_time().timestamp())
         try:
-            msg = decode(smp.payload.to_bytes())
+            msg = decode(payload)
         except CodecError as exc:
             b.counters.malformed += 1
             if b.pending:
@@ -276,75 +300,6 @@ class CoordinatorNode(RunWatch, StationQueries, Node):
             out_pub.put(encode(out))
         if result.fault is not None:
             self._after_trip(b)
-
-    def _on_event(self, smp: Any) -> None:
-        try:
-            source = parse_key(smp.key_expr).name
-            ev = decode_obj(smp.payload.to_bytes())
-        except (InvalidKey, CodecError):
-            return
-        kind = ev.get("kind")
-        if source == NAME:
-            if kind == "intruder" and ev.get("pid") != presence.me()["pid"]:
-                self.log(f"hilmesh coordinator: another coordinator tried to start: {ev}")
-                self.events.emit("intruder_seen", pid=ev.get("pid"), host=ev.get("host"))
-            return
-        # A run ends when the sim host's token goes, not on its `done` event: an event is a
-        # put anyone on the mesh can make, a token only its owner can withdraw.
-        if source == "simhost":
-            self._on_host_event(kind, ev)
-            return
-        b = self.by_station.get(source)
-        if b is None or kind != "fault":
-            return
-        if b.in_use:
-            why = ev.get("reason", ev.get("error", "unknown"))
-            self._publish(b, b.trip(f"station fault: {why}", b.last_t))
-
-    def _on_host_event(self, kind: Any, ev: dict[str, Any]) -> None:
-        """The sim host's counts of late steps (for `ctl status`), and its report of a binding
-        whose answers missed `[realtime] max_overruns` deadlines in a row: that binding falls
-        back to its model, latched, with the counts as the reason."""
-        if kind in ("progress", "done"):
-            self.host = {
-                k: ev[k] for k in ("steps", "late", "late_max_ms", "late_by_binding") if k in ev
-            }
-        elif kind == "overrun":
-            b = self.bindings.get(ev.get("binding"))  # type: ignore[arg-type]
-            if b is not None and b.in_use:
-                why = (
-                    f"overrun: {ev.get('consecutive')} deadlines missed in a row "
-                    f"({ev.get('late')} late in all, worst {ev.get('late_max_ms')} ms)"
-                )
-                self._publish(b, b.trip(why, b.last_t))
-
-    def _on_alive(self, smp: Any) -> None:
-        try:
-            name = parse_key(smp.key_expr).name
-        except InvalidKey:
-            return
-        put = smp.kind == zenoh.SampleKind.PUT
-        if name == "simhost":
-            if put:
-                self._begin_run()  # at once, so the run's first step is not taken as old
-                self._todo.append(("arm", ""))
-            else:
-                self._todo.append(("run_end", ""))
-            return
-        if name == "recorder" and put:
-            self._todo.append(("latched", ""))  # a recorder (back) on the mesh hears the faults
-            return
-        b = self.by_station.get(name)
-        if b is None:
-            return
-        if not put:
-            self.events.emit("station_lost", station=name, binding=b.name)
-            if b.in_use:
-                self._publish(b, b.trip("station lost (liveliness token gone)", b.last_t))
-        else:
-            self.events.emit("station_seen", station=name, binding=b.name)
-            if b.state is State.FAULT and b.config.auto_return and b.hardware is not None:
-                self._todo.append(("return", b.name))
 
     # -- faults ---------------------------------------------------------------------------------
     def _after_trip(self, b: Binding) -> None:

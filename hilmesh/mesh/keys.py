@@ -29,6 +29,9 @@ KINDS = (
     "ctl",
     "event",
     "stats",
+    "group_cmd",
+    "group_meas",
+    "group_alive",
 )
 
 
@@ -125,6 +128,18 @@ class Keys:
         """Per-step execution statistics (TET, lateness) put by `source`, in blocks."""
         return f"{self.prefix}/stats/{check_name(source, 'stats source')}"
 
+    def group_cmd(self, process: str) -> str:
+        """The commands of every station of one process, in one message a step (a batch)."""
+        return f"{self.prefix}/group/{check_name(process, 'process name')}/cmd"
+
+    def group_meas(self, process: str) -> str:
+        """The measurements of every station of one process, in one message a step."""
+        return f"{self.prefix}/group/{check_name(process, 'process name')}/meas"
+
+    def group_alive(self, process: str) -> str:
+        """Liveliness token of a process whose stations take their commands together."""
+        return f"{self.prefix}/group/{check_name(process, 'process name')}/alive"
+
     # -- wildcards -----------------------------------------------------------------------------
     def everything(self) -> str:
         """Every key of the rig (what the recorder subscribes to)."""
@@ -151,6 +166,15 @@ class Keys:
     def events(self) -> str:
         return f"{self.prefix}/event/*"
 
+    def group_cmd_all(self) -> str:
+        return f"{self.prefix}/group/*/cmd"
+
+    def group_meas_all(self) -> str:
+        return f"{self.prefix}/group/*/meas"
+
+    def group_alive_all(self) -> str:
+        return f"{self.prefix}/group/*/alive"
+
 
 # (chunks after hil/<rig>/) -> kind. `None` marks the name chunk.
 _SHAPES: dict[tuple[str | None, ...], str] = {
@@ -166,6 +190,9 @@ _SHAPES: dict[tuple[str | None, ...], str] = {
     ("coordinator", "ctl"): "ctl",
     ("event", None): "event",
     ("stats", None): "stats",
+    ("group", None, "cmd"): "group_cmd",
+    ("group", None, "meas"): "group_meas",
+    ("group", None, "alive"): "group_alive",
 }
 
 

@@ -19,6 +19,7 @@ from typing import Any
 
 import zenoh
 
+from hilmesh.mesh import batch
 from hilmesh.mesh.codec import CodecError, decode_obj, encode_obj, make_event
 from hilmesh.mesh.keys import Keys
 from hilmesh.record.meta import channel_describer, host_info, rig_metadata, software_versions
@@ -94,10 +95,19 @@ class Recorder:
         own = self.keys.event(SOURCE)
         heard = threading.Event()
 
+        group = f"{self.keys.prefix}/group/"
+
         def on_sample(sample: Any) -> None:
             now = time.time_ns()
             key = str(sample.key_expr)
             payload = sample.payload.to_bytes()
+            if key.startswith(group):  # a batch of stations: recorded as each station's message
+                try:
+                    for part_key, part in batch.split(key, payload):
+                        put(part_key, part, now, _ns(sample) or now)
+                    return
+                except CodecError:
+                    pass  # a malformed batch is kept as it came
             put(key, payload, now, _ns(sample) or now)
             if key == own:
                 heard.set()

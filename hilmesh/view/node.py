@@ -34,6 +34,7 @@ from hilmesh.rig import Rig
 from hilmesh.view import schemas
 from hilmesh.view.ask import NoAnswer, ask, ask_many, elsewhere, rigs_seen
 from hilmesh.view.front import Front
+from hilmesh.view.groupsub import GroupWatch
 from hilmesh.view.sdk import SdkLog, ViewError, start_private_server
 from hilmesh.view.services import make_services
 from hilmesh.view.status import build_status
@@ -96,6 +97,7 @@ class ViewNode(Node):
         self._watching: dict[str, int] = {}  # key -> subscriptions of clients
         self._subs: dict[str, Any] = {}  # key -> Zenoh subscriber
         self._subs_lock = threading.Lock()
+        self._batched: dict[str, tuple[str, str]] = {}  # station key -> (batch key, station)
         self._fox_log: SdkLog | None = None
         self.status: dict[str, Any] = {}
         self._told_absent = False
@@ -168,6 +170,11 @@ class ViewNode(Node):
                 if n > 0 and key not in self._subs:
                     ring: Any = zenoh.handlers.RingChannel(self._ring(key))
                     self._subs[key] = session.declare_subscriber(key, ring)
+                    if key in self._batched:  # its station's process may batch its steps
+                        batch_key, station = self._batched[key]
+                        ring = zenoh.handlers.RingChannel(self._ring(key))
+                        batch = session.declare_subscriber(batch_key, ring)
+                        self._subs[key] = GroupWatch(self._subs[key], batch, station)
                 elif n <= 0 and key in self._subs:
                     self._subs.pop(key).undeclare()
             except Exception as exc:  # a closing session: nothing to watch any more
@@ -234,6 +241,10 @@ class ViewNode(Node):
                 keys.append((k.sim_state(b), "sim_state", b))
         for s in rig.stations:
             keys += [(k.cmd(s), "cmd", s), (k.meas(s), "meas", s)]
+        for process, stations in rig.station_groups().items():
+            for s in stations:
+                self._batched[k.cmd(s)] = (k.group_cmd(process), s)
+                self._batched[k.meas(s)] = (k.group_meas(process), s)
         keys.append((k.stats("simhost"), "stats", "simhost"))
         for key, kind, name in keys:
             self._kinds[key] = (kind, name)

@@ -25,6 +25,9 @@ BUILT = {
     "alive": (keys.alive, "hil/demo/alive/battery"),
     "event": (keys.event, "hil/demo/event/battery"),
     "stats": (keys.stats, "hil/demo/stats/battery"),
+    "group_cmd": (keys.group_cmd, "hil/demo/group/battery/cmd"),
+    "group_meas": (keys.group_meas, "hil/demo/group/battery/meas"),
+    "group_alive": (keys.group_alive, "hil/demo/group/battery/alive"),
 }
 
 
@@ -52,6 +55,9 @@ def test_every_kind_is_built_and_parsed() -> None:
         (keys.info_all(), keys.info("dyno"), keys.station_ctl("dyno")),
         (keys.alive_all(), keys.alive("dyno"), keys.event("dyno")),
         (keys.events(), keys.event("coordinator"), keys.alive("coordinator")),
+        (keys.group_cmd_all(), keys.group_cmd("lab"), keys.group_meas("lab")),
+        (keys.group_meas_all(), keys.group_meas("lab"), keys.meas("lab")),
+        (keys.group_alive_all(), keys.group_alive("lab"), keys.alive("lab")),
     ],
 )
 def test_wildcards_match_as_zenoh_sees_them(wildcard: str, member: str, outsider: str) -> None:

@@ -346,3 +346,28 @@ def test_shipped_zenoh_configs_load(name: str) -> None:
 def test_multisite_acl_is_what_the_generator_makes() -> None:
     shipped = json.loads(load_file(DEPLOY / "multisite.json5").get_json("access_control"))
     assert dense(shipped) == access_control(rig_of("cycler"), by="both")
+
+
+def test_a_process_of_several_stations_may_carry_its_batches_and_no_more() -> None:
+    table = {
+        s: {"component": "battery", "driver": "sim://battery?rating=odyssey-pc680"}
+        for s in ("a", "b", "c")
+    }
+    rig = rig_from_dict(
+        {
+            "rig": {"name": "demo"},
+            "stations": table,
+            "processes": {"lab": ["station:a", "station:b"]},
+        },
+        "test rig",
+    )
+    acl = access_control(rig)
+    p = "hil/demo"
+    for s in ("a", "b"):
+        assert f"{p}/group/lab/meas" in allowed(acl, s, "ingress", "put")
+        assert f"{p}/group/lab/cmd" in allowed(acl, s, "ingress", "declare_subscriber")
+    assert not [k for k in allowed(acl, "c", "ingress", "put") if "/group/" in k]
+    assert f"{p}/group/*/cmd" in allowed(acl, "coordinator", "ingress", "put")
+    assert f"{p}/group/*/meas" in allowed(acl, "coordinator", "ingress", "declare_subscriber")
+    plain = access_control(rig_of("a", "b"))
+    assert not [k for k in allowed(plain, "coordinator", "ingress", "put") if "/group/" in k]

@@ -59,6 +59,28 @@ def _grants_station(k: Keys, s: str) -> list[Grant]:
     ]
 
 
+def _grants_batches(k: Keys) -> list[Grant]:
+    """The coordinator of a rig whose layout runs several stations in one process."""
+    return [
+        Grant(IN, ("put",), (k.group_cmd_all(),)),
+        Grant(IN, ("declare_subscriber",), (k.group_meas_all(),)),
+        Grant(OUT, ("put",), (k.group_meas_all(),)),
+        Grant(IN, ("declare_liveliness_subscriber", "liveliness_query"), (k.group_alive_all(),)),
+        Grant(OUT, ("liveliness_token",), (k.group_alive_all(),)),
+    ]
+
+
+def _grants_group(k: Keys, process: str) -> list[Grant]:
+    """A process of several stations: its batches of commands in, of measurements out."""
+    return [
+        Grant(IN, ("put",), (k.group_meas(process),)),
+        Grant(IN, ("declare_subscriber",), (k.group_cmd(process),)),
+        Grant(OUT, ("put",), (k.group_cmd(process),)),
+        Grant(IN, ("liveliness_token",), (k.group_alive(process),)),
+        Grant(OUT, ("liveliness_token",), (k.group_alive(process),)),
+    ]
+
+
 def _grants_coordinator(k: Keys) -> list[Grant]:
     p = k.prefix
     asks = (k.info_all(), f"{p}/station/*/ctl")
@@ -143,7 +165,12 @@ def principals(rig: Rig) -> dict[str, list[Grant]]:
             "stations",
         )
     out: dict[str, list[Grant]] = {s: _grants_station(k, s) for s in rig.stations}
+    for process, stations in rig.station_groups().items():
+        for s in stations:  # the process runs as any of its stations: each may carry the batch
+            out[s] += _grants_group(k, process)
     out["coordinator"] = _grants_coordinator(k)
+    if rig.station_groups():
+        out["coordinator"] += _grants_batches(k)
     out["simhost"] = _grants_simhost(k)
     out["recorder"] = _grants_recorder(k)
     out["operator"] = _grants_operator(k)

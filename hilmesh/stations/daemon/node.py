@@ -74,6 +74,8 @@ class StationNode(Node):
         self._released = threading.Event()  # the instrument is safe for the last time
         self._final_errors: list[str] = []
         self._event_put: Callable[[bytes], None] | None = None
+        self._meas_put: Callable[[bytes], Any] | None = None
+        self._sink: list[bytes] | None = None  # a batch's measurements, while it is handled
 
     # -- lifecycle ------------------------------------------------------------------------------
     def on_activate(self, session: zenoh.Session) -> None:
@@ -86,6 +88,7 @@ class StationNode(Node):
             event_pub = d.publisher(keys.event(name))
             put_event = event_pub.put
             self._event_put = put_event
+            self._meas_put = meas_pub.put
             self.core = StationCore(
                 name=name,
                 component=p.config.component,
@@ -95,7 +98,7 @@ class StationNode(Node):
                 driver=p.driver,
                 envelope=p.envelope,
                 cmd_timeout=p.config.cmd_timeout,
-                put_meas=meas_pub.put,
+                put_meas=self._put_meas,
                 put_event=lambda event: put_event(encode_obj(event)),
                 step=p.step,
             )
@@ -202,15 +205,29 @@ class StationNode(Node):
 
     # -- callbacks ------------------------------------------------------------------------------
     def _on_cmd(self, sample: zenoh.Sample) -> None:
-        payload = sample.payload.to_bytes()
+        self.command(sample.payload.to_bytes())
+
+    def command(self, payload: bytes, sink: list[bytes] | None = None) -> None:
+        """One command, as from `station/<name>/cmd`; with `sink`, the measurement is appended
+        to it instead of being published (a batch of the process's stations answers as one)."""
         with self._lock:
             core = self.core
             if not self._serving or core is None:
                 return
+            self._sink = sink
             try:
                 core.on_cmd(payload)
             except Exception as exc:  # a bug on the step path: the instrument goes safe
                 self._internal_error("command", exc)
+            finally:
+                self._sink = None
+
+    def _put_meas(self, payload: bytes) -> None:
+        sink = self._sink
+        if sink is not None:
+            sink.append(payload)
+        elif self._meas_put is not None:
+            self._meas_put(payload)
 
     def _on_info(self, query: zenoh.Query) -> None:
         self._enqueue(self._info, query)
