@@ -79,9 +79,7 @@ def _meas_for(
     for name, b in node.bindings.items():
         law = b.law
         _, model_out = b.model.step(b.shadow, inputs[name], b.dt)
-        out[name] = {
-            n: float(model_out[n]) / float(law.output_gains[n]) for n in b.spec.outputs
-        }
+        out[name] = {n: float(model_out[n]) / float(law.output_gains[n]) for n in b.spec.outputs}
     return out
 
 
@@ -108,7 +106,7 @@ def run(steps: int) -> dict[str, float]:
                 encode(Message(k, k * 0.01, meas[name], station))
         station_side = time.perf_counter() - t0
         t0 = time.perf_counter()
-        for k in range(steps):
+        for _ in range(steps):
             for b in node.bindings.values():
                 b.model.step(b.shadow, inputs[b.name], b.dt)
         physics = time.perf_counter() - t0
@@ -144,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         f"({100 * r['hardware_share']:.1f} % of steps): {r['step_path_us']:.1f} us a binding a "
         f"step, of which the shadow model's physics {r['physics_us']:.1f} us; the rest "
         f"{r['overhead_us']:.1f} us ({verdict} the {BOUND_US:g} us bound); plain msgpack of the "
-        f"same three messages {r['raw_msgpack_us']:.1f} us (x{r['overhead_us'] / r['raw_msgpack_us']:.1f})"
+        f"same three messages {r['raw_msgpack_us']:.1f} us "
+        f"(x{r['overhead_us'] / r['raw_msgpack_us']:.1f})"
     )
     return 0
 
