@@ -32,6 +32,7 @@ from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, Message, decode, decode_obj, encode, make_event
 from hilmesh.similitude.spec import Rating
 from hilmesh.stations.daemon.events import EVENT_INTERVAL, EventGate
+from hilmesh.stations.daemon.faults import FAULT_COUNTERS, FaultTable, signal_units
 from hilmesh.stations.daemon.limits import (
     CommandLimiter,
     Envelope,
@@ -49,7 +50,7 @@ PAUSE_S = 0.2
 """No command for this long (station clock) and the stream is paused: see CommandStream."""
 CHECK_S = 0.5
 """The instrument is talked to at least this often: commands, or `check()` while idle (s)."""
-OPS = ("arm", "safe", "reset", "status")
+OPS = ("arm", "safe", "reset", "status", "inject", "clear", "faults")
 MAX_WHY = 120
 
 COUNTERS = (
@@ -111,9 +112,10 @@ class StationCore:
         self.events = EventGate(self._send, clock)
         self.state = STANDBY
         self.fault: str | None = None
-        self.counters: dict[str, int] = dict.fromkeys(COUNTERS, 0)
+        self.counters: dict[str, int] = dict.fromkeys((*COUNTERS, *FAULT_COUNTERS), 0)
         self._last_cmd: float | None = None  # station time of the last command applied since arm
         self._last_io = clock()  # station time the instrument was last talked to
+        self.faults = FaultTable(driver, signal_units(component), self.outputs, self._event)
         self._trace = steptrace.TRACE
         self._points = (
             tuple(self._trace.point(f"station.{name}.{p}") for p in ("cmd", "driver", "sent"))
@@ -138,6 +140,8 @@ class StationCore:
             counters["ignored"] += 1
             return
         now = self._clock()
+        if self.faults.cut_off(now, self._put_meas, counters):  # held answers out; cut: no I/O
+            return
         last = self._last_cmd
         if last is not None and now - last >= PAUSE_S:
             self.stream.pause()
@@ -166,16 +170,21 @@ class StationCore:
         if broken is not None:
             self.latch(f"driver measured {broken[0]} = {broken[1]!r}", msg.k)
             return
+        faults = self.faults  # inserted faults act on what is published (dropped: delay inf)
+        shown, delay = faults.corrupt(measured, now, msg.k) if faults.active else (measured, 0.0)
         try:
-            payload = encode(Message(msg.k, msg.t, measured, self.name))
+            payload = encode(Message(msg.k, msg.t, shown, self.name))
         except CodecError as exc:
             self.latch(f"driver measurement not encodable: {exc}", msg.k)
             return
         if trace is not None:
             trace.mark(msg.k, self._points[2])
-        self._put_meas(payload)
+        if delay:
+            faults.hold(now + delay, payload, counters)
+        else:
+            self._put_meas(payload)
         counters["applied"] += 1
-        bad = outside(measured, self.envelope.limits, self.outputs)
+        bad = outside(measured, self.envelope.limits, self.outputs, also=shown)
         if bad is not None:
             sig, value, window = bad
             where = f"outside [{window[0]:g}, {window[1]:g}]" if window else "not finite"
@@ -196,6 +205,7 @@ class StationCore:
                 self.latch(f"safe() failed after the command timeout: {error}", None)
         if self.state != FAULT and now - self._last_io >= CHECK_S:
             self._check(now)
+        self.faults.tick(now, self._put_meas)
         self.events.flush()
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -269,6 +279,8 @@ class StationCore:
             reply = self._reply(True)
             reply["counters"] = dict(self.counters)
             return reply
+        if op in ("inject", "clear", "faults"):
+            return {**self._reply(True), **self.faults.answer(op, body, self._clock())}
         if op is None:
             return self._reply(False, f"no op given (ops: {', '.join(OPS)})")
         return self._reply(False, f"unknown op {op!r:.40} (ops: {', '.join(OPS)})")
@@ -299,6 +311,7 @@ class StationCore:
             "state": self.state.value,
             "fault": self.fault,
             "counters": dict(self.counters),
+            **self.faults.summary(),
         }
 
     def intruder(self, event: Mapping[str, Any]) -> bool:

@@ -128,9 +128,13 @@ class CommandLimiter:
 
 
 def outside(
-    measured: Mapping[str, float], limits: Mapping[str, Window], signals: Iterable[str]
+    measured: Mapping[str, float],
+    limits: Mapping[str, Window],
+    signals: Iterable[str],
+    also: Mapping[str, float] | None = None,
 ) -> tuple[str, float, Window | None] | None:
-    """The first measured signal of `signals` outside its window or not finite, else None."""
+    """The first measured signal of `signals` outside its window or not finite, else None;
+    then the same of `also` (what a station published under an inserted fault), if another."""
     for sig in signals:
         value = measured.get(sig)
         if value is None:
@@ -140,6 +144,8 @@ def outside(
         window = limits.get(sig)
         if window is not None and not window[0] <= value <= window[1]:
             return sig, value, window
+    if also is not None and also is not measured:
+        return outside(also, limits, signals)
     return None
 
 

@@ -23,6 +23,7 @@ The station calls a driver in this order, from one thread:
     safe()                      whenever the station goes safe
     close()                     safe(), then release; open() may follow
     reset_fault()               at an operator's reset, on the closed driver, before open()
+    fault_kinds(), inject(), clear()   physical faults an emulator can be given (tests)
 """
 
 from __future__ import annotations
@@ -101,6 +102,20 @@ class Driver(abc.ABC):
     @abc.abstractmethod
     def safe(self) -> None:
         """Put the instrument in its safe state (e.g. current to zero, output off)."""
+
+    def fault_kinds(self) -> Mapping[str, Mapping[str, str]]:
+        """The physical faults this instrument can be given (an emulator's open circuit, a
+        stalled dyno): kind -> parameter -> unit ("@": the signal's; a `signal` entry: the kind
+        names one). The station refuses every other kind. Default: none."""
+        return {}
+
+    def inject(self, fault: str, signal: str | None, params: Mapping[str, float]) -> None:
+        """Give the unit physical fault `fault` (SI parameters); DriverError if it cannot."""
+        raise DriverError(f"{self.url or 'driver'}: no physical fault {fault!r}")
+
+    def clear(self, fault: str) -> None:
+        """Take physical fault `fault` away again. Default: nothing to clear."""
+        return None
 
     def info(self) -> dict[str, Any]:
         """What the station reports about its instrument (identity, firmware, state)."""

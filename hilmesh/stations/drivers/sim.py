@@ -35,7 +35,7 @@ from urllib.parse import urlsplit
 
 from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.plants import PlantTrip, plant_model
-from hilmesh.stations.drivers import Driver, DriverError
+from hilmesh.stations.drivers import Driver, DriverError, physical
 
 if TYPE_CHECKING:
     from hilmesh.similitude.spec import Rating
@@ -109,6 +109,8 @@ class SimDriver(Driver):
         # Check the conditions now: a typo in the URL fails at start, not at open().
         self._initial = self.model.initial(**self.conditions)
 
+        self.physical: dict[str, dict[str, Any]] = {}  # physical faults (emulators.physical)
+        self._n_cells = float(self.rating.values.get("n_cells", 1.0))
         self._rng = random.Random(self.seed)
         self._released = threading.Event()
         self._opened = False
@@ -168,6 +170,8 @@ class SimDriver(Driver):
         self._step(held, dt)
 
     def _step(self, inputs: Mapping[str, float], dt: float) -> None:
+        if self.physical:
+            inputs = physical.drive(self.component, self.physical, inputs)
         try:
             self.state, _ = self.model.step(self.state, inputs, dt)
         except PlantTrip as exc:  # the unit's own protection: the station faults on it
@@ -181,11 +185,14 @@ class SimDriver(Driver):
         self.measures += 1
         if self.measures == self.fail_measure_after:
             raise DriverError(f"{self.url}: injected failure on measure #{self.measures}")
+        actual = physical.drive(self.component, self.physical, self.actual)
         try:
-            _, outputs = self.model.step(self.state, self.actual, 0.0)
+            _, outputs = self.model.step(self.state, actual, 0.0)
         except PlantTrip as exc:
             raise DriverError(f"{self.url}: {exc}") from None
-        out = {**outputs, **self.actual}
+        out = {**outputs, **actual}
+        if self.physical:
+            out = physical.sense(self.physical, out, self._n_cells)
         for sig, g in self.gain.items():
             out[sig] *= g
         if self.noise or self.quant:
@@ -209,6 +216,21 @@ class SimDriver(Driver):
         self._opened = False
         self._mark("close")
 
+    def fault_kinds(self) -> Mapping[str, Mapping[str, str]]:
+        return physical.kinds_of(self.component)
+
+    def inject(self, fault: str, signal: str | None, params: Mapping[str, float]) -> None:
+        try:
+            physical.check(self.component, fault, params, self._n_cells)
+        except ValueError as exc:
+            raise DriverError(f"{self.url}: {exc}") from None
+        self.physical[fault] = {**params, "signal": signal}
+        self._mark(f"inject {fault}")
+
+    def clear(self, fault: str) -> None:
+        self.physical.pop(fault, None)
+        self._mark(f"clear {fault}")
+
     def info(self) -> dict[str, Any]:
         return {
             "url": self.url,
@@ -223,6 +245,7 @@ class SimDriver(Driver):
             "seed": self.seed,
             "t": self.t,
             "state": {k: float(v) for k, v in self.model.observe(self.state).items()},
+            "physical": {k: dict(v) for k, v in self.physical.items()},
             "faults": {
                 "fail_after": self.fail_after,
                 "freeze_after": self.freeze_after,
