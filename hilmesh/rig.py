@@ -312,6 +312,10 @@ def check(rig: Rig) -> None:
                     f"not an output of a {b.component} (outputs: {', '.join(spec.outputs)})",
                     f"bindings.{b.name}.from_model",
                 )
+        from hilmesh.coordinator.tunables import check_declared
+
+        proto = registry.rating(b.prototype, b.component)
+        check_declared(b.tunable, spec, proto, where, f"bindings.{b.name}.tunable")
         states = set(spec.names("state"))
         for name in b.initial:
             if name not in states:

@@ -61,6 +61,7 @@ class BindingConfig:
     units: Mapping[str, str] = field(default_factory=dict)
     from_model: tuple[str, ...] = ()  # outputs the hardware does not measure (the shadow's)
     align: Align = "rest"  # on line: the shadow's state from the rest measurement, or kept
+    tunable: tuple[str, ...] = ()  # what may change while running (hilmesh.coordinator.tunables)
 
 
 def _entry(section: str, name: str, data: Any, where: str, allowed: set[str]) -> str:
@@ -237,6 +238,7 @@ def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
             "limits",
             "from_model",
             "align",
+            "tunable",
         },
     )
     component = string(data.get("component"), where, f"{at}.component")
@@ -267,6 +269,9 @@ def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
     from_model = data.get("from_model", [])
     if not isinstance(from_model, list) or not all(isinstance(n, str) for n in from_model):
         raise ConfigError(where, "must be a list of output names", f"{at}.from_model")
+    tunable = data.get("tunable", [])
+    if not isinstance(tunable, list) or not all(isinstance(n, str) for n in tunable):
+        raise ConfigError(where, "must be a list of tunable names", f"{at}.tunable")
     align = data.get("align", "rest")
     if align not in ("rest", "none"):
         raise ConfigError(where, f"must be 'rest' or 'none', got {align!r}", f"{at}.align")
@@ -278,6 +283,7 @@ def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
         limits=limits,
         units=units,
         from_model=tuple(from_model),
+        tunable=tuple(dict.fromkeys(tunable)),
         station=station,
         initial=initial,
         transfer_method=method,

@@ -28,6 +28,10 @@ examples:
   hilmesh ctl deploy/rigs/battery.toml events --follow           # recorded, then live
   hilmesh ctl deploy/rigs/battery.toml watch                     # refreshing table
   hilmesh ctl deploy/rigs/battery.toml mark "contactor opened"   # a marker event
+  hilmesh ctl deploy/rigs/battery.toml inject cycler offset value="2 V" --for 5
+  hilmesh ctl deploy/rigs/battery.toml clear cycler              # every inserted fault
+  hilmesh ctl deploy/rigs/battery.toml set battery.T_b "1 s"     # a tunable the rig declares
+  hilmesh ctl deploy/rigs/battery.toml get                       # every tunable, its value
   hilmesh ctl status --rig deploy/rigs/battery.toml              # --rig before or after VERB
 
 switch, online, offline, arm and reset print the binding once the verb is done (on line: after
@@ -107,6 +111,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mk = _verb(sub, "mark", "put a marker event with a text in the run's recording", 'mark "x"')
     mk.add_argument("text", metavar="TEXT")
     from hilmesh.cli.ctl_events import add_events
+    from hilmesh.cli.ctl_faults import add_verbs
+
+    add_verbs(sub, _verb)
 
     add_events(_verb(sub, "events", "the last events of the rig's recording", "events -n 50"))
     w = _verb(sub, "watch", "a status table refreshed every second", "watch --interval 0.5")
@@ -158,6 +165,10 @@ def run(args: argparse.Namespace) -> int:
     from hilmesh.cli.common import operator_session
 
     rig = rig_ref(args)
+    if args.op in ("inject", "clear", "set", "get"):
+        from hilmesh.cli.ctl_faults import run_verb
+
+        return run_verb(args, rig)
     req: dict[str, Any] = {"op": args.op}
     if hasattr(args, "binding"):
         req["binding"] = args.binding

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+from hilmesh.coordinator import tunables
 from hilmesh.coordinator.states import State
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, decode_obj
@@ -24,7 +25,7 @@ if TYPE_CHECKING:
     from hilmesh.coordinator.binding import Binding
     from hilmesh.coordinator.node import CoordinatorNode
 
-VERBS = ("status", "switch", "online", "offline", "arm", "reset", "stop", "mark")
+VERBS = ("status", "switch", "online", "offline", "arm", "reset", "stop", "mark", "set", "get")
 MARK_CHARS = 200
 """The longest marker text taken."""
 ARM_WAIT_S = 2.0
@@ -208,4 +209,6 @@ _VERBS: dict[str, Callable[[CoordinatorNode, dict[str, Any]], dict[str, Any]]] =
     "reset": reset,
     "stop": stop,
     "mark": mark,
+    "set": tunables.set_value,
+    "get": tunables.get_values,
 }

@@ -10,7 +10,9 @@
     # when = "sim/battery/state.SOC < 0.4"
     # timeout = "30 s"               # of a `when`, from the step before (default 60 s)
     do = "switch battery model"      # a `ctl` verb: switch B hardware|model, online B,
-                                     # offline B, reset B; or none (a step that only marks)
+                                     # offline B, reset B, inject S FAULT P=V.. [for=D],
+                                     # clear S [FAULT], set B.NAME VALUE (see actions);
+                                     # or none (a step that only marks)
     mark = "to the model"            # optional; every step is marked ("step N: ...") anyway
     check = ["event transfer battery within 100 ms", "bumpless battery <= 1.5x"]
 
@@ -43,7 +45,7 @@ from hilmesh.errors import HilmeshError
 from hilmesh.rig_entries import quantity
 from hilmesh.scenario.expr import ExprError, Node, is_condition, parse
 
-VERBS = ("switch", "online", "offline", "reset")
+VERBS = ("switch", "online", "offline", "reset", "inject", "clear", "set")
 WHEN_TIMEOUT_S = 60.0
 
 
@@ -122,10 +124,20 @@ def _step(i: int, data: Any, where: str) -> Step:
         when=when,
         when_text=data.get("when", ""),
         timeout=timeout,
-        do=tuple(do.split()),
+        do=tuple(_words(do, at)),
         mark=mark,
         checks=_strings(data.get("check", []), f"{at}: check"),
     )
+
+
+def _words(do: str, at: str) -> list[str]:
+    """A `do` split as a shell does, so a quoted value with units stays one word."""
+    import shlex
+
+    try:
+        return shlex.split(do)
+    except ValueError as exc:
+        raise ScenarioError(f"{at}: do: {exc}") from None
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -7,6 +7,7 @@ units do not fit its signals (`SOC < "2 V"`) is refused the same way.
 from __future__ import annotations
 
 from hilmesh.rig import Rig
+from hilmesh.scenario import actions
 from hilmesh.scenario.checks import Check, CheckError, parse_check
 from hilmesh.scenario.expr import ExprError, Node, Ref, check_units
 from hilmesh.scenario.file import VERBS, Scenario, ScenarioError, Step
@@ -56,6 +57,11 @@ def _verb(rig: Rig, step: Step, where: str) -> None:
     verb, *rest = step.do
     if verb not in VERBS:
         raise ScenarioError(f"{where}: unknown verb {verb!r} (verbs: {', '.join(VERBS)})")
+    if verb in ("inject", "clear", "set"):
+        why = actions.check(rig, step.do)
+        if why is not None:
+            raise ScenarioError(f"{where}: {why}")
+        return
     if not rest:
         raise ScenarioError(f"{where}: {verb} needs a binding")
     _binding(rig, rest[0], where)

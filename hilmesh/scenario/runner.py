@@ -17,6 +17,7 @@ from typing import Any
 
 from hilmesh.errors import HilmeshError
 from hilmesh.rig import Rig
+from hilmesh.scenario import actions
 from hilmesh.scenario.checks import Verdict
 from hilmesh.scenario.file import Scenario, Step
 
@@ -105,11 +106,8 @@ def _drive(
         try:
             ask(session, key, req, ASK_S)
             if step.do:
-                verb, b, *rest = step.do
-                act: dict[str, Any] = {"op": verb, "binding": b}
-                if rest:
-                    act["to"] = rest[0]
-                reply = ask(session, key, act, ASK_S)
+                to, act = actions.request(rig, step.do)
+                reply = ask(session, to, act, ASK_S)
                 if not reply.get("ok"):
                     failures.append(Verdict(step.label, False, str(reply.get("error")), "ok"))
         except NoAnswer as exc:

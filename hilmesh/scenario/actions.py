@@ -1,0 +1,62 @@
+"""What a scenario step's `do` sends, and to whom: the coordinator's verbs (switch, online,
+offline, reset, set) or a station's (inject, clear), as `hilmesh ctl` sends them.
+
+    do = "switch battery model"
+    do = "inject cycler offset value='5 V' for=3s"     # for=: cleared after that long
+    do = "clear cycler offset"                         # or every fault: "clear cycler"
+    do = "set battery.T_b '1 s'"
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from hilmesh.mesh.keys import Keys
+from hilmesh.rig import Rig
+
+STATION_VERBS = ("inject", "clear")
+
+
+def check(rig: Rig, do: tuple[str, ...]) -> str | None:
+    """Why a station verb or `set` cannot run on this rig, or None (other verbs: see names)."""
+    verb, *rest = do
+    if verb in STATION_VERBS:
+        if not rest:
+            return f"{verb} needs a station (stations: {', '.join(rig.stations) or 'none'})"
+        if rest[0] not in rig.stations:
+            return f"unknown station {rest[0]!r} (stations: {', '.join(rig.stations) or 'none'})"
+        if verb == "inject" and len(rest) < 2:
+            return "inject needs a station and a fault"
+        if verb == "clear" and len(rest) > 2:
+            return "clear takes a station and, optionally, a fault"
+        try:
+            request(rig, do)
+        except Exception as exc:  # a bad PARAM=VALUE or for=
+            return str(exc)
+        return None
+    if verb == "set":
+        names = [f"{b.name}.{n}" for b in rig.bindings.values() for n in b.tunable]
+        if len(rest) != 2:
+            return "set takes BINDING.NAME and a value"
+        if rest[0] not in names:
+            return f"{rest[0]!r} is not tunable (tunables: {', '.join(names) or 'none'})"
+    return None
+
+
+def request(rig: Rig, do: tuple[str, ...]) -> tuple[str, dict[str, Any]]:
+    """The key and request of a step's `do`."""
+    keys = Keys(rig.name)
+    verb, *rest = do
+    if verb in STATION_VERBS:
+        from hilmesh.cli.ctl_faults import fault_request
+
+        words = [w for w in rest[2:] if not w.startswith("for=")]
+        for_s = next((w[4:] for w in rest[2:] if w.startswith("for=")), None)
+        fault = rest[1] if len(rest) > 1 else None
+        return keys.station_ctl(rest[0]), fault_request(verb, fault, words, for_s)
+    if verb == "set":
+        return keys.ctl(), {"op": "set", "name": rest[0], "value": rest[1]}
+    act: dict[str, Any] = {"op": verb, "binding": rest[0]}
+    if len(rest) > 1:
+        act["to"] = rest[1]
+    return keys.ctl(), act
