@@ -1,7 +1,7 @@
 """`hilmesh ctl RIG inject|clear|set|get`: faults inserted at a station, live tunables.
 
-`inject` and `clear` ask the station itself (its `station/<s>/ctl`), so they work whatever the
-coordinator does; `set` and `get` ask the coordinator. Values are strings with units, as in
+Every verb asks the coordinator (the operator's one control point: `coordinator/ctl`), which
+passes `inject` and `clear` on to the station. Values are strings with units, as in
 the rig ("2 V", "[-50 A, 80 A]"), checked by pint where they are used: the station for a
 fault's parameters, the coordinator for a tunable; a refusal is one line (exit 2).
 """
@@ -86,14 +86,13 @@ def run_verb(args: argparse.Namespace, rig: Any) -> int:
                 f"rig {rig.name} has no station {args.station!r} "
                 f"(stations: {', '.join(rig.stations) or 'none'})"
             )
-        req = fault_request(
-            args.op, args.fault, getattr(args, "params", ()), args.__dict__.get("for_s")
-        )
+        words = getattr(args, "params", ())
+        req = fault_request(args.op, args.fault, words, getattr(args, "for_s", None))
+        req["station"] = args.station
         with operator_session(rig.connect) as session:
-            reply = ask_station(session, rig.name, args.station, req, args.timeout)
-        print(
-            f"{args.op} {args.station}: done; faults now: {_faults_text(reply.get('faults', []))}"
-        )
+            reply = ask(session, rig, req, args.timeout)
+        now = _faults_text(reply.get("faults", []))
+        print(f"{args.op} {args.station}: done; faults now: {now}")
         return 0
     req = {"op": args.op, "name": args.name}
     if args.op == "set":
@@ -119,18 +118,3 @@ def _value(v: Any) -> str:
     if isinstance(v, list):
         return "[" + ", ".join(f"{x:g}" for x in v) + "]"
     return f"{v:g}" if isinstance(v, float) else str(v).lower() if isinstance(v, bool) else str(v)
-
-
-def ask_station(session: Any, rig: str, station: str, req: dict, timeout: float) -> dict:
-    """A station's reply to a ctl request; its refusal raised as one line."""
-    from hilmesh.mesh.keys import Keys
-    from hilmesh.view.ask import NoAnswer, ask
-
-    key = Keys(rig).station_ctl(station)
-    try:
-        reply = ask(session, key, req, timeout)
-    except NoAnswer as exc:
-        raise HilmeshError(f"station {station}: {exc} (is it running?)") from None
-    if not reply.get("ok", False):
-        raise HilmeshError(f"station {station}: {reply.get('error', 'refused')}")
-    return reply

@@ -1,4 +1,5 @@
-"""The coordinator's control verbs (`coordinator/ctl`), one function each.
+"""The coordinator's control verbs (`coordinator/ctl`), one function each (the live tunables'
+`set` and `get`: hilmesh.coordinator.tunables; `inject` and `clear` go on to the station).
 
 Every verb either completes or answers `ok: false` with the reason; none leaves a binding in a
 state it cannot leave. Switching to the hardware is always the on-line sequence (arm, one step
@@ -25,7 +26,20 @@ if TYPE_CHECKING:
     from hilmesh.coordinator.binding import Binding
     from hilmesh.coordinator.node import CoordinatorNode
 
-VERBS = ("status", "switch", "online", "offline", "arm", "reset", "stop", "mark", "set", "get")
+VERBS = (
+    "status",
+    "switch",
+    "online",
+    "offline",
+    "arm",
+    "reset",
+    "stop",
+    "mark",
+    "inject",
+    "clear",
+    "set",
+    "get",
+)
 MARK_CHARS = 200
 """The longest marker text taken."""
 ARM_WAIT_S = 2.0
@@ -194,6 +208,23 @@ def mark(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
     return {"ok": True, "marker": text, "k": k}
 
 
+def station_fault(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
+    """`inject` {station, fault, params, for} or `clear` {station, fault?}: passed on to the
+    station, which inserts the fault between its driver and the mesh (or in its emulator) and
+    puts the event; the station's faults after it."""
+    station = req.get("station")
+    if not isinstance(station, str) or station not in node.rig.stations:
+        known = ", ".join(node.rig.stations) or "none"
+        raise ControlError(f"{req['op']} needs a station of the rig (stations: {known})")
+    body = {k: req[k] for k in ("op", "fault", "params", "for") if k in req}
+    reply = node._query(node.keys.station_ctl(station), body, _deadline())
+    if not reply:
+        raise ControlError(f"station {station!r} did not answer")
+    if not reply.get("ok"):
+        raise ControlError(f"station {station}: {reply.get('error') or 'refused'}")
+    return {"ok": True, "station": station, "faults": reply.get("faults", [])}
+
+
 def _deadline() -> float:
     import time
 
@@ -209,6 +240,8 @@ _VERBS: dict[str, Callable[[CoordinatorNode, dict[str, Any]], dict[str, Any]]] =
     "reset": reset,
     "stop": stop,
     "mark": mark,
+    "inject": station_fault,
+    "clear": station_fault,
     "set": tunables.set_value,
     "get": tunables.get_values,
 }

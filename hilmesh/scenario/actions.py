@@ -1,5 +1,5 @@
-"""What a scenario step's `do` sends, and to whom: the coordinator's verbs (switch, online,
-offline, reset, set) or a station's (inject, clear), as `hilmesh ctl` sends them.
+"""What a scenario step's `do` sends to the coordinator, as `hilmesh ctl` sends it: switch,
+online, offline, reset, set, and inject and clear, which it passes on to the station.
 
     do = "switch battery model"
     do = "inject cycler offset value='5 V' for=3s"     # for=: cleared after that long
@@ -53,7 +53,8 @@ def request(rig: Rig, do: tuple[str, ...]) -> tuple[str, dict[str, Any]]:
         words = [w for w in rest[2:] if not w.startswith("for=")]
         for_s = next((w[4:] for w in rest[2:] if w.startswith("for=")), None)
         fault = rest[1] if len(rest) > 1 else None
-        return keys.station_ctl(rest[0]), fault_request(verb, fault, words, for_s)
+        req = fault_request(verb, fault, words, for_s)
+        return keys.ctl(), {**req, "station": rest[0]}
     if verb == "set":
         return keys.ctl(), {"op": "set", "name": rest[0], "value": rest[1]}
     act: dict[str, Any] = {"op": verb, "binding": rest[0]}
