@@ -216,7 +216,7 @@ def station_fault(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
     if not isinstance(station, str) or station not in node.rig.stations:
         known = ", ".join(node.rig.stations) or "none"
         raise ControlError(f"{req['op']} needs a station of the rig (stations: {known})")
-    body = {k: req[k] for k in ("op", "fault", "params", "for") if k in req}
+    body: dict[str, Any] = {k: req[k] for k in ("op", "fault", "params", "for") if k in req}
     reply = node._query(node.keys.station_ctl(station), body, _deadline())
     if not reply:
         raise ControlError(f"station {station!r} did not answer")

@@ -276,8 +276,14 @@ class FaultTable:
         """`corrupt` over the active faults; a stuck fault given no value holds the first
         measurement it sees."""
         stuck = self.active.get("stuck")
-        if stuck is not None and "value" not in stuck.params and stuck.signal in measured:
-            value = float(measured[stuck.signal])
+        sig = stuck.signal if stuck is not None else None
+        if (
+            stuck is not None
+            and sig is not None
+            and "value" not in stuck.params
+            and sig in measured
+        ):
+            value = float(measured[str(sig)])
             self.active["stuck"] = replace(stuck, params={**stuck.params, "value": value})
         return corrupt(self.active.values(), measured, now, k)
 
