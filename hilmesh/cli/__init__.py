@@ -49,6 +49,7 @@ SUMMARIES: dict[str, str] = {
     "topic": "list, echo or time the keys of a running rig",
     "station_info": "rating, envelope, driver, state and counters of a running station",
     "test": "run HIL scenarios (steps, verbs, checks) on a rig and judge them on the recording",
+    "report": "one self-contained HTML page of a run: verdicts, numbers, plots, events, rig",
     "rig": "static checks of rig files (no network)",
     "rt": "real time: the machine's floor at a step rate (`rt check`)",
 }

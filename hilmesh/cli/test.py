@@ -1,5 +1,8 @@
-"""`hilmesh test SCENARIO...`: run HIL scenarios on fresh rigs and judge them on the recording;
-`--replay MCAP` judges one from a recording alone."""
+"""`hilmesh test SCENARIO...`: run HIL scenarios on fresh rigs (or several on one: `fresh =
+false`) and judge them on the recording; `--replay MCAP` judges them from a recording alone.
+
+The verdicts are written beside each recording (`RUN.verdicts.json`) and, unless `--no-report`,
+the run's HTML report (`RUN.html`, `hilmesh report`), which the JUnit XML links to."""
 
 from __future__ import annotations
 
@@ -21,9 +24,13 @@ examples:
   hilmesh test deploy/scenarios/battery-bumpless.toml
   hilmesh test deploy/scenarios/*.toml --junit report.xml
   hilmesh test --replay hilmesh-out/battery-....mcap deploy/scenarios/battery-bumpless.toml
+  hilmesh test deploy/scenarios/battery-chapter5.toml deploy/scenarios/battery-station-loss.toml
+      (the second says fresh = false: it runs on the rig the first brought up)
 
 One line per check (PASS/FAIL, what was measured, its bound). Exit 0 when every scenario ended
-as it expects (a scenario with expect = "fail" must fail), 1 otherwise, 2 on a bad file."""
+as it expects (a scenario with expect = "fail" must fail), 1 otherwise, 2 on a bad file. Beside
+each recording: RUN.verdicts.json and the report RUN.html (not with --replay, which leaves the
+run's own beside it)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,6 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--replay", metavar="MCAP", help="judge from this recording; run nothing")
     p.add_argument("--junit", metavar="FILE", help="write JUnit XML")
     p.add_argument("--out", metavar="DIR", help="recordings and logs (default: the rig's)")
+    p.add_argument(
+        "--no-report", action="store_true", help="write no HTML report beside the recording"
+    )
     p.set_defaults(func=run)
 
 
@@ -52,8 +62,6 @@ def run(args: argparse.Namespace) -> int:
     from hilmesh.scenario.file import ScenarioError, load_scenario
     from hilmesh.scenario.names import checked
 
-    if args.replay and len(args.scenarios) != 1:
-        raise HilmeshError("--replay judges one scenario")
     plans = []
     for path in args.scenarios:
         sc = load_scenario(path)
@@ -63,7 +71,10 @@ def run(args: argparse.Namespace) -> int:
         rig = load_rig(rig_file)
         check(rig)
         plans.append((sc, rig, checked(sc, rig)))  # every file checked before anything starts
-    outcomes = [_one(args, sc, rig, checks) for sc, rig, checks in plans]
+    outcomes: list[Outcome] = []
+    for group in _groups(plans, bool(args.replay)):
+        outcomes += _group(args, group)
+    _keep(args, outcomes)
     if args.junit:
         from hilmesh.scenario.verdicts import junit
 
@@ -71,21 +82,60 @@ def run(args: argparse.Namespace) -> int:
     return 0 if all(o.as_expected for o in outcomes) else 1
 
 
-def _one(
-    args: argparse.Namespace, sc: Scenario, rig: Rig, checks: dict[str, list[Check]]
-) -> Outcome:
-    from hilmesh.scenario.recording import load_recording
-    from hilmesh.scenario.runner import run_live
-    from hilmesh.scenario.verdicts import Outcome, judge_all
+Plan = tuple["Scenario", "Rig", dict[str, list["Check"]]]
 
-    outcome = Outcome(sc)
+
+def _groups(plans: list[Plan], replay: bool) -> list[list[Plan]]:
+    """Consecutive scenarios on one rig: each `fresh = false` one joins the group before it when
+    both name the same rig file; the groups' durations are checked before anything starts."""
+    from hilmesh.scenario.file import ScenarioError
+
+    groups: list[list[Plan]] = []
+    for plan in plans:
+        sc, rig, _ = plan
+        prev = groups[-1][-1] if groups else None
+        same = prev is not None and Path(prev[1].path).resolve() == Path(rig.path).resolve()
+        if not sc.fresh and same and not replay:
+            groups[-1].append(plan)
+        else:
+            groups.append([plan])
+    for g in groups:
+        for sc, _, _ in g[:-1]:
+            if sc.duration is None:
+                raise ScenarioError(
+                    f"{sc.path}: a scenario followed by another on the same rig needs a "
+                    "duration (when the next one starts)"
+                )
+    return groups
+
+
+def _group(args: argparse.Namespace, group: list[Plan]) -> list[Outcome]:
+    from hilmesh.scenario.runner import run_live
+    from hilmesh.scenario.verdicts import Outcome
+
+    outcomes = [Outcome(sc) for sc, _, _ in group]
+    rig = group[0][1]
     if args.replay:
-        outcome.recording = Path(args.replay)
+        for o in outcomes:
+            o.recording = Path(args.replay)
     else:
         out = Path(args.out or rig.out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        _say(f"hilmesh test: {sc.name}: bringing up rig {rig.name}")
-        outcome.recording, outcome.verdicts = run_live(sc, rig, out, _say)
+        names = ", ".join(sc.name for sc, _, _ in group)
+        _say(f"hilmesh test: {names}: bringing up rig {rig.name}")
+        recording, said = run_live([sc for sc, _, _ in group], rig, out, _say)
+        for o in outcomes:
+            o.recording, o.verdicts = recording, said.get(o.scenario.name, [])
+    for o, (_sc, rig, checks) in zip(outcomes, group, strict=True):
+        _judge(o, rig, checks)
+    return outcomes
+
+
+def _judge(outcome: Outcome, rig: Rig, checks: dict[str, list[Check]]) -> None:
+    from hilmesh.scenario.recording import load_recording
+    from hilmesh.scenario.verdicts import judge_all
+
+    sc = outcome.scenario
     if outcome.recording is None or not outcome.recording.exists():
         from hilmesh.scenario.checks import Verdict
 
@@ -104,4 +154,30 @@ def _one(
     if outcome.recording is not None:
         print(f"{sc.name}: recording {outcome.recording}")
     sys.stdout.flush()
-    return outcome
+
+
+def _keep(args: argparse.Namespace, outcomes: list[Outcome]) -> None:
+    """The verdicts beside each recording, then its report (unless --no-report)."""
+    from hilmesh.scenario.verdicts import save_verdicts
+
+    if args.replay:
+        return  # a judgement from the recording alone leaves the run's own verdicts beside it
+    save_verdicts(outcomes)
+    if args.no_report:
+        return
+    from hilmesh.report.page import write_report
+
+    done: dict[Path, Path | None] = {}
+    for o in outcomes:
+        if o.recording is None or not o.recording.exists():
+            continue
+        if o.recording not in done:
+            try:
+                done[o.recording] = write_report(o.recording)
+            except HilmeshError as exc:
+                _say(f"hilmesh test: no report of {o.recording}: {exc}")
+                done[o.recording] = None
+        o.report = done[o.recording]
+        if o.report is not None:
+            print(f"{o.scenario.name}: report {o.report}")
+    sys.stdout.flush()

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from hilmesh.rig_entries import quantity
-from hilmesh.scenario.expr import COMPARE, ExprError, Node, is_condition, parse
+from hilmesh.scenario.expr import COMPARE, ExprError, Node, is_condition, parse, quantity_si
 from hilmesh.scenario.recording import Missing, Recording, Window
 
 _Q = r"[\"']([^\"']+)[\"']|([\d.]+\s*[A-Za-z]+)"  # a quantity, quoted or not
@@ -24,6 +24,7 @@ _EVERY = re.compile(r"^every step on the hardware(?:\s+([\w-]+))?$")
 _SHARE = re.compile(r"^hardware\s+([\w-]+)\s*>=\s*([\d.]+)\s*%$")
 _LATE = re.compile(r"^late\s*<=\s*([\d.]+)\s*%$")
 _BUMP = re.compile(r"^bumpless\s+([\w-]+)(?:\s+(\w+))?\s*<=\s*([\d.]+)\s*x$")
+_ERR = re.compile(rf"^(rms|bias)\s+([\w-]+)(?:\s+(\w+))?\s*<=\s*(?:{_Q})$")
 _FOR = re.compile(rf"^(.*?)\s+for\s+(?:{_Q})(?:\s+after)?$")
 STEADY_S = 1.0
 """How far either side of a transfer its steady step-to-step change is taken from (s)."""
@@ -36,13 +37,14 @@ class CheckError(ExprError):
 @dataclass(frozen=True)
 class Check:
     text: str
-    kind: str  # expr, event, none, share, late, bumpless
+    kind: str  # expr, event, none, share, late, bumpless, rms, bias
     expr: Node | None = None
     span: float | None = None  # s: the window's first `span` only
     name: str = ""  # event kind
     binding: str = ""
     signal: str = ""
     bound: float = 0.0
+    unit: str = ""  # SI unit of `bound` (rms, bias)
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,9 @@ def parse_check(text: str) -> Check:
         return Check(t, "late", bound=float(m[1]) / 100)
     if m := _BUMP.match(t):
         return Check(t, "bumpless", binding=m[1], signal=m[2] or "", bound=float(m[3]))
+    if m := _ERR.match(t):
+        bound, unit = quantity_si(m.group(4) or m.group(5))
+        return Check(t, m[1], binding=m[2], signal=m[3] or "", bound=bound, unit=unit)
     if m := _NO.match(t):
         return Check(t, "none", name=m[1], binding=m[2] or "")
     span = None
@@ -207,6 +212,24 @@ def _bumpless(c: Check, rec: Recording, win: Window, _: list[str]) -> Verdict:
     )
 
 
+def _error(c: Check, rec: Recording, win: Window, _: list[str]) -> Verdict:
+    """RMS (bias removed) or |bias| of out - model over the window's hardware steps."""
+    cols = rec.cols.get(f"sim/{c.binding}/out")
+    signal = c.signal or (sorted(cols.signals)[0] if cols and cols.signals else "")
+    k, d = rec.series(f"sim/{c.binding}/error", signal)
+    ks, hw = rec.sources(c.binding)
+    on_hw = np.isin(k, ks[hw]) & (k >= win.k0) & (k <= win.k1)
+    u = f" {c.unit}" if c.unit else ""
+    bound = f"<= {c.bound:.4g}{u}"
+    if not on_hw.any():
+        return Verdict(c.text, False, f"no hardware steps of {c.binding} in the window", bound)
+    e = d[on_hw]
+    value = float(np.std(e)) if c.kind == "rms" else abs(float(np.mean(e)))
+    what = "RMS, bias removed," if c.kind == "rms" else "|bias|"
+    measured = f"{what} {value:.4g}{u} over {len(e)} hardware steps"
+    return Verdict(c.text, value <= c.bound, measured, bound)
+
+
 def _p95(d: np.ndarray) -> float:
     return float(np.percentile(np.abs(d), 95)) if len(d) else 0.0
 
@@ -218,4 +241,6 @@ _JUDGES = {
     "share": _share,
     "late": _late,
     "bumpless": _bumpless,
+    "rms": _error,
+    "bias": _error,
 }

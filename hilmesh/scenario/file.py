@@ -3,6 +3,9 @@
     name = "bumpless switch to the model and back"   # optional; default: the file's stem
     rig = "../rigs/battery.toml"     # relative to this file (`hilmesh test --rig` overrides)
     expect = "pass"                  # or "fail": the scenario shows a failing verdict on purpose
+    duration = "8 s"                 # optional: the scenario's length in sim time (the run stops
+                                     # there, or the next scenario on a shared rig starts)
+    fresh = true                     # false: run on the rig the scenario before it left up
     check = ["no fault", "late <= 1 %"]          # checks over the whole run
 
     [[step]]
@@ -10,7 +13,8 @@
     # when = "sim/battery/state.SOC < 0.4"
     # timeout = "30 s"               # of a `when`, from the step before (default 60 s)
     do = "switch battery model"      # a `ctl` verb: switch B hardware|model, online B,
-                                     # offline B, reset B; or none (a step that only marks)
+                                     # offline B, reset B; `kill STATION` (the runner kills the
+                                     # station's process, as a crash would); or none (only marks)
     mark = "to the model"            # optional; every step is marked ("step N: ...") anyway
     check = ["event transfer battery within 100 ms", "bumpless battery <= 1.5x"]
 
@@ -28,8 +32,19 @@ from its marker to the next step's (or the run's end), or over the whole run at 
   one step to the next at most X times the steady step (the larger 95th percentile of the
   step-to-step change over the second before it and the second after).
 
-Every name (binding, key, signal, verb, event-free words) is checked against the rig first; an
-unknown one is one line listing the known ones.
+- `rms B [SIGNAL] <= Q`, `bias B [SIGNAL] <= Q` -- over the window's steps the hardware
+  answered, the RMS of `out - model` with its mean removed (the thesis's figure, as `hilmesh
+  analyze` gives it), or the absolute mean: `rms battery V <= "1.063 V"`.
+
+Several scenarios on one rig: `hilmesh test A.toml B.toml` runs B on the rig A brought up when B
+says `fresh = false` and names the same rig file; B starts when A's `duration` has passed (every
+scenario of such a group but the last needs one), its `at` times count from its own start, and
+each is marked in the recording (`scenario NAME`, its steps `NAME: step N: ...`), so it is judged
+on its own part of the one recording, live or with `--replay`. The group's run lasts the sum of
+their durations when each has one (the rig's duration otherwise).
+
+Every name (binding, station, key, signal, verb, event-free words) is checked against the rig
+first; an unknown one is one line listing the known ones.
 """
 
 from __future__ import annotations
@@ -43,7 +58,9 @@ from hilmesh.errors import HilmeshError
 from hilmesh.rig_entries import quantity
 from hilmesh.scenario.expr import ExprError, Node, is_condition, parse
 
-VERBS = ("switch", "online", "offline", "reset")
+VERBS = ("switch", "online", "offline", "reset", "kill")
+RUNNER_VERBS = ("kill",)
+"""Verbs the test runner carries out itself, on the processes it launched (no `ctl` op)."""
 WHEN_TIMEOUT_S = 60.0
 
 
@@ -79,6 +96,8 @@ class Scenario:
     expect_fail: bool = False
     checks: tuple[str, ...] = ()
     steps: tuple[Step, ...] = field(default_factory=tuple)
+    duration: float | None = None  # s of sim time, from the scenario's start
+    fresh: bool = True  # False: on the rig the scenario before it left up (same rig file)
 
 
 def _strings(value: Any, where: str) -> tuple[str, ...]:
@@ -128,6 +147,18 @@ def _step(i: int, data: Any, where: str) -> Step:
     )
 
 
+def _duration(data: dict[str, Any], where: str) -> float | None:
+    if "duration" not in data:
+        return None
+    try:
+        d = quantity(data["duration"], "s", where, "duration")
+    except HilmeshError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+    if d <= 0:
+        raise ScenarioError(f"{where}: duration must be > 0 s")
+    return d
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read a scenario file (not yet checked against a rig: see `hilmesh.scenario.names`)."""
     p = Path(path)
@@ -138,13 +169,17 @@ def load_scenario(path: str | Path) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{p}: not TOML ({exc})") from None
     where = str(p)
-    _only(data, {"name", "rig", "expect", "check", "step"}, where)
+    _only(data, {"name", "rig", "expect", "check", "step", "duration", "fresh"}, where)
     expect = data.get("expect", "pass")
     if expect not in ("pass", "fail"):
         raise ScenarioError(f"{where}: expect must be 'pass' or 'fail', got {expect!r}")
     rig = data.get("rig")
     if rig is not None and not isinstance(rig, str):
         raise ScenarioError(f"{where}: rig must be a path (relative to the scenario file)")
+    fresh = data.get("fresh", True)
+    if not isinstance(fresh, bool):
+        raise ScenarioError(f"{where}: fresh must be true or false, got {fresh!r}")
+    duration = _duration(data, where)
     steps = data.get("step", [])
     if not isinstance(steps, list):
         raise ScenarioError(f"{where}: step must be an array of tables ([[step]])")
@@ -155,4 +190,6 @@ def load_scenario(path: str | Path) -> Scenario:
         expect_fail=expect == "fail",
         checks=_strings(data.get("check", []), f"{where}: check"),
         steps=tuple(_step(i + 1, s, where) for i, s in enumerate(steps)),
+        duration=duration,
+        fresh=fresh,
     )

@@ -1,6 +1,6 @@
 """Every name a scenario uses, checked against its rig before anything starts.
 
-An unknown binding, key, signal or verb is one line with the known ones; a condition whose
+An unknown binding, station, key, signal or verb is one line with the known ones; a condition whose
 units do not fit its signals (`SOC < "2 V"`) is refused the same way.
 """
 
@@ -56,6 +56,11 @@ def _verb(rig: Rig, step: Step, where: str) -> None:
     verb, *rest = step.do
     if verb not in VERBS:
         raise ScenarioError(f"{where}: unknown verb {verb!r} (verbs: {', '.join(VERBS)})")
+    if verb == "kill":
+        if len(rest) != 1 or rest[0] not in rig.stations:
+            known = ", ".join(rig.stations) or "none"
+            raise ScenarioError(f"{where}: kill needs one station of the rig (stations: {known})")
+        return
     if not rest:
         raise ScenarioError(f"{where}: {verb} needs a binding")
     _binding(rig, rest[0], where)
