@@ -20,7 +20,7 @@ from hilmesh.scenario.recording import Missing, Recording, Window
 _Q = r"[\"']([^\"']+)[\"']|([\d.]+\s*[A-Za-z]+)"  # a quantity, quoted or not
 _EVENT = re.compile(rf"^event\s+(\w+)(?:\s+([\w-]+))?\s+within\s+(?:{_Q})$")
 _NO = re.compile(r"^no\s+(?:event\s+)?(\w+)(?:\s+([\w-]+))?$")
-_EVERY = re.compile(r"^every step on the hardware(?:\s+([\w-]+))?$")
+_EVERY = re.compile(r"^every step on the (hardware|model)(?:\s+([\w-]+))?$")
 _SHARE = re.compile(r"^hardware\s+([\w-]+)\s*>=\s*([\d.]+)\s*%$")
 _LATE = re.compile(r"^late\s*<=\s*([\d.]+)\s*%$")
 _BUMP = re.compile(r"^bumpless\s+([\w-]+)(?:\s+(\w+))?\s*<=\s*([\d.]+)\s*x$")
@@ -44,7 +44,8 @@ class Check:
     binding: str = ""
     signal: str = ""
     bound: float = 0.0
-    unit: str = ""  # SI unit of `bound` (rms, bias)
+    unit: str = ""  # the unit `bound` was given in (rms, bias), for the verdict's words
+    per: float = 1.0  # SI per that unit
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,7 @@ def parse_check(text: str) -> Check:
     if m := _EVENT.match(t):
         return Check(t, "event", name=m[1], binding=m[2] or "", span=_dur(m, 3, t))
     if m := _EVERY.match(t):
-        return Check(t, "share", binding=m[1] or "", bound=1.0)
+        return Check(t, "share", binding=m[2] or "", bound=1.0, signal=m[1])
     if m := _SHARE.match(t):
         return Check(t, "share", binding=m[1], bound=float(m[2]) / 100)
     if m := _LATE.match(t):
@@ -77,8 +78,8 @@ def parse_check(text: str) -> Check:
     if m := _BUMP.match(t):
         return Check(t, "bumpless", binding=m[1], signal=m[2] or "", bound=float(m[3]))
     if m := _ERR.match(t):
-        bound, unit = quantity_si(m.group(4) or m.group(5))
-        return Check(t, m[1], binding=m[2], signal=m[3] or "", bound=bound, unit=unit)
+        bound, unit, per = _bound(m.group(4) or m.group(5))
+        return Check(t, m[1], binding=m[2], signal=m[3] or "", bound=bound, unit=unit, per=per)
     if m := _NO.match(t):
         return Check(t, "none", name=m[1], binding=m[2] or "")
     span = None
@@ -156,6 +157,8 @@ def _share(c: Check, rec: Recording, win: Window, bindings: list[str]) -> Verdic
     worst: tuple[float, str] | None = None
     for b in [c.binding] if c.binding else bindings:
         k, hw = rec.sources(b)
+        hw = ~hw if c.signal == "model" else hw  # every step on the model: none on the hardware
+        where = " off the hardware" if c.signal == "model" else ""
         inside = (k >= win.k0) & (k <= win.k1)
         if not inside.any():
             return Verdict(c.text, False, f"no steps of {b} in the window", f">= {c.bound:.1%}")
@@ -163,7 +166,7 @@ def _share(c: Check, rec: Recording, win: Window, bindings: list[str]) -> Verdic
         if worst is None or share < worst[0]:
             worst = (
                 share,
-                f"{b} {int(hw[inside].sum())} of {int(inside.sum())} steps ({share:.1%})",
+                f"{b} {int(hw[inside].sum())} of {int(inside.sum())} steps{where} ({share:.1%})",
             )
     if worst is None:
         return Verdict(c.text, False, "no binding with a station", f">= {c.bound:.1%}")
@@ -212,6 +215,16 @@ def _bumpless(c: Check, rec: Recording, win: Window, _: list[str]) -> Verdict:
     )
 
 
+def _bound(text: str) -> tuple[float, str, float]:
+    """(SI value, the unit as written, SI per that unit) of a quantity string."""
+    from hilmesh.rig_entries import _registry
+
+    si, _unit = quantity_si(text)
+    q = _registry().Quantity(text)
+    per = si / float(q.magnitude) if float(q.magnitude) else 1.0
+    return si, "" if q.dimensionless else f"{q.units:~}", per
+
+
 def _error(c: Check, rec: Recording, win: Window, _: list[str]) -> Verdict:
     """RMS (bias removed) or |bias| of out - model over the window's hardware steps."""
     cols = rec.cols.get(f"sim/{c.binding}/out")
@@ -220,13 +233,13 @@ def _error(c: Check, rec: Recording, win: Window, _: list[str]) -> Verdict:
     ks, hw = rec.sources(c.binding)
     on_hw = np.isin(k, ks[hw]) & (k >= win.k0) & (k <= win.k1)
     u = f" {c.unit}" if c.unit else ""
-    bound = f"<= {c.bound:.4g}{u}"
+    bound = f"<= {c.bound / c.per:.4g}{u}"
     if not on_hw.any():
         return Verdict(c.text, False, f"no hardware steps of {c.binding} in the window", bound)
     e = d[on_hw]
     value = float(np.std(e)) if c.kind == "rms" else abs(float(np.mean(e)))
     what = "RMS, bias removed," if c.kind == "rms" else "|bias|"
-    measured = f"{what} {value:.4g}{u} over {len(e)} hardware steps"
+    measured = f"{what} {value / c.per:.4g}{u} over {len(e)} hardware steps"
     return Verdict(c.text, value <= c.bound, measured, bound)
 
 

@@ -26,7 +26,8 @@ from its marker to the next step's (or the run's end), or over the whole run at 
 - `event KIND [B] within D` -- an event of that kind (of binding B) at most D after the marker.
 - `no fault`, `no event KIND [B]` -- none in the window.
 - `every step on the hardware [B]`, `hardware B >= X %` -- the share of steps B's hardware
-  answered (every binding with a station when B is left out).
+  answered (every binding with a station when B is left out); `every step on the model [B]`:
+  none of them.
 - `late <= X %` -- the run's share of late steps (the sim host's end-of-run count).
 - `bumpless B [SIGNAL] <= Xx` -- at each transfer of B in the window, the output's jump from
   one step to the next at most X times the steady step (the larger 95th percentile of the
