@@ -85,6 +85,13 @@ def _write(tmp_path: Path, body: str) -> Path:
         ('[[step]]\nat = "1 s"\nwhen = "sim/battery/state.SOC < 1"\n', "exactly one of at"),
         ('colour = "red"\n', "unknown entry 'colour'"),
         ('check = ["the moon is blue"]\n', "the moon is blue"),
+        (
+            '[[step]]\nat = "1 s"\ndo = "kill nobody"\n',
+            "kill needs one station of the rig (stations: cycler)",
+        ),
+        ('fresh = "no"\n', "fresh must be true or false"),
+        ('duration = "0 s"\n', "duration must be > 0 s"),
+        ("check = ['rms nobody V <= \"1 V\"']\n", "unknown binding 'nobody'"),
     ],
 )
 def test_bad_scenario_is_one_line_before_anything_starts(
