@@ -93,7 +93,9 @@ def save_verdicts(outcomes: list[Outcome]) -> list[Path]:
                 "expect": "fail" if o.scenario.expect_fail else "pass",
                 "failed": o.failed,
                 "as_expected": o.as_expected,
-                "verdicts": [asdict(v) for v in o.verdicts],
+                "verdicts": [
+                    {**asdict(v), "passed": bool(v.passed)} for v in o.verdicts
+                ],  # (a numpy bool from a comparison is no JSON)
             }
             for o in group
         ]
