@@ -55,8 +55,9 @@ def test_shipped_scenarios_pass_fail_and_replay(tmp_path: Path) -> None:
         r"FAIL  step 1: .*out.V < \"300 V\" for \"2 s\": false at \d+ of \d+ steps, max 3\d\d",
         bad.stdout,
     )
+    # (a step or so after the marker may still be the hardware's: the switch comes after it)
     assert re.search(
-        r"FAIL  step 1: .*every step on the hardware: battery 0 of \d+ steps", bad.stdout
+        r"FAIL  step 1: .*every step on the hardware: battery \d of \d+ steps", bad.stdout
     )
     assert "(expected: this scenario must fail)" in bad.stdout
 

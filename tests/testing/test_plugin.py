@@ -55,10 +55,8 @@ def test_example_file_one_passes_one_fails_with_recordings_attached(tmp_path: Pa
         assert rec.suffix == ".mcap" and rec.exists() and html.exists()
         assert "<h2>Verdicts</h2>" in html.read_text(encoding="utf-8")
         # Brought down in order after a failing test too: the recorder finished its file.
-        logs = rec.parent / "logs"
-        assert any("stopped cleanly" in p.read_text() for p in logs.glob("*recorder*.log")) or (
-            any("stopped cleanly" in p.read_text() for p in logs.glob("*.log"))
-        )
+        up_log = (rec.parent / "logs" / "up-battery-scenario.log").read_text()
+        assert "hilmesh record: stopped cleanly" in up_log, up_log[-2000:]
 
 
 def test_the_plugin_imports_nothing_of_hilmesh_until_used() -> None:
