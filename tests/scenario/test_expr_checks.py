@@ -98,3 +98,25 @@ def test_bad_checks_are_refused() -> None:
     for bad in ("sim/b/out.V", "late <= lots", "sim/b/out.V < 1 for ever"):
         with pytest.raises((CheckError, ExprError)):
             parse_check(bad)
+
+
+def test_rms_and_bias_of_the_error_over_the_hardware_steps_only() -> None:
+    k = np.arange(100)
+    model = 10.0 + 0.01 * k
+    out = model + 0.5 + np.where(k % 2, 0.1, -0.1)  # a 0.5 V bias, a 0.1 V ripple
+    out[70] += 50.0  # on the model's steps: not the hardware's error
+    src = ["hardware"] * 60 + ["model"] * 40
+    cols = {"sim/b/out": _col("out", k, src, V=out), "sim/b/model": _col("model", k, V=model)}
+    rec = Recording(Path("x.mcap"), "r", cols, [], 0.01, 99)
+    whole = Window(0, 99, 0.0, 1.0)
+    rms = judge(parse_check('rms b V <= "101 mV"'), rec, whole, ["b"])
+    assert rms.passed and rms.measured == "RMS, bias removed, 100 mV over 60 hardware steps", rms
+    assert rms.bound == "<= 101 mV"
+    bias = judge(parse_check('bias b <= "0.4 V"'), rec, whole, ["b"])  # its first output
+    assert not bias.passed and "|bias| 0.5 V" in bias.measured, bias
+    late = judge(parse_check('rms b V <= "1 V"'), rec, Window(60, 99, 0.0, 1.0), ["b"])
+    assert not late.passed and "no hardware steps of b" in late.measured
+    model_only = judge(parse_check("every step on the model b"), rec, Window(60, 99, 0, 1), ["b"])
+    assert model_only.passed and "40 of 40 steps off the hardware" in model_only.measured
+    not_yet = judge(parse_check("every step on the model"), rec, whole, ["b"])
+    assert not not_yet.passed
