@@ -1,6 +1,6 @@
 """Every name a scenario uses, checked against its rig before anything starts.
 
-An unknown binding, key, signal or verb is one line with the known ones; a condition whose
+An unknown binding, station, key, signal or verb is one line with the known ones; a condition whose
 units do not fit its signals (`SOC < "2 V"`) is refused the same way.
 """
 
@@ -61,6 +61,11 @@ def _verb(rig: Rig, step: Step, where: str) -> None:
         why = actions.check(rig, step.do)
         if why is not None:
             raise ScenarioError(f"{where}: {why}")
+        return
+    if verb == "kill":
+        if len(rest) != 1 or rest[0] not in rig.stations:
+            known = ", ".join(rig.stations) or "none"
+            raise ScenarioError(f"{where}: kill needs one station of the rig (stations: {known})")
         return
     if not rest:
         raise ScenarioError(f"{where}: {verb} needs a binding")

@@ -55,8 +55,9 @@ def test_shipped_scenarios_pass_fail_and_replay(tmp_path: Path) -> None:
         r"FAIL  step 1: .*out.V < \"300 V\" for \"2 s\": false at \d+ of \d+ steps, max 3\d\d",
         bad.stdout,
     )
+    # (a step or so after the marker may still be the hardware's: the switch comes after it)
     assert re.search(
-        r"FAIL  step 1: .*every step on the hardware: battery 0 of \d+ steps", bad.stdout
+        r"FAIL  step 1: .*every step on the hardware: battery \d of \d+ steps", bad.stdout
     )
     assert "(expected: this scenario must fail)" in bad.stdout
 
@@ -85,6 +86,13 @@ def _write(tmp_path: Path, body: str) -> Path:
         ('[[step]]\nat = "1 s"\nwhen = "sim/battery/state.SOC < 1"\n', "exactly one of at"),
         ('colour = "red"\n', "unknown entry 'colour'"),
         ('check = ["the moon is blue"]\n', "the moon is blue"),
+        (
+            '[[step]]\nat = "1 s"\ndo = "kill nobody"\n',
+            "kill needs one station of the rig (stations: cycler)",
+        ),
+        ('fresh = "no"\n', "fresh must be true or false"),
+        ('duration = "0 s"\n', "duration must be > 0 s"),
+        ("check = ['rms nobody V <= \"1 V\"']\n", "unknown binding 'nobody'"),
     ],
 )
 def test_bad_scenario_is_one_line_before_anything_starts(
