@@ -27,6 +27,7 @@ class NodeOptions:
     trace: list[Any] | None = None  # sim host: per-step feedback
     recorder: dict[str, Any] = field(default_factory=dict)  # flush_s, rotate_bytes, ...
     view: dict[str, Any] = field(default_factory=dict)  # port, rate
+    site: str | None = None  # the rig's site: the recorder there claims recorder-<site>
 
 
 def make_node(rig: Rig, spec: str, options: NodeOptions | None = None) -> Node:
@@ -48,7 +49,7 @@ def make_node(rig: Rig, spec: str, options: NodeOptions | None = None) -> Node:
     if spec == "recorder":
         from hilmesh.record.node import RecorderNode
 
-        return RecorderNode(rig, o.out_dir, **o.recorder)
+        return RecorderNode(rig, o.out_dir, site=o.site, **o.recorder)
     if spec == "simhost":
         from hilmesh.simhost.node import SimHostNode
 

@@ -30,6 +30,7 @@ from hilmesh.rig_entries import (
     string,
     table,
 )
+from hilmesh.sites import Site, sites_entry
 
 __all__ = [
     "DEFAULT_CONNECT",
@@ -73,6 +74,7 @@ class Rig:
     processes: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     raw: Mapping[str, Any] = field(default_factory=dict)
+    sites: Mapping[str, Site] = field(default_factory=dict)  # [sites]: none, one router
 
     def nodes(self) -> tuple[str, ...]:
         """Every node of the rig: its stations, the coordinator, the recorder, the sim host."""
@@ -130,7 +132,7 @@ def load_rig(path: str | Path, connect: tuple[str, ...] | None = None) -> Rig:
 
 def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
     """Build a Rig from parsed TOML, checking every entry."""
-    sections = {"rig", "mesh", "stations", "bindings", "record", "processes", "realtime"}
+    sections = {"rig", "mesh", "stations", "bindings", "record", "processes", "realtime", "sites"}
     only(data, sections, where, "")
     head = table(data, "rig", where, required=True)
     only(
@@ -248,6 +250,7 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
         processes=processes,
         realtime=realtime,
         raw=dict(data),
+        sites=sites_entry(table(data, "sites", where), where),
     )
 
 

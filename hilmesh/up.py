@@ -115,6 +115,8 @@ class Up:
         stop: threading.Event | None = None,
         only: Sequence[str] = (),
         drivers: dict[str, str] | None = None,
+        layout: dict[str, tuple[str, ...]] | None = None,
+        site: str | None = None,
     ) -> None:
         self.rig = rig
         self.endpoint = endpoint
@@ -128,7 +130,9 @@ class Up:
         if self.only:
             self.groups = [Group(n.replace(":", "-"), (n,)) for n in self.only]
         else:
-            self.groups = [Group(name, nodes) for name, nodes in rig.layout().items()]
+            groups = layout if layout is not None else rig.layout()  # a site's: its part
+            self.groups = [Group(name, nodes) for name, nodes in groups.items()]
+        self.site = site
         self.simulators: dict[str, Child] = {}
         self.drivers: dict[str, str] = dict(drivers or {})
         self.n_steps: int | None = None
@@ -192,6 +196,8 @@ class Up:
     def _args(self, group: Group) -> list[str]:
         args = ["node", "--rig", self.rig.path, "--connect", self.endpoint, "--json"]
         args += ["--out", str(self.out_dir), "--rt" if self.rig.realtime.enabled else "--no-rt"]
+        if self.site is not None:
+            args += ["--site", self.site]
         for node in group.nodes:
             if node.startswith("station:") and node[8:] in self.drivers:
                 args += ["--driver", f"{node[8:]}={self.drivers[node[8:]]}"]
@@ -317,7 +323,7 @@ class Up:
             reported = g.report.get("nodes", {})
             for node in g.nodes:
                 name = node.split(":", 1)[-1]
-                r = reported.get(name, {})
+                r = reported.get(name) or reported.get(f"{name}-{self.site}", {})
                 nodes[node] = {
                     "status": r.get("status", g.status),
                     "process": g.name,

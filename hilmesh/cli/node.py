@@ -39,6 +39,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="a station's driver URL instead of the rig's (repeatable)",
     )
     p.add_argument("--steps", type=int, metavar="N", help="sim host: stop after N steps")
+    p.add_argument(
+        "--site",
+        metavar="NAME",
+        help="the rig's site these nodes run at (a recorder there is recorder-NAME)",
+    )
     p.add_argument("--wait", type=float, default=20.0, metavar="S", help="start-up wait (s)")
     p.add_argument("--view-port", type=int, metavar="N", help="the view's WebSocket port (8765)")
     p.add_argument("--json", action="store_true", help="print every node's summary as JSON last")
@@ -66,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--driver", f"must be STATION=URL, got {item!r}")
         drivers[name] = url
     options = NodeOptions(out_dir=args.out, drivers=drivers, steps=args.steps, wait=args.wait)
+    options.site = args.site
     if args.view_port is not None:
         options.view["port"] = args.view_port
     nodes = [make_node(rig, spec, options) for spec in args.nodes]

@@ -87,7 +87,10 @@ def check_file(path: str | Path) -> list[str]:
     rig = _load_collecting(data, where, text, problems)
     if rig is None:
         return problems
-    for lines in (_check_entries(rig), _check_units(rig, data), _check_mesh(rig)):
+    from hilmesh.sites import site_problems
+
+    checks = (_check_entries(rig), _check_units(rig, data), _check_mesh(rig), site_problems(rig))
+    for lines in checks:
         for line in lines:
             if line not in problems:
                 problems.append(line)

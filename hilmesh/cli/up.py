@@ -61,6 +61,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="start only NODE (repeatable: station:NAME, recorder, ...) and join the rig's "
         "running router, e.g. to bring back a station lost mid-run; refuses if the rig is not up",
     )
+    p.add_argument(
+        "--site",
+        metavar="NAME",
+        help="bring up one site of a rig with [sites]: its router (at the site's router "
+        "endpoint, or --router), linked to the other sites', and the nodes placed there",
+    )
+    p.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="with --site: mutual TLS on the site's router and its links, and the site's "
+        "access control, from a `hilmesh certs` folder",
+    )
     p.add_argument("--steps", type=int, metavar="N", help="stop the run after N steps")
     p.add_argument(
         "--view-port",
@@ -154,6 +166,12 @@ def run(args: argparse.Namespace) -> int:
         rig = dataclasses.replace(rig, realtime=rig.realtime.with_enabled(args.rt))
     out = Path(args.out or rig.out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if getattr(args, "site", None):
+        from hilmesh.cli.up_site import run_site
+
+        return run_site(args, rig, out)
+    if getattr(args, "secure", None):
+        raise HilmeshError("--secure goes with --site (a single router: `hilmesh router --secure`)")
     if args.only:
         from hilmesh.cli.up_only import run_only
 

@@ -35,8 +35,12 @@ class RecorderNode(Node):
         rotate_bytes: int | None = None,
         rotate_s: float | None = None,
         info_timeout: float = 2.0,
+        site: str | None = None,
     ) -> None:
-        super().__init__(NAME)
+        from hilmesh.sites import node_name
+
+        super().__init__(node_name(NAME, site))  # one recorder per site: recorder-<site>
+        self.site = site
         self.rig = rig
         self.out_dir = Path(out_dir) if out_dir is not None else Path(rig.out_dir)
         self.flush_s = flush_s
@@ -52,7 +56,7 @@ class RecorderNode(Node):
     def on_activate(self, session: zenoh.Session) -> None:
         from hilmesh.record.service import Recorder, make_log
 
-        presence.claim(session, Keys(self.rig.name), NAME, "a recorder")
+        presence.claim(session, Keys(self.rig.name), self.name, "a recorder")
 
         def announce(path: Path) -> None:
             if self._ready.is_set():  # the first file is announced in the ready line
@@ -65,8 +69,11 @@ class RecorderNode(Node):
             self.rotate_bytes,
             self.rotate_s,
             on_file=announce,
+            site=self.site,
         )
-        self._recorder = Recorder(self.rig, session, self._log, info_timeout=self.info_timeout)
+        self._recorder = Recorder(
+            self.rig, session, self._log, info_timeout=self.info_timeout, name=self.name
+        )
         self._log.start()
         if not self._recorder.start():
             self.warning = "own event did not come back through the router within 2 s"

@@ -53,11 +53,14 @@ def make_log(
     rotate_bytes: int | None = None,
     rotate_s: float | None = None,
     on_file: Callable[[Path], None] | None = None,
+    site: str | None = None,
 ) -> McapLog:
     """The McapLog of a rig: rig, law, station, software and host metadata, the rig file."""
     metadata = dict(rig_metadata(rig))
     metadata["hilmesh.software"] = software_versions()
     metadata["hilmesh.host"] = host_info()
+    if site is not None:  # `hilmesh log merge` tells the sites' recordings apart by it
+        metadata["hilmesh.site"] = {"site": site}
     name = Path(rig.path).name if rig.path else f"{rig.name}.toml"
     attachments = [Attachment(name, rig.text.encode(), "application/toml")] if rig.text else []
     return McapLog(
@@ -76,8 +79,16 @@ def make_log(
 class Recorder:
     """Subscribes `hil/<rig>/**` on `session` and writes it to `log` until `stop` is set."""
 
-    def __init__(self, rig: Rig, session: zenoh.Session, log: McapLog, info_timeout: float = 2.0):
+    def __init__(
+        self,
+        rig: Rig,
+        session: zenoh.Session,
+        log: McapLog,
+        info_timeout: float = 2.0,
+        name: str = SOURCE,
+    ):
         self.rig = rig
+        self.name = name  # recorder-<site> when the rig has sites
         self.session = session
         self.log = log
         self.keys = Keys(rig.name)
@@ -91,7 +102,7 @@ class Recorder:
         router: once it has, the subscription is in place and nothing published is missed.
         Returns False if it did not come back within `wait` seconds."""
         put = self.log.put
-        own = self.keys.event(SOURCE)
+        own = self.keys.event(self.name)
         heard = threading.Event()
 
         def on_sample(sample: Any) -> None:
@@ -109,17 +120,17 @@ class Recorder:
             key = str(sample.key_expr)
             kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
             name = key.rsplit("/", 1)[-1]
-            put(key, encode_obj(make_event(kind, SOURCE, name=name)), now, now)
+            put(key, encode_obj(make_event(kind, self.name, name=name)), now, now)
 
         self._decls.append(self.session.declare_subscriber(self.keys.everything(), on_sample))
-        self._decls.append(self.session.liveliness().declare_token(self.keys.alive(SOURCE)))
+        self._decls.append(self.session.liveliness().declare_token(self.keys.alive(self.name)))
         self._decls.append(
             self.session.liveliness().declare_subscriber(
                 self.keys.alive_all(), on_alive, history=True
             )
         )
         path = self.log.path
-        hello = make_event("recording", SOURCE, path=str(path) if path else "")
+        hello = make_event("recording", self.name, path=str(path) if path else "")
         deadline = time.monotonic() + wait
         while not heard.is_set() and time.monotonic() < deadline:
             self.session.put(own, encode_obj(hello))
@@ -153,11 +164,11 @@ class Recorder:
         self, stop: threading.Event, on_stats: Callable[[dict[str, int]], None] | None = None
     ) -> None:
         """Put the counters on `event/recorder` every second until `stop`."""
-        pub = self.session.declare_publisher(self.keys.event(SOURCE))
+        pub = self.session.declare_publisher(self.keys.event(self.name))
         try:
             while not stop.wait(STATS_PERIOD_S):
                 counters = self.log.counters()
-                pub.put(encode_obj(make_event("recorder_stats", SOURCE, **counters)))
+                pub.put(encode_obj(make_event("recorder_stats", self.name, **counters)))
                 if on_stats is not None:
                     on_stats(counters)
         finally:
@@ -168,9 +179,9 @@ class Recorder:
         s): the subscription delivers in order, so once it is back every sample this process
         published before it is in the log, however far behind its callback thread ran."""
         if self._decls:
-            self._end = encode_obj(make_event("recording_end", SOURCE))
+            self._end = encode_obj(make_event("recording_end", self.name))
             with contextlib.suppress(zenoh.ZError):
-                self.session.put(self.keys.event(SOURCE), self._end)
+                self.session.put(self.keys.event(self.name), self._end)
                 self._end_heard.wait(wait)
         for decl in reversed(self._decls):  # the watch on alive/* before its own token goes
             with contextlib.suppress(zenoh.ZError):
