@@ -117,12 +117,12 @@ def site_problems(rig: Rig) -> list[str]:
             if node not in nodes:
                 out.append(f"{at}: unknown node {node!r} (nodes: {', '.join(sorted(nodes))})")
     for node in rig.nodes():
-        at = sites_of(rig, node)
-        if not at:
+        placed = sites_of(rig, node)
+        if not placed:
             out.append(f"{where}: sites: node {node!r} is at no site (add it to a site's nodes)")
-        elif len(at) > 1 and node not in MULTI_SITE_NODES:
+        elif len(placed) > 1 and node not in MULTI_SITE_NODES:
             out.append(
-                f"{where}: sites: node {node!r} is at {len(at)} sites ({', '.join(at)}); "
+                f"{where}: sites: node {node!r} is at {len(placed)} sites ({', '.join(placed)}); "
                 f"only {' and '.join(sorted(MULTI_SITE_NODES))} may sit at several"
             )
     return out + _placement_problems(rig)

@@ -40,6 +40,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rec.add_argument("-o", "--out", metavar="OUT", help="output (default FILE.recovered.mcap)")
     rec.set_defaults(func=run_recover)
 
+    mer = sub.add_parser(
+        "merge",
+        help="join the recordings of a rig's sites into one, on one timeline",
+        description="Join the recordings of a rig's sites into one MCAP: each file's clock "
+        "offset from the first is estimated from the messages both recorded (a step's inputs "
+        "and outputs go both ways) and taken off its times; a message recorded at several "
+        "sites is written once; the offsets are in the metadata record hilmesh.merge.",
+        epilog="example: hilmesh log merge lab/battery-*.mcap office/battery-*.mcap -o run.mcap",
+    )
+    mer.add_argument("files", nargs="+", metavar="FILE")
+    mer.add_argument("-o", "--out", required=True, metavar="OUT", help="the merged MCAP")
+    mer.set_defaults(func=run_merge)
+
     exp = sub.add_parser(
         "export",
         help="export to CSV, MATLAB or a Foxglove-readable MCAP",
@@ -132,4 +145,19 @@ def run_export(args: argparse.Namespace) -> int:
         raise HilmeshError(f"cannot write {out}: {exc.strerror or exc}") from None
     except ValueError as exc:
         raise HilmeshError(f"{out}: {exc}") from None
+    return 0
+
+
+def run_merge(args: argparse.Namespace) -> int:
+    from hilmesh.errors import ConfigError, HilmeshError
+    from hilmesh.record.merge import merge
+
+    for name in args.files:
+        if not Path(name).is_file():
+            raise ConfigError(name, "no such file")
+    try:
+        report = merge(args.files, args.out)
+    except OSError as exc:
+        raise HilmeshError(f"cannot write {args.out}: {exc.strerror or exc}") from None
+    print(f"hilmesh log merge: {report.line()}")
     return 0

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from hilmesh.record.merge import merge
 from hilmesh.record.reader import iter_messages
 from tests.conftest import Spawner, free_port
 from tests.sites.rigs import sites_rig
@@ -49,6 +50,14 @@ def test_a_run_across_two_sites_is_recorded_at_both(spawn: Spawner, tmp_path: Pa
     assert lab_keys["hil/sites/station/cycler/cmd"] >= 299
     err = office.stderr_text()
     assert "recorder-lab joined" in err and "Traceback" not in err, err
+    # Both recordings on one timeline: every step once, the lab's commands in too.
+    merged = tmp_path / "merged.mcap"
+    report = merge([at_office, at_lab], merged)
+    assert report.offsets[1].method == "exchange", report.offsets
+    assert abs(report.offsets[1].offset_ns) < 50_000_000  # one host: one clock, give or take
+    keys = _keys(str(merged))
+    assert keys["hil/sites/sim/battery/in"] == 300 and keys["hil/sites/sim/battery/out"] == 300
+    assert keys["hil/sites/station/cycler/cmd"] == lab_keys["hil/sites/station/cycler/cmd"]
 
 
 @pytest.mark.timeout(60)
