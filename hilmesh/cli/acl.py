@@ -25,13 +25,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="cert",
         help="identify daemons by TLS certificate CN (default), usrpwd user name, or both",
     )
+    p.add_argument(
+        "--site",
+        metavar="NAME",
+        help="the section of one site's router (a rig with [sites]): its own daemons, and the "
+        "linked sites' routers by their Zenoh id",
+    )
     p.add_argument("--json", action="store_true", help="plain JSON of the section")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig)
-    acl = access_control(rig, by=args.by)
+    if args.site:
+        from hilmesh.errors import ConfigError
+        from hilmesh.mesh.security.site_acl import site_access_control
+
+        if args.site not in rig.sites:
+            known = ", ".join(rig.sites) or "none"
+            raise ConfigError(rig.path, f"--site {args.site}: no such site (sites: {known})")
+        acl = site_access_control(rig, args.site, by=args.by)
+    else:
+        acl = access_control(rig, by=args.by)
     if args.json:
         print(json.dumps(acl, indent=2))
         return 0

@@ -53,6 +53,7 @@ def test_there_is_a_unit_per_daemon() -> None:
         "hilmesh-coordinator.service",
         "hilmesh-simhost.service",
         "hilmesh-recorder.service",
+        "hilmesh-site@.service",
     }
 
 
@@ -77,7 +78,11 @@ def test_unit_is_hardened_and_stops_gracefully(unit: Path) -> None:
     assert "network-online.target" in " ".join(sections(unit)["Unit"]["After"])
     if unit.name != "hilmesh-router.service":
         assert one("Environment").startswith("HILMESH_ZENOH_CONFIG=/etc/hilmesh/zenoh/")
-        assert "--rig /etc/hilmesh/${HILMESH_RIG}.toml" in one("ExecStart")
+        rig = "/etc/hilmesh/${HILMESH_RIG}.toml"
+        if unit.name == "hilmesh-site@.service":  # `up RIG --site %i`: the rig is positional
+            assert f"up {rig} --site %i" in one("ExecStart")
+        else:
+            assert f"--rig {rig}" in one("ExecStart")
 
 
 def test_station_keeps_time_for_its_safe_state_and_reaches_serial_ports() -> None:
@@ -175,6 +180,7 @@ def test_step_path_units_may_run_at_real_time_priority_and_the_others_may_not(un
         "hilmesh-station@.service",
         "hilmesh-coordinator.service",
         "hilmesh-simhost.service",
+        "hilmesh-site@.service",  # a site's station, coordinator or sim host
     ):
         assert service["RestrictRealtime"] == ["no"], unit.name
         assert int(service["LimitRTPRIO"][0]) >= 50 and service["LimitMEMLOCK"] == ["infinity"]

@@ -7,6 +7,7 @@ import json
 from collections.abc import Iterator
 from contextlib import ExitStack
 from pathlib import Path
+from typing import Any
 
 import pytest
 import zenoh
@@ -122,3 +123,22 @@ def test_through_linked_site_routers_only_the_allowed_crosses(
         keys = {k for k, *_ in list(seen.samples)}
         assert cmds.samples, "the lab's own command reached its station"
         assert not any(k.endswith("/cmd") for k in keys), keys
+
+
+def _set(value: Any) -> Any:
+    """A config section as written: the fields Zenoh fills in with null left out."""
+    if isinstance(value, dict):
+        return {k: _set(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_set(v) for v in value]
+    return value
+
+
+@pytest.mark.parametrize("site", ["lab", "office", "hq"])
+def test_the_shipped_site_router_configs_are_the_generated_ones(site: str) -> None:
+    root = Path(__file__).resolve().parents[2]
+    rig = load_rig(root / "deploy/rigs/battery-sites.toml")
+    conf = zenoh.Config.from_json5((root / f"deploy/zenoh/sites/{site}.json5").read_text())
+    assert _set(json.loads(conf.get_json("access_control"))) == site_access_control(rig, site)
+    assert json.loads(conf.get_json("id")) == site_zid(rig.name, site)
+    assert json.loads(conf.get_json("listen/endpoints")) == [rig.sites[site].router]
