@@ -181,7 +181,7 @@ class _Driver:
     def _act(self, step: Step, bad: list[Verdict]) -> None:
         from hilmesh.view.ask import NoAnswer
 
-        verb, target, *rest = step.do
+        verb, target, *_ = step.do
         if verb in RUNNER_VERBS:
             why = _kill(self.up, target)
             if why is not None:
