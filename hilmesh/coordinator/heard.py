@@ -93,7 +93,7 @@ class MeshHeard:
             else:
                 self._todo.append(("run_end", ""))
             return
-        if name == "recorder" and put:
+        if name.startswith("recorder") and put:  # recorder, or recorder-<site>
             self._todo.append(("latched", ""))  # a recorder (back) on the mesh hears the faults
             return
         b = self.by_station.get(name)

@@ -161,7 +161,7 @@ class SimHostNode(Node):
             else:
                 self._coord_alive.clear()
                 self._answers.put(GONE)  # wakes a step waiting for outputs that will not come
-        elif name == "recorder" and put and self.outages:
+        elif name.startswith("recorder") and put and self.outages:
             for past in list(self.outages):  # a recorder back on the mesh: the gaps it missed
                 self._event("outage", None, **past)
 
