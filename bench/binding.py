@@ -6,7 +6,8 @@ own Python (inputs checked, the shadow model stepped, scaled and limited, the co
 measurement decoded, checked, rescaled and mixed, the output encoded), not Zenoh. The shadow
 model's own step is timed apart and named, since it is physics, not overhead. The baseline, in
 the same run: plain msgpack packing and unpacking the same messages (one command, one
-measurement and one output a binding).
+measurement and one output a binding). Times are this thread's CPU time (`time.thread_time`),
+so a busy machine's preemptions do not count, only its caches do.
 
     python -m bench.binding [--steps 20000]
 """
@@ -91,32 +92,32 @@ def run(steps: int) -> dict[str, float]:
     gc.collect()
     gc.disable()
     try:
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for k in range(steps):
             t = k * 0.01
             node.step(k, t, inputs)
             for name, station in stations.items():
                 payload = encode(Message(k, t, meas[name], station))
                 node._meas(station, payload, None, 0)
-        total = time.perf_counter() - t0
+        total = time.thread_time() - t0
         # the station's encode of its measurement is not the coordinator's: taken out below
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for k in range(steps):
             for name, station in stations.items():
                 encode(Message(k, k * 0.01, meas[name], station))
-        station_side = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        station_side = time.thread_time() - t0
+        t0 = time.thread_time()
         for _ in range(steps):
             for b in node.bindings.values():
                 b.model.step(b.shadow, inputs[b.name], b.dt)
-        physics = time.perf_counter() - t0
+        physics = time.thread_time() - t0
         pack, unpack = msgpack.packb, msgpack.unpackb
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for k in range(steps):
             for name in stations:
                 for signals in (inputs[name], meas[name], meas[name]):
                     unpack(pack({"k": k, "t": k * 0.01, "s": signals}))
-        raw = time.perf_counter() - t0
+        raw = time.thread_time() - t0
     finally:
         gc.enable()
     hardware = sum(b.counters.hardware_steps for b in node.bindings.values())
