@@ -193,12 +193,11 @@ def causes(p: Prediction, top: int = 2) -> str:
 
 
 def _why_motor(o: Outcome) -> str:
-    t = o.plain.signals["T"]
     return (
-        "Eqs. 2.1-2.2 leave a motor no characteristic group (its three parameters all repeat), "
-        "so the scaled induction motor is exactly similar and without a window only rounding "
-        f"remains ({t.rms_biased:.2g} N*m); the thesis's 17.4 N*m came from PSAT's own "
-        "torque-speed maps, whose dimensionless curves are close but not equal (Fig. 2-4). "
+        "Eqs. 2.1-2.2's three parameters all repeat, so only the machines' shapes differ: the PM "
+        "motor's field weakening and losses against the induction motor's breakdown-limited "
+        f"constant-power range and losses ({causes(o.plain)}); the thesis's 17.4 N*m came from "
+        "PSAT's maps of two such machines (Fig. 2-4), ours from the ratings' physical models. "
         + clipping(o)
     )
 
@@ -225,9 +224,9 @@ def _why_li(o: Outcome) -> str:
 
 def _why_engine(o: Outcome) -> str:
     return (
-        "Both engines follow Eq. 4.7 with P1 = P2 = 1 (spark ignition), so the scaled Ford is "
-        "exactly similar and only rounding remains; the thesis's 2.51 N*m came from PSAT's "
-        "engine maps, which differ from Eq. 4.7 and from each other (Fig. 4-5). " + clipping(o)
+        "Each engine's full-load curve peaks where its own does (P1, P2 from its published peak "
+        f"torque: {causes(o.plain)}); the thesis's 2.51 N*m came from PSAT's engine maps, which "
+        "differ from each other in the same way (Fig. 4-5). " + clipping(o)
     )
 
 

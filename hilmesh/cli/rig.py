@@ -301,7 +301,9 @@ def _filled(where: str, st: Any, problems: list[str]) -> str | None:
 def _check_laws(rig: Any, known: list[str]) -> list[str]:
     """Each bound station with a known rating: the scaling law from prototype to hardware
     (skipped where the binding or its station has a problem already)."""
+    from hilmesh.characterize.window import windows
     from hilmesh.components import registry
+    from hilmesh.similitude.coverage import check_coverage
     from hilmesh.similitude.law import ScalingLaw
 
     out: list[str] = []
@@ -315,11 +317,12 @@ def _check_laws(rig: Any, known: list[str]) -> list[str]:
         if hardware is None:
             continue
 
-        def law(b: Any = b, hardware: str = hardware) -> Any:
+        def law(b: Any = b, hardware: str = hardware, st: Any = st) -> Any:
             spec = registry.spec(b.component)
-            return ScalingLaw(
-                spec, registry.rating(b.prototype, b.component), registry.rating(hardware)
-            )
+            hw = registry.rating(hardware)
+            out = ScalingLaw(spec, registry.rating(b.prototype, b.component), hw)
+            check_coverage(out, windows(hw, spec, dict(st.limits)))  # the map covers the run
+            return out
 
         problems: list[str] = []
         _catch(law, problems)

@@ -148,6 +148,7 @@ def run(args: argparse.Namespace) -> int:
     from hilmesh.characterize.report import text_report
     from hilmesh.characterize.runs import check_followed, prepare
     from hilmesh.cli.rigargs import is_rig_file, rig_binding
+    from hilmesh.cli.similarity_shape import shape_line, shape_part
 
     if not (math.isfinite(args.target) and args.target > 0):
         raise ConfigError("--target", f"must be a positive percentage, got {args.target}")
@@ -157,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
     prep = prepare(_request(args, rb))
     if rb is not None:
         prep = _as_in_rig(prep, rb)
+    _check_coverage(prep)
     pred = predict(
         prep.setup,
         prep.prototype,
@@ -166,9 +168,12 @@ def run(args: argparse.Namespace) -> int:
         target_pct=args.target,
     )
     check_followed(pred.trip, pred.component)
+    shape = shape_part(prep, pred) if not args.no_sensitivity else None
     if args.csv:
         _write_trace(args.csv, pred)
     out = pred.to_dict()
+    if shape is not None:
+        out["shape"] = shape
     if prep.initial_ocv is not None:
         out["initial_ocv_v"] = prep.initial_ocv
     if rb is not None:
@@ -179,7 +184,22 @@ def run(args: argparse.Namespace) -> int:
         if rb is not None:
             print(_rig_line(out["rig"]))
         print(text_report(out, abs(pred.error.initial) if pred.storage else None))
+        if shape is not None:
+            print(shape_line(shape))
     return 0
+
+
+def _check_coverage(prep: Prepared) -> None:
+    """Refuse, before the run, a hardware whose map does not cover what the scaling asks."""
+    from hilmesh.characterize.window import windows
+    from hilmesh.components import registry
+    from hilmesh.similitude.coverage import check_coverage
+    from hilmesh.similitude.law import ScalingLaw
+
+    s = prep.setup
+    spec = registry.spec(prep.prototype.component)
+    law = ScalingLaw(spec, prep.prototype, prep.hardware, time_scaling=s.time_scaling)
+    check_coverage(law, windows(prep.hardware, spec, s.limits) if s.window else None)
 
 
 def _request(args: argparse.Namespace, rb: RigBinding | None) -> Request:

@@ -84,11 +84,11 @@ class EngineModel(ModelBase):
             w = -_W_GUARD
         return self._T_base * self.full_load(w)
 
+    def observe(self, state: None) -> dict[str, float]:
+        return {}
+
 
 def full_load_peak(p1: float, p2: float) -> tuple[float, float]:
     """The torque peak (w_p, d_p) of Eq. 4.7's branch: w_p = P2/2, d_p = P1 + P2^2/4."""
     w_p = 0.5 * p2
     return w_p, p1 + w_p * w_p
-
-    def observe(self, state: None) -> dict[str, float]:
-        return {}

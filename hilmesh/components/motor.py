@@ -85,7 +85,7 @@ class MotorModel(ModelBase):
             return {"I": self._current(0.0, torque, 0.0, voltage), "T": torque}
         t_lim = self.torque_limit(omega)
         torque = p_unsat / omega
-        if t_lim * abs(omega) < self.P_max:
+        if t_lim < self.T_max and t_lim * abs(omega) < self.P_max:
             # Above the corner theta is a fraction of the power the machine has at this speed
             # (theta = T_ref / T_max(Omega), Eq. 2.1's I_max*V/Omega being T_max(Omega) where the
             # machine keeps rated power): a machine past its constant-power range gives less.

@@ -9,6 +9,7 @@ Rating file:
     [values]     NAME = number in the spec unit | "1.45 mohm"   (every parameter, no others)
     [tables.P]   of = "SOC", x = [...], y = [...]                (numbers or strings with units)
     [limits]     SIGNAL = ["lo", "hi"], SIGNAL_rate = "1000 A/s"  (hardware envelope)
+    [maps]       INPUT = ["lo", "hi"]   (the range the rating's curves are defined over)
 Everything is stored in SI base units. Rating.limits keeps the envelope under the keys
 "SIGNAL.lo", "SIGNAL.hi" and the slew limit under "SIGNAL.rate" (a dot cannot occur in a
 variable name); `envelope()` and `rate_limits()` give them back as the rig's shapes.
@@ -186,7 +187,7 @@ def load_rating(path: str | Path, spec: Spec) -> Rating:
 
 def rating_from_dict(data: Mapping[str, Any], spec: Spec, where: str) -> Rating:
     """Check a parsed rating against `spec` and build it in SI base units."""
-    _unknown(data, {"rating", "values", "tables", "limits"}, where, "rating")
+    _unknown(data, {"rating", "values", "tables", "limits", "maps"}, where, "rating")
     head = _table(data.get("rating"), where, "rating")
     _unknown(head, {"component", "name", "source", "description"}, where, "rating")
     component = _string(head, "component", where, "rating", True)
@@ -215,6 +216,7 @@ def rating_from_dict(data: Mapping[str, Any], spec: Spec, where: str) -> Rating:
         for key, raw in _table(data.get("tables", {}), where, "tables").items()
     }
     limits = _limits(_table(data.get("limits", {}), where, "limits"), spec, where)
+    maps = _maps(_table(data.get("maps", {}), where, "maps"), spec, where)
     rating = Rating(
         component=component,
         name=name,
@@ -224,6 +226,7 @@ def rating_from_dict(data: Mapping[str, Any], spec: Spec, where: str) -> Rating:
         limits=limits,
         origin=where,
         description=_string(head, "description", where, "rating", False),
+        maps=maps,
     )
     check_rating(spec, rating)
     return rating
@@ -309,6 +312,20 @@ def _limits(raw: Mapping[str, Any], spec: Spec, where: str) -> dict[str, float]:
         if not lo < hi:
             raise ConfigError(where, f"limits need lo < hi, got [{lo:g}, {hi:g}]", key)
         out[f"{key}.lo"], out[f"{key}.hi"] = lo, hi
+    return out
+
+
+def _maps(raw: Mapping[str, Any], spec: Spec, where: str) -> dict[str, tuple[float, float]]:
+    out = {}
+    for key, value in raw.items():
+        if key not in spec.inputs:
+            raise ConfigError(where, f"maps: not an input of {spec.name}", key)
+        if not isinstance(value, list) or len(value) != 2:
+            raise ConfigError(where, 'maps must be ["lo", "hi"]', key)
+        lo, hi = (_si(x, spec.variable(key).unit, where, key) for x in value)
+        if not lo < hi:
+            raise ConfigError(where, f"maps need lo < hi, got [{lo:g}, {hi:g}]", key)
+        out[key] = (lo, hi)
     return out
 
 

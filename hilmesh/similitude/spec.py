@@ -93,7 +93,9 @@ class Rating:
 
     `values` holds every parameter of the spec as a float in SI base units. `tables` holds
     operating-point curves for the model (absent: the scalar value is used everywhere).
-    `limits` are the unit's safe operating envelope (SI), used as station defaults.
+    `limits` are the unit's safe operating envelope (SI), used as station defaults. `maps` are
+    the ranges of inputs its curves are defined over ({"Omega": (lo, hi)}, SI; empty: not
+    declared): a run that would ask the model beyond them is refused (`similitude.coverage`).
     """
 
     component: str
@@ -104,6 +106,7 @@ class Rating:
     limits: Mapping[str, float] = field(default_factory=dict)
     origin: str = "<built-in>"
     description: str = ""
+    maps: Mapping[str, tuple[float, float]] = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]

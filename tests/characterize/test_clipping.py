@@ -54,27 +54,29 @@ def test_group_effects_do_not_change_with_the_window(capsys: pytest.CaptureFixtu
     assert tight["rms"] > wide["rms"]
 
 
-def test_a_motor_held_at_its_speed_window_errs_in_torque_only(
+def test_a_motor_held_at_its_speed_window_and_a_window_beyond_its_map(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     """The induction motor's 10,000 rpm window is below the scaled top speed of the Prius motor
-    (x2.81): those speed commands are held, the torque (theta*I_max*V/Omega) is wrong there,
-    the current (theta*I_max below saturation) is not."""
+    (x2.81): those speed commands are held, which is the window's part of the error beside the
+    shape's. A window wider than the induction motor's map (its 10,000 rpm top speed) would ask
+    its curves for speeds they do not cover: refused before the run, in one line."""
     out = _json(capsys, ["similarity", "prius-pm-30kw", "induction-35kw", "--duration", "300"])
     w = out["window"]
     assert w["clamps"]["Omega"] > 0 and w["clamps"]["V"] == 0
     assert w["signals"]["T"]["rms"] > 0.1
-    assert out["signals"]["T"]["rms"] == pytest.approx(w["signals"]["T"]["rms"], rel=1e-6)
-    assert out["signals"]["I"]["rms"] < 1e-9 * out["signals"]["I"]["scale"]
-    assert out["groups"] == [] and out["all_matched"]
-    wider = _json(
-        capsys,
-        [
-            "similarity", "prius-pm-30kw", "induction-35kw", "--duration", "300",
-            "--limit", "Omega=-20000 rpm,20000 rpm",
-        ],
-    )  # fmt: skip
-    assert wider["window"] is None and wider["signals"]["T"]["rms"] < 1e-9 * 305
+    assert {g["group"] for g in out["groups"]} == {"pi6", "pi7", "pi8", "pi9"}
+    assert not out["all_matched"] and out["shape"]["signals"]["T"]["rms"] > 1.0
+    argv = [
+        "similarity", "prius-pm-30kw", "induction-35kw", "--duration", "300",
+        "--limit", "Omega=-20000 rpm,20000 rpm",
+    ]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    for words in ("induction-35kw", "Omega", "-16877..16877 rpm", "-20000..20000 rpm",
+                  "beyond its map's range", "-10000..10000 rpm"):  # fmt: skip
+        assert words in err[0], (words, err[0])
 
 
 @pytest.mark.parametrize(

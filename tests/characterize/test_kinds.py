@@ -69,14 +69,23 @@ def test_every_kind_reports_each_output_signal(
         assert not storage_keys & set(out)
 
 
-def test_a_matched_pair_of_each_kind_predicts_no_error(capsys: pytest.CaptureFixture[str]) -> None:
-    """Engine (P1, P2 equal), ultracap (same cell, real time), motor (no group, no window):
-    similar by construction, so the error is rounding; the fuel-cell bench's time constants
-    differ, so its error is not."""
+def test_a_matched_pair_of_each_kind_predicts_no_error(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """Engine and motor with the prototype's shape (one machine at two sizes; the motor's map
+    and window widened to the scaled top speed), ultracap (same cell, real time): similar by
+    construction, so the error is rounding; the fuel-cell bench's time constants differ, so its
+    error is not."""
+    ford = rating_file(tmp_path, "ford-4p0l-120kw", "ford-1zz-curve", P1="0.4605", P2="1.5714")
+    im = rating_file(
+        tmp_path, "induction-35kw", "im-pm-shape", chi="1.25", k_bd="50.0", k_cu="0.05",
+        k_fe="0.015",
+    )  # fmt: skip
+    im.write_text(im.read_text().replace('"-10000 rpm", "10000 rpm"', '"-20000 rpm", "20000 rpm"'))
     for proto, hw, extra in (
-        ("toyota-1p8l-90kw", "ford-4p0l-120kw", []),
+        ("toyota-1p8l-90kw", str(ford), []),
         ("maxwell-pc2500-pack120", "maxwell-pc2500-module6", []),
-        ("prius-pm-30kw", "induction-35kw", ["--no-window"]),
+        ("prius-pm-30kw", str(im), []),
     ):
         out = _json(capsys, ["similarity", proto, hw, "--duration", "200", "--json", *extra])
         for s, e in out["signals"].items():

@@ -46,18 +46,26 @@ def test_json_holds_each_figure_thesis_and_ours(capsys: pytest.CaptureFixture[st
 
 
 def test_the_packaged_pairs_without_characteristic_mismatch_are_exact() -> None:
-    """Motor (no group), engine (P1, P2 equal) and the two NiMH packs (built similar): without
-    a window only rounding is left, so the thesis's figures are PSAT's maps, not the method."""
+    """The two NiMH packs (built similar): without a window only rounding is left, so the
+    thesis's figures are PSAT's maps, not the method."""
     res = outcomes()
-    for key in ("motor", "engine", "nimh", "nimh-30s"):
+    for key in ("nimh", "nimh-30s"):
         for f in res[key]["figures"]:
             assert abs(f["ours"]) < 1e-9, (key, f)
-    assert res["motor"]["window"]["clamps"]["Omega"] > 0
-    motor_t = next(f for f in res["motor"]["figures"] if f["signal"] == "T")
-    assert motor_t["ours_with_window"] > 0.1  # the speed window's clipping
     # The NiMH pair cannot follow US06 within the 12.5 Ah pack's voltage window.
     assert res["nimh"]["window"]["trip"]["signal"] == "V"
     assert res["nimh"]["figures"][0]["ours_with_window"] is None
+
+
+def test_motor_and_engine_reproduce_the_thesis_within_three_times() -> None:
+    """The machines' own shapes give the thesis's motor and engine errors within 3x, and the
+    groups to blame are shape groups."""
+    res = outcomes()
+    for key in ("motor", "engine"):
+        for f in res[key]["figures"]:
+            assert f["thesis"] / 3 < f["ours_with_window"] < 3 * f["thesis"], (key, f)
+    assert res["motor"]["window"]["clamps"]["Omega"] > 0
+    assert "pi7" in res["motor"]["why"] and "pi3" in res["engine"]["why"]
 
 
 def test_nimh_against_li_ion_blames_its_groups() -> None:

@@ -145,13 +145,21 @@ def motor_inputs(n: int) -> list[dict[str, float]]:
     return out
 
 
-def test_motor_prius_and_induction_agree():
-    """All motor parameters are repeating (Eq. 2.5): any two ratings of this model are similar."""
+def test_motor_prius_and_induction_differ_only_in_their_shape():
+    """The three parameters of Eqs. 2.1-2.2 all repeat, so what is left to differ is the shape:
+    a PM machine and an induction machine are not one machine at two sizes."""
     proto = registry.rating("prius-pm-30kw")
     hw = registry.rating("induction-35kw")
-    _, tr = check_matched("motor", proto, hw, motor_inputs(20_000))
-    t = tr.prototype["T"]
-    assert max(abs(v) for v in t) == pytest.approx(305.0)  # torque limit reached
+    law = law_for("motor", proto, hw)
+    assert {e.variable for e in law.similarity.unmatched} == {"chi", "k_bd", "k_cu", "k_fe"}
+    tr = run_pair(law, registry.model(proto), registry.model(hw), motor_inputs(20_000), DT)
+    assert tr.rms("T") > 1.0 and tr.rms("I") > 1.0
+    same = derive(hw, "induction-with-pm-shape", **{k: proto.values[k] for k in SHAPE})
+    _, tr = check_matched("motor", proto, same, motor_inputs(20_000))
+    assert max(abs(v) for v in tr.prototype["T"]) == pytest.approx(305.0)  # torque limit reached
+
+
+SHAPE = ("chi", "k_bd", "k_cu", "k_fe")
 
 
 def test_motor_derived_rating_agrees():
@@ -173,11 +181,17 @@ def engine_inputs(n: int, omega_max: float) -> list[dict[str, float]]:
     ]
 
 
-def test_engine_toyota_and_ford_agree():
-    """Both spark ignition: P1, P2 equal, so the thesis's 90 kW/120 kW pair is similar."""
+def test_engine_toyota_and_ford_differ_in_their_full_load_curves():
+    """Each engine's full-load curve peaks where its own does (P1, P2 from its published peak):
+    the 4-cylinder and the V6 are not one engine at two sizes; with one curve they would be."""
     proto = registry.rating("toyota-1p8l-90kw")
     hw = registry.rating("ford-4p0l-120kw")
-    check_matched("engine", proto, hw, engine_inputs(10_000, 700.0))
+    law = law_for("engine", proto, hw)
+    assert {e.variable for e in law.similarity.unmatched} == {"P1", "P2"}
+    tr = run_pair(law, registry.model(proto), registry.model(hw), engine_inputs(10_000, 700.0), DT)
+    assert tr.rms("T") > 1.0
+    same = derive(hw, "ford-with-toyota-curve", P1=proto.values["P1"], P2=proto.values["P2"])
+    check_matched("engine", proto, same, engine_inputs(10_000, 700.0))
 
 
 def test_engine_derived_rating_agrees():

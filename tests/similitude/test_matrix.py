@@ -42,12 +42,17 @@ def test_mass_row_dropped_for_electrical_components_only() -> None:
 
 
 def test_table_2_2_motor() -> None:
+    """Table 2-2's five groups, then the machine's shape parameters, each a group by itself."""
     assert table("motor") == {
         "pi1": {"I": "1", "I_max": "-1"},
         "pi2": {"T": "1", "T_max": "-1"},
         "pi3": {"V": "1", "I_max": "1", "P_max": "-1"},
         "pi4": {"Omega": "1", "P_max": "-1", "T_max": "1"},
         "pi5": {"theta": "1"},
+        "pi6": {"chi": "1"},
+        "pi7": {"k_bd": "1"},
+        "pi8": {"k_cu": "1"},
+        "pi9": {"k_fe": "1"},
     }
 
 
@@ -114,7 +119,7 @@ def test_table_4_8_fuelcell_errata_10_11() -> None:
 @pytest.mark.parametrize(
     ("kind", "characteristic"),
     [
-        ("motor", set()),
+        ("motor", {"pi6", "pi7", "pi8", "pi9"}),  # the shape only: Eq. 2.5's three all repeat
         ("battery", {"pi1", "pi2", "pi6"}),  # Eq. 3.6 (pi7 is the time group, erratum 18)
         ("ultracap", set()),  # Eq. 4.5: only the time group pi1
         ("engine", {"pi3", "pi4"}),  # P1 and P2 (Section 4.2)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -219,9 +220,19 @@ def test_motor_and_engine_commands_invert_the_component_models() -> None:
             power_max=motor_r["P_max"],
             torque_max=motor_r["T_max"],
         )
-        .with_part("engine", power_max=engine_r["P_max"], speed_at_power_max=engine_r["omega_Pmax"])
+        .with_part(
+            "engine",
+            power_max=engine_r["P_max"],
+            speed_at_power_max=engine_r["omega_Pmax"],
+            P1=engine_r["P1"],
+            P2=engine_r["P2"],
+        )
     )
-    motor, engine = registry.model(motor_r), registry.model(engine_r)
+    # The strategy knows Eq. 2.2's envelope, not the machine's field weakening: the motor is
+    # the rating's size with Eqs. 2.1-2.2's shape (a rating without shape parameters).
+    sized = {k: motor_r[k] for k in ("I_max", "P_max", "T_max")}
+    motor = registry.model(dataclasses.replace(motor_r, values=sized))
+    engine = registry.model(engine_r)
     sim = VehicleSim(p, load_cycle("udds"), DT)
     checked = [0, 0]
     for k in range(sim.n_steps):
