@@ -162,11 +162,10 @@ def test_predicted_error_of_each_kind_matches_the_mesh_run(
     rig, name = kind_rig(tmp_path, router, kind, **c)
     measured = mesh_errors(spawn, router, rig, name, kind, steps)
     if kind == "motor":
-        # The window chosen to clip does clip, and the prediction lays the whole torque error
-        # measured through the mesh at its door (a motor has no group to blame).
-        assert pred.clamped > 100 and pred.window is not None and pred.groups == ()
-        assert pred.window.share == pytest.approx(1.0)
-        assert pred.window.signals["T"].rms / measured["T"] == pytest.approx(1.0, abs=0.05)
+        # The window chosen to clip does clip; beside it the machines' shapes differ (the
+        # motor's only groups), and the two together are what the mesh measures.
+        assert pred.clamped > 100 and pred.window is not None
+        assert {g.name for g in pred.groups} == {"pi6", "pi7", "pi8", "pi9"}
     else:
         assert pred.window is None and pred.dominant() is not None
     for sig, m in measured.items():
