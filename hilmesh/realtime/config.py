@@ -7,6 +7,7 @@
     gc = "freeze"           # "freeze": collector off the step path, run in slack | "normal"
     timer_slack = "50 us"   # the kernel's timer slack for this process's sleeps
     spin = "200 us"         # wake this long before a deadline and wait it out yielding
+    switch_interval = "5 ms"  # how long a thread may hold the GIL while another waits for it
     required = false        # true: refuse to start when the OS refuses any of this
     max_overruns = 50       # consecutive late answers of a binding before it falls back
     grace = "2 s"           # start-up time in which overruns are counted but not acted on
@@ -36,6 +37,7 @@ KEYS = {
     "max_overruns",
     "grace",
     "cpus",
+    "switch_interval",
 }
 GC_MODES = ("freeze", "normal")
 
@@ -50,6 +52,7 @@ class RealtimeConfig:
     gc: str = "freeze"
     timer_slack_s: float = 50e-6
     spin_s: float = 0.0
+    switch_interval_s: float | None = None  # None: Python's own (5 ms)
     required: bool = False
     max_overruns: int | None = None
     grace_s: float = 2.0
@@ -76,6 +79,13 @@ def realtime_entry(data: Mapping[str, Any], where: str) -> RealtimeConfig:
     slack = round(quantity(data.get("timer_slack", "50 us"), "s", where, at + ".timer_slack"), 9)
     spin = round(quantity(data.get("spin", "0 s"), "s", where, at + ".spin"), 9)
     grace = round(quantity(data.get("grace", "2 s"), "s", where, at + ".grace"), 9)
+    switch = None
+    if "switch_interval" in data:
+        switch = round(quantity(data["switch_interval"], "s", where, at + ".switch_interval"), 9)
+        if not 1e-5 <= switch <= 0.1:
+            raise ConfigError(
+                where, f"must be between 10 us and 0.1 s, got {switch:g} s", at + ".switch_interval"
+            )
     bounds = (("timer_slack", slack, 0.01), ("spin", spin, 0.01), ("grace", grace, 3600.0))
     for name, value, top in bounds:
         if not 0 <= value <= top:
@@ -112,6 +122,7 @@ def realtime_entry(data: Mapping[str, Any], where: str) -> RealtimeConfig:
         gc=gc,
         timer_slack_s=slack,
         spin_s=spin,
+        switch_interval_s=switch,
         required=flag(data.get("required", False), where, at + ".required"),
         max_overruns=overruns,
         grace_s=grace,

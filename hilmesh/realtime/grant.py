@@ -18,6 +18,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -54,6 +55,9 @@ class Syscalls:
 
     def policy(self, tid: int = 0) -> int:
         return os.sched_getscheduler(tid)
+
+    def switch_interval(self, seconds: float) -> None:
+        sys.setswitchinterval(seconds)
 
     def set_affinity(self, cpus: set[int]) -> None:
         os.sched_setaffinity(0, cpus)
@@ -207,11 +211,17 @@ def apply(rt: RealtimeConfig, process: str, sys_: Syscalls = SYSCALLS) -> Grante
             sys_.timer_slack(max(1, round(rt.timer_slack_s * 1e9)))
         except OSError as exc:
             g.refused.append(f"timer slack refused ({exc.strerror})")
+    if rt.switch_interval_s is not None:
+        # A step thread woken by an answer waits for the GIL at most this long while a callback
+        # thread finishes its Python (Python's own 5 ms is five steps at 1 kHz).
+        sys_.switch_interval(rt.switch_interval_s)
     what = [f"SCHED_FIFO {g.priority}" if g.fifo else "normal priority"]
     if g.cpus:
         what.append(f"cpus {list(g.cpus)}")
     if g.locked:
         what.append("memory locked")
+    if rt.switch_interval_s is not None:
+        what.append(f"GIL switch interval {rt.switch_interval_s * 1e6:g} us")
     what.append(sys_.throttle())
     g.lines.append(f"hilmesh {process}: real time: {', '.join(what)}")
     for why in g.refused:

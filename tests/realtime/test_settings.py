@@ -33,6 +33,9 @@ class FakeOS(grant.Syscalls):
     def policy(self, tid: int = 0) -> int:
         return os.SCHED_FIFO
 
+    def switch_interval(self, seconds: float) -> None:
+        self.calls.append(("switch", seconds))
+
     def set_affinity(self, cpus: set[int]) -> None:
         self.calls.append(("affinity", sorted(cpus)))
 
@@ -80,6 +83,15 @@ def test_the_machine_cap_lowers_the_priority_never_raises_it() -> None:
         del os.environ[grant.CAP_ENV]
 
 
+def test_the_gil_switch_interval_is_set_only_when_asked() -> None:
+    fake = FakeOS()
+    g = grant.apply(RealtimeConfig(enabled=True, switch_interval_s=2e-4), "host", fake)
+    assert ("switch", 2e-4) in fake.calls and "GIL switch interval 200 us" in g.lines[0]
+    fake = FakeOS()
+    grant.apply(RealtimeConfig(enabled=True), "host", fake)
+    assert not [c for c in fake.calls if c[0] == "switch"]
+
+
 def test_defaults_ask_nothing_of_the_os() -> None:
     rt = realtime_entry({}, WHERE)
     assert rt == RealtimeConfig() and not rt.enabled
@@ -98,9 +110,12 @@ def test_a_full_table_is_read_in_si() -> None:
             "max_overruns": 5,
             "grace": "500 ms",
             "cpus": {"host": [1]},
+            "switch_interval": "200 us",
         },
         WHERE,
     )
+    assert rt.switch_interval_s == pytest.approx(200e-6)
+    assert realtime_entry({}, WHERE).switch_interval_s is None
     assert rt.priority == 70 and rt.max_overruns == 5 and rt.cpus == {"host": (1,)}
     assert rt.timer_slack_s == pytest.approx(10e-6) and rt.spin_s == pytest.approx(200e-6)
     assert rt.grace_s == pytest.approx(0.5)
@@ -119,6 +134,8 @@ def test_a_full_table_is_read_in_si() -> None:
         ({"cpus": {"host": []}}, "realtime.cpus.host: must be a non-empty list"),
         ({"cpus": {"host": [-1]}}, "realtime.cpus.host"),
         ({"prio": 5}, "prio"),
+        ({"switch_interval": "1 us"}, "realtime.switch_interval: must be between 10 us and 0.1 s"),
+        ({"switch_interval": "5 V"}, "realtime.switch_interval"),
     ],
 )
 def test_a_bad_entry_is_one_line_naming_it(table: dict[str, object], says: str) -> None:
