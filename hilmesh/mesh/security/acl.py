@@ -16,7 +16,7 @@ certificate common name (both must match when both are used).
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -193,17 +193,29 @@ def access_control(
     if by not in BY:
         raise ConfigError("access control", f"by must be one of {', '.join(BY)}, got {by!r}")
     names = dict(names or {})
+
+    def subject(who: str) -> dict[str, Any]:
+        ident = names.get(who, who)
+        out: dict[str, Any] = {"id": who}
+        if by in ("user", "both"):
+            out["usernames"] = [ident]
+        if by in ("cert", "both"):
+            out["cert_common_names"] = [ident]
+        return out
+
+    return section(principals(rig), subject)
+
+
+def section(
+    grants_by_who: Mapping[str, list[Grant]], subject: Callable[[str], dict[str, Any]]
+) -> dict[str, Any]:
+    """An `access_control` section: deny by default, each principal's grants as allow rules,
+    `subject(who)` saying how the router knows it (user name, certificate CN, Zenoh id)."""
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    for who, grants in principals(rig).items():
-        ident = names.get(who, who)
-        subject: dict[str, Any] = {"id": who}
-        if by in ("user", "both"):
-            subject["usernames"] = [ident]
-        if by in ("cert", "both"):
-            subject["cert_common_names"] = [ident]
-        subjects.append(subject)
+    for who, grants in grants_by_who.items():
+        subjects.append(subject(who))
         ids = []
         for n, g in enumerate(grants):
             rid = f"{who}-{n}-{g.flow}-{'+'.join(g.messages)}"

@@ -14,7 +14,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from hilmesh.mesh.keys import Keys
-from hilmesh.mesh.security.acl import BY, IN, OUT, Grant, principals
+from hilmesh.mesh.security.acl import BY, IN, OUT, Grant, principals, section
 from hilmesh.sites import links_of, node_name, site_zid
 
 if TYPE_CHECKING:
@@ -115,37 +115,16 @@ def site_access_control(rig: Rig, site: str, by: str = "cert") -> dict[str, Any]
     """The `access_control` section of site `site`'s router: daemons by certificate CN (and/or
     user name, `by`), linked sites' routers by their Zenoh id (`site_zid`)."""
     assert by in BY
-    rules: list[dict[str, Any]] = []
-    subjects: list[dict[str, Any]] = []
-    policies: list[dict[str, Any]] = []
-    for who, grants in site_principals(rig, site).items():
-        subject: dict[str, Any] = {"id": who}
+
+    def subject(who: str) -> dict[str, Any]:
+        out: dict[str, Any] = {"id": who}
         if who.startswith("site-"):
-            subject["zids"] = [site_zid(rig.name, who[5:])]
-        else:
-            if by in ("user", "both"):
-                subject["usernames"] = [who]
-            if by in ("cert", "both"):
-                subject["cert_common_names"] = [who]
-        subjects.append(subject)
-        ids = []
-        for n, g in enumerate(grants):
-            rid = f"{who}-{n}-{g.flow}-{'+'.join(g.messages)}"
-            ids.append(rid)
-            rules.append(
-                {
-                    "id": rid,
-                    "permission": "allow",
-                    "flows": [g.flow],
-                    "messages": list(g.messages),
-                    "key_exprs": list(g.keys),
-                }
-            )
-        policies.append({"id": who, "rules": ids, "subjects": [who]})
-    return {
-        "enabled": True,
-        "default_permission": "deny",
-        "rules": rules,
-        "subjects": subjects,
-        "policies": policies,
-    }
+            out["zids"] = [site_zid(rig.name, who[5:])]
+            return out
+        if by in ("user", "both"):
+            out["usernames"] = [who]
+        if by in ("cert", "both"):
+            out["cert_common_names"] = [who]
+        return out
+
+    return section(site_principals(rig, site), subject)
