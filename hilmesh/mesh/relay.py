@@ -1,11 +1,20 @@
-"""A TCP relay that holds every byte for a fixed time in each direction: a long link on one host.
+"""A TCP relay that makes a long, imperfect link on one host: delay, jitter, loss, a bandwidth
+cap, cuts and flapping, in each direction.
 
 Labs are tens to thousands of kilometres apart; tests and benchmarks here run on loopback or in
 network namespaces whose kernel has no netem. Put this relay between a client and the router
-(client -> relay -> router) and each direction gets `delay` seconds more latency, with order
-kept (one FIFO per direction, released in arrival order) and bounded memory (a reader stops
-reading once `max_buffer` bytes wait, so TCP flow control pushes back on the sender).
-`cut()` drops every connection and refuses new ones, like a link going down.
+(client -> relay -> router), or between two sites' routers, and each direction gets the
+`LinkFaults` of `hilmesh.mesh.linkfaults` (what they mean for a TCP-carried Zenoh link is said
+there: a lost segment is a late burst, never a hole), with order kept (one FIFO per direction,
+released in arrival order) and bounded memory (a reader stops reading once `max_buffer` bytes
+wait, so TCP flow control pushes back on the sender).
+
+`cut()` takes the link down until `restore()`: by default it drops every connection (what is
+held is dropped and counted) and refuses new ones, as a link whose router resets them; with
+`hold=True` it goes silent instead (nothing read or passed on, new connections refused), as a
+WAN whose packets vanish: Zenoh then finds the link dead when its lease runs out. Flapping
+(`LinkFaults.flap_every`) cuts by itself on a schedule. Every cut is kept in `outages` with its
+wall-clock start and end.
 """
 
 from __future__ import annotations
@@ -15,11 +24,24 @@ import socket
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from types import TracebackType
+
+from hilmesh.mesh.linkfaults import LinkFaults
 
 MAX_BUFFER = 4 << 20
 """Bytes held per direction before the relay stops reading from the sender."""
 _CHUNK = 65536
+
+
+@dataclass
+class Outage:
+    """One cut of the link: wall-clock start and end (s since the epoch; None while down)."""
+
+    start: float
+    end: float | None = None
+    dropped_bytes: int = 0
 
 
 def _nodelay(sock: socket.socket) -> None:
@@ -38,6 +60,7 @@ class _Pipe:
         self.relay = link.relay
         self.src, self.dst = src, dst
         self.up = up
+        self.shaper = self.relay.faults.shaper(link.n, up)
         self.fifo: deque[tuple[float, bytes]] = deque()
         self.buffered = 0
         self.eof = False
@@ -53,18 +76,20 @@ class _Pipe:
             t.start()
 
     def _read(self) -> None:
+        relay = self.relay
+        size = relay.faults.read_size(_CHUNK)
         try:
             while True:
                 with self.cond:
-                    while self.buffered >= self.relay.max_buffer and not self.broken:
+                    while (self.buffered >= relay.max_buffer or relay.holding) and not self.broken:
                         self.cond.wait(0.1)
                     if self.broken:
                         return
-                data = self.src.recv(_CHUNK)
+                data = self.src.recv(size)
                 if not data:
                     break
-                due = time.monotonic() + self.relay.delay
                 with self.cond:
+                    due = self.shaper.due(time.monotonic(), len(data))
                     self.fifo.append((due, data))
                     self.buffered += len(data)
                     self.cond.notify_all()
@@ -78,7 +103,9 @@ class _Pipe:
         try:
             while True:
                 with self.cond:
-                    while not self.fifo and not self.eof and not self.broken:
+                    while (
+                        (not self.fifo and not self.eof) or self.relay.holding
+                    ) and not self.broken:
                         self.cond.wait(0.1)
                     if self.broken or (not self.fifo and self.eof):
                         break
@@ -99,9 +126,15 @@ class _Pipe:
             return
         self.link.finished()
 
-    def stop(self) -> None:
+    def stop(self) -> int:
+        """Stop both threads; the bytes still held, dropped with the connection."""
         with self.cond:
             self.broken = True
+            self.cond.notify_all()
+            return self.buffered
+
+    def wake(self) -> None:
+        with self.cond:
             self.cond.notify_all()
 
     def join(self, timeout: float) -> None:
@@ -114,12 +147,14 @@ class _Link:
 
     def __init__(self, relay: DelayRelay, client: socket.socket, upstream: socket.socket, n: int):
         self.relay = relay
+        self.n = n
         self.sockets = (client, upstream)
         self.pipes = (
             _Pipe(self, client, upstream, True, f"{n}-up"),
             _Pipe(self, upstream, client, False, f"{n}-down"),
         )
         self._done = 0
+        self._dropped = False
         self._lock = threading.Lock()
 
     def start(self) -> None:
@@ -134,8 +169,12 @@ class _Link:
             self.drop()
 
     def drop(self) -> None:
-        for pipe in self.pipes:
-            pipe.stop()
+        with self._lock:
+            if self._dropped:
+                return
+            self._dropped = True
+        held = sum(pipe.stop() for pipe in self.pipes)
+        self.relay._dropped(held)
         for sock in self.sockets:
             with contextlib.suppress(OSError):
                 sock.shutdown(socket.SHUT_RDWR)
@@ -149,7 +188,8 @@ class _Link:
 
 
 class DelayRelay:
-    """Forward connections from `listen` to `target`, `delay` s later in each direction.
+    """Forward connections from `listen` to `target`, `delay` s later in each direction (or
+    with every fault of `faults`, which then gives the delay too).
 
     >>> with DelayRelay(("127.0.0.1", 7447), delay=0.02) as relay:
     ...     relay.endpoint("tcp")   # connect clients here instead of to the router
@@ -158,15 +198,19 @@ class DelayRelay:
     def __init__(
         self,
         target: tuple[str, int],
-        delay: float,
+        delay: float = 0.0,
         listen: tuple[str, int] = ("127.0.0.1", 0),
         max_buffer: int = MAX_BUFFER,
+        faults: LinkFaults | None = None,
+        hold: bool = False,
     ) -> None:
         if not delay >= 0:
             raise ValueError(f"delay must be >= 0 s, got {delay}")
+        self.faults = faults if faults is not None else LinkFaults(delay=float(delay))
         self.target = target
-        self.delay = float(delay)
+        self.delay = self.faults.delay
         self.max_buffer = max_buffer
+        self.hold = hold  # how the flap's cuts go down (see `cut`)
         family = socket.AF_INET6 if ":" in listen[0] else socket.AF_INET
         self._server = socket.socket(family, socket.SOCK_STREAM)
         self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -177,10 +221,17 @@ class DelayRelay:
         self._links: list[_Link] = []
         self._closed = threading.Event()
         self._down = False
+        self.holding = False  # a silent cut: the pipes neither read nor pass on
         self.connections = 0
+        self.refused = 0  # connections refused while the link was down
         self.bytes_up = 0  # client -> target
         self.bytes_down = 0  # target -> client
+        self.dropped_bytes = 0  # held by the relay when a cut dropped their connection
+        self.outages: list[Outage] = []
+        self.on_change: Callable[[Outage], None] | None = None  # told at each cut and restore
+        self._retransmits = 0  # of the connections already gone
         self._acceptor = threading.Thread(target=self._accept, name="relay-accept", daemon=True)
+        self._flapper = threading.Thread(target=self._flap, name="relay-flap", daemon=True)
 
     def endpoint(self, proto: str = "tcp") -> str:
         """The Zenoh endpoint of the relay (`tcp/host:port` or `tls/host:port`)."""
@@ -192,6 +243,18 @@ class DelayRelay:
         with self._lock:
             return len(self._links)
 
+    @property
+    def down(self) -> bool:
+        return self._down
+
+    @property
+    def retransmits(self) -> int:
+        """Chunks held for a lost segment's retransmission, over every connection."""
+        with self._lock:
+            links = list(self._links)
+            gone = self._retransmits
+        return gone + sum(pipe.shaper.retransmits for link in links for pipe in link.pipes)
+
     def held(self) -> int:
         """Bytes waiting in the relay now (both directions of every connection)."""
         with self._lock:
@@ -200,6 +263,8 @@ class DelayRelay:
 
     def start(self) -> DelayRelay:
         self._acceptor.start()
+        if self.faults.flap_every is not None:
+            self._flapper.start()
         return self
 
     def _accept(self) -> None:
@@ -212,6 +277,8 @@ class DelayRelay:
                 continue
             if self._down:
                 client.close()
+                with self._lock:
+                    self.refused += 1
                 continue
             try:
                 upstream = socket.create_connection(self.target, timeout=5.0)
@@ -227,6 +294,18 @@ class DelayRelay:
                 self._links.append(link)
             link.start()
 
+    def _flap(self) -> None:
+        """Cut and restore on the flap's schedule, until it ends or the relay closes."""
+        t0 = time.monotonic()
+        while True:
+            down, until = self.faults.flap_at(time.monotonic() - t0)
+            if down and not self._down:
+                self.cut(hold=self.hold)
+            elif not down and self._down:
+                self.restore()
+            if until is None or self._closed.wait(max(0.0, t0 + until - time.monotonic())):
+                return
+
     def _count(self, up: bool, n: int) -> None:
         with self._lock:
             if up:
@@ -234,25 +313,57 @@ class DelayRelay:
             else:
                 self.bytes_down += n
 
+    def _dropped(self, n: int) -> None:
+        if n <= 0:
+            return
+        with self._lock:
+            self.dropped_bytes += n
+            if self.outages and self.outages[-1].end is None:
+                self.outages[-1].dropped_bytes += n
+
     def _forget(self, link: _Link) -> None:
         with self._lock:
             if link in self._links:
                 self._links.remove(link)
+                self._retransmits += sum(pipe.shaper.retransmits for pipe in link.pipes)
 
-    def cut(self) -> None:
-        """Drop every connection and refuse new ones until `restore()` (a link going down)."""
-        self._down = True
+    def cut(self, hold: bool = False) -> None:
+        """Take the link down until `restore()`: drop every connection (what is held with them,
+        counted in `dropped_bytes`), or with `hold` keep them, silent; refuse new ones."""
         with self._lock:
+            if self._down or self._closed.is_set():
+                return
+            self._down = True
+            self.holding = hold
+            self.outages.append(Outage(time.time()))
             links = list(self._links)
-        for link in links:
-            link.drop()
+        if not hold:
+            for link in links:
+                link.drop()
+        self._told()
 
     def restore(self) -> None:
-        self._down = False
+        """The link is back: held connections pass on what waits, new ones are taken."""
+        with self._lock:
+            if not self._down:
+                return
+            self._down = False
+            self.holding = False
+            self.outages[-1].end = time.time()
+            links = list(self._links)
+        for link in links:
+            for pipe in link.pipes:
+                pipe.wake()
+        self._told()
+
+    def _told(self) -> None:
+        if self.on_change is not None:
+            self.on_change(replace(self.outages[-1]))
 
     def close(self, timeout: float = 2.0) -> None:
         """Stop accepting, drop every connection and join every thread."""
         self._closed.set()
+        self.holding = False
         with contextlib.suppress(OSError):
             self._server.shutdown(socket.SHUT_RDWR)
         self._server.close()
@@ -260,8 +371,9 @@ class DelayRelay:
             links = list(self._links)
         for link in links:
             link.drop()
-        if self._acceptor.is_alive():
-            self._acceptor.join(timeout)
+        for thread in (self._acceptor, self._flapper):
+            if thread.is_alive():
+                thread.join(timeout)
         for link in links:
             link.join(timeout)
 
