@@ -9,6 +9,9 @@ control; without one it routes openly, like a plain single router.
 
 from __future__ import annotations
 
+import contextlib
+import threading
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,6 +22,10 @@ if TYPE_CHECKING:
     import zenoh
 
     from hilmesh.rig import Rig
+
+
+RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
+"""How a site's router retries its links to the other sites' routers."""
 
 
 def _certificate(folder: Path, site: str) -> tuple[Path, Path]:
@@ -98,7 +105,9 @@ def site_router_config(
             f"{tls[0]} is TLS: give the site's certificates with --secure DIR (`hilmesh certs`)",
             f"sites.{site}",
         )
-    extra: dict[str, Any] = {"id": site_zid(rig.name, site)}
+    # A link back is taken within a tenth of a second, not Zenoh's 1 s doubling to 4 s: a site
+    # rejoins as soon as the WAN is back, and a flapping link's short ups are not missed.
+    extra: dict[str, Any] = {"id": site_zid(rig.name, site), "connect/retry": RETRY}
     if secure is not None:
         extra.update(secure_settings(rig, site, secure))
     return session_config(
@@ -108,3 +117,58 @@ def site_router_config(
         lease_ms=lease_ms if lease_ms is not None else rig.lease_ms,
         extra=extra,
     )
+
+
+class SiteWatch:
+    """The other sites as this site's router sees them: a site is lost when the last token of
+    its nodes goes (the link cut, or every node stopped), back when one returns. Each change
+    is one line and an event on `event/site-<here>` (`site_lost`, `site_back` with the gap),
+    which this site's recorder records: the outage in the site's own recording, whoever else
+    could not hear it."""
+
+    def __init__(self, rig: Rig, site: str, put: Any, log: Any) -> None:
+        from hilmesh.sites import node_name
+
+        self.rig, self.site, self._put, self._log = rig.name, site, put, log
+        self.nodes: dict[str, str] = {}  # token name -> its site
+        for other in rig.sites.values():
+            if other.name != site:
+                for node in other.nodes:
+                    self.nodes[node_name(node, other.name).split(":", 1)[-1]] = other.name
+        self.alive: dict[str, set[str]] = {s: set() for s in self.nodes.values()}
+        self.lost_at: dict[str, float] = {}  # site -> wall time its last token went
+        self.outages: list[dict[str, Any]] = []
+        self._lock = threading.Lock()
+
+    def on_alive(self, sample: Any) -> None:
+        """A liveliness sample of `alive/*` (a Zenoh callback: short, never raises)."""
+        from hilmesh.mesh.keys import InvalidKey, parse_key
+
+        try:
+            name = parse_key(sample.key_expr).name
+        except InvalidKey:
+            return
+        other = self.nodes.get(name)
+        if other is None:
+            return
+        put = str(sample.kind).endswith("PUT")
+        with self._lock:
+            here = self.alive[other]
+            was = bool(here)
+            (here.add if put else here.discard)(name)
+            now = time.time()
+            if was and not here:
+                self.lost_at[other] = now
+                event = {"kind": "site_lost", "site": other, "from": now}
+                line = f"site {other} lost (its nodes' tokens gone): running on our own"
+            elif not was and here and other in self.lost_at:
+                start = self.lost_at.pop(other)
+                gap = {"site": other, "from": start, "to": now, "gap_s": round(now - start, 3)}
+                self.outages.append(gap)
+                event = {"kind": "site_back", **gap}
+                line = f"site {other} back after {now - start:.2f} s ({name} first)"
+            else:
+                return
+        self._log(f"hilmesh up: site {self.site}: {line}")
+        with contextlib.suppress(Exception):  # an event is for the record, never fatal
+            self._put(event)

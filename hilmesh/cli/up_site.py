@@ -51,8 +51,34 @@ def _links_said(rig: Rig, site: str) -> None:
             )
 
 
+def _watch_sites(session: Any, rig: Rig, site: str) -> Any:
+    """The router's line per node joining or leaving, and the other sites lost and back,
+    recorded as events of `site-<site>` (hilmesh.site_router.SiteWatch)."""
+    from hilmesh.cli.up import _alive_log
+    from hilmesh.mesh.codec import encode_obj, make_event
+    from hilmesh.mesh.keys import Keys
+    from hilmesh.site_router import SiteWatch
+
+    source = f"site-{site}"
+    key = Keys(rig.name).event(source)
+
+    def put(event: dict[str, Any]) -> None:
+        kind = event.pop("kind")
+        session.put(key, encode_obj(make_event(kind, source, **event)))
+
+    sites = SiteWatch(rig, site, put, _say)
+    nodes = _alive_log(rig.name)
+
+    def on_alive(sample: Any) -> None:
+        nodes(sample)
+        sites.on_alive(sample)
+
+    session.liveliness().declare_subscriber(f"hil/{rig.name}/alive/*", on_alive, history=True)
+    return sites
+
+
 def run_site(args: argparse.Namespace, rig: Rig, out: Path) -> int:
-    from hilmesh.cli.up import _QUIET, _alive_log, _end
+    from hilmesh.cli.up import _QUIET, _end
     from hilmesh.launch import Launcher
     from hilmesh.mesh.config import session_config
     from hilmesh.mesh.session import MeshError, open_session, stop_on_signals
@@ -82,9 +108,7 @@ def run_site(args: argparse.Namespace, rig: Rig, out: Path) -> int:
             return 2
         if not args.no_router:
             _say(f"hilmesh up: site {site}: router listening on {endpoint}")
-        session.liveliness().declare_subscriber(
-            f"hil/{rig.name}/alive/*", _alive_log(rig.name), history=True
-        )
+        _watch_sites(session, rig, site)
         _links_said(rig, site)
         with stop_on_signals() as stop, Launcher(out / "logs", forward=_say) as launcher:
             up = Up(

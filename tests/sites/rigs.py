@@ -9,7 +9,7 @@ from tests.conftest import free_port
 SITES_RIG = """\
 [rig]
 name = "{name}"
-step = "10 ms"
+step = "{step}"
 sync = "lockstep"
 cycle = "us06"
 vehicle = "ev1"
@@ -52,9 +52,11 @@ def sites_rig(
     office_links: list[str] | None = None,
     auto_return: bool = False,
     ports: tuple[int, int] | None = None,
+    routers: tuple[str, str] | None = None,
+    step: str = "10 ms",
 ) -> Path:
     """A battery rig at two sites: the cycler and coordinator in `lab`, the sim host in
-    `office`, a recorder at each; routers on free ports of `host`."""
+    `office`, a recorder at each; routers on free ports of `host` (or at `routers`)."""
     lab_port, office_port = ports or (free_port(), free_port())
 
     def links(value: list[str] | None) -> str:
@@ -65,8 +67,9 @@ def sites_rig(
         SITES_RIG.format(
             name=name,
             duration=duration,
-            lab=f"{proto}/{host}:{lab_port}",
-            office=f"{proto}/{host}:{office_port}",
+            lab=routers[0] if routers else f"{proto}/{host}:{lab_port}",
+            office=routers[1] if routers else f"{proto}/{host}:{office_port}",
+            step=step,
             lab_links=links(lab_links),
             office_links=links(office_links),
             auto_return=str(auto_return).lower(),
