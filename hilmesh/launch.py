@@ -199,16 +199,27 @@ class Launcher:
         self.children: list[Child] = []
 
     def hilmesh(
-        self, name: str, *args: str, label: str | None = None, priority: int | None = None
+        self,
+        name: str,
+        *args: str,
+        label: str | None = None,
+        priority: int | None = None,
+        env: dict[str, str] | None = None,
     ) -> Child:
-        return self.python(name, "-m", "hilmesh", *args, label=label, priority=priority)
+        return self.python(name, "-m", "hilmesh", *args, label=label, priority=priority, env=env)
 
     def python(
-        self, name: str, *args: str, label: str | None = None, priority: int | None = None
+        self,
+        name: str,
+        *args: str,
+        label: str | None = None,
+        priority: int | None = None,
+        env: dict[str, str] | None = None,
     ) -> Child:
         """A `python ARGS...` child (e.g. `-m hilmesh.emulators.modbus`); `priority`: at
-        SCHED_FIFO, where the OS grants it."""
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        SCHED_FIFO, where the OS grants it; `env`: set for this child only, over the
+        launcher's own environment (a node's own credentials, say)."""
+        env = dict(os.environ, **(env or {}), PYTHONUNBUFFERED="1")
         args_ = [sys.executable, *args]
         child = Child(name, args_, self.log_dir, env, self.forward, label, priority)
         self.children.append(child)

@@ -172,3 +172,58 @@ class SiteWatch:
         self._log(f"hilmesh up: site {self.site}: {line}")
         with contextlib.suppress(Exception):  # an event is for the record, never fatal
             self._put(event)
+
+
+class IdentityWatch:
+    """Who is connected to this site's router, by the certificate each link showed: a name
+    that is none of the site's own daemons (nor a site router) is refused by the site's access
+    control, which denies by default; this says so, once per connection, and counts it (a
+    node started at the wrong site, with another site's node's certificate, is the usual
+    case). `look` reads the router's admin space."""
+
+    def __init__(self, rig: Rig, site: str, log: Any) -> None:
+        from hilmesh.mesh.security.site_acl import site_principals
+        from hilmesh.sites import node_name
+
+        self.site, self._log = site, log
+        self.known = {w for w in site_principals(rig, site) if not w.startswith("site-")}
+        self.known |= {"router", *(f"router-{s}" for s in rig.sites)}
+        self.elsewhere = {
+            node_name(n, s.name).split(":", 1)[-1]: s.name
+            for s in rig.sites.values()
+            if s.name != site
+            for n in s.nodes
+        }
+        self.seen: set[str] = set()
+        self.refused = 0
+
+    def look(self, session: Any) -> list[str]:
+        """The newly refused names, each said in one line (never raises)."""
+        import json
+
+        found: list[str] = []
+        try:
+            zid = str(session.info.zid())
+            replies = list(session.get(f"@/{zid}/session/transport/unicast/*/link/*", timeout=2))
+        except Exception:
+            return found
+        for reply in replies:
+            try:
+                key, link = str(reply.ok.key_expr), json.loads(reply.ok.payload.to_string())
+            except Exception:
+                continue
+            who = link.get("auth_identifier")
+            peer = key.split("/unicast/", 1)[-1].split("/", 1)[0]
+            if not isinstance(who, str) or who in self.known or peer in self.seen:
+                continue
+            self.seen.add(peer)
+            self.refused += 1
+            other = self.elsewhere.get(who)
+            why = f"site {other}'s node" if other else "no node of the rig"
+            self._log(
+                f"hilmesh up: site {self.site}: refused {who} (from {link.get('dst')}): its "
+                f"certificate is {why}, not one of {self.site}'s; the site's access control lets "
+                f"nothing of it through ({self.refused} refused)"
+            )
+            found.append(who)
+        return found

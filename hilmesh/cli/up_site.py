@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
 from hilmesh.errors import ConfigError, HilmeshError
+from hilmesh.launch import Launcher
 from hilmesh.rig import Rig
 from hilmesh.up_lines import Lines, Watch
 
@@ -51,6 +53,64 @@ def _links_said(rig: Rig, site: str) -> None:
             )
 
 
+def identities(rig: Rig, site: str, folder: str | Path) -> dict[str, dict[str, str]]:
+    """Each process of the site, its own client identity: `HILMESH_ZENOH_CONFIG` set to the
+    `hilmesh certs` file of its node (a process of several nodes: its first station's, else its
+    first node's; the access control lets such a process act as any of its stations). A file
+    that is missing is one ConfigError naming the command that makes it."""
+    from hilmesh.mesh.security.settings import CLIENT_CONFIG_ENV
+    from hilmesh.sites import node_name, site_layout
+
+    out: dict[str, dict[str, str]] = {}
+    for process, nodes in site_layout(rig, site).items():
+        node = next((n for n in nodes if n.startswith("station:")), nodes[0])
+        who = node_name(node, site).split(":", 1)[-1]
+        path = Path(folder) / f"{who}-client.json5"
+        if not path.is_file():
+            raise ConfigError(
+                str(path),
+                f"site {site}: no client identity for {who}; make it with "
+                f"`hilmesh certs issue {who} --ca {folder}`",
+            )
+        out[process] = {CLIENT_CONFIG_ENV: str(path.resolve())}
+    return out
+
+
+class _SiteLauncher(Launcher):
+    """A launcher that gives each of the site's processes its own environment (by label)."""
+
+    def __init__(self, log_dir: Path, forward: Any, envs: dict[str, dict[str, str]]) -> None:
+        super().__init__(log_dir, forward)
+        self.envs = envs
+
+    def hilmesh(
+        self,
+        name: str,
+        *args: str,
+        label: str | None = None,
+        priority: int | None = None,
+        env: dict[str, str] | None = None,
+    ) -> Any:
+        own = env if env is not None else self.envs.get(label or "")
+        return super().hilmesh(name, *args, label=label, priority=priority, env=own)
+
+
+def _watch_identities(session: Any, rig: Rig, site: str, stop: threading.Event) -> Any:
+    """A thread that says every connection the site's access control refuses (by the name
+    its certificate shows), until `stop`."""
+    from hilmesh.site_router import IdentityWatch
+
+    watch = IdentityWatch(rig, site, _say)
+
+    def loop() -> None:
+        while not stop.wait(0.5):
+            watch.look(session)
+
+    thread = threading.Thread(target=loop, name="site-identities", daemon=True)
+    thread.start()
+    return thread
+
+
 def _watch_sites(session: Any, rig: Rig, site: str) -> Any:
     """The router's line per node joining or leaving, and the other sites lost and back,
     recorded as events of `site-<site>` (hilmesh.site_router.SiteWatch)."""
@@ -79,7 +139,6 @@ def _watch_sites(session: Any, rig: Rig, site: str) -> Any:
 
 def run_site(args: argparse.Namespace, rig: Rig, out: Path) -> int:
     from hilmesh.cli.up import _QUIET, _end
-    from hilmesh.launch import Launcher
     from hilmesh.mesh.config import session_config
     from hilmesh.mesh.session import MeshError, open_session, stop_on_signals
     from hilmesh.site_router import site_router_config
@@ -97,6 +156,7 @@ def run_site(args: argparse.Namespace, rig: Rig, out: Path) -> int:
         conf = session_config("client", connect=[endpoint])
     else:
         conf = site_router_config(rig, site, listen=args.router, secure=args.secure)
+    envs = identities(rig, site, args.secure) if args.secure else {}
     t0 = time.monotonic()
     watch = Watch(rig.name, _say)
     layout = site_layout(rig, site)
@@ -110,7 +170,12 @@ def run_site(args: argparse.Namespace, rig: Rig, out: Path) -> int:
             _say(f"hilmesh up: site {site}: router listening on {endpoint}")
         _watch_sites(session, rig, site)
         _links_said(rig, site)
-        with stop_on_signals() as stop, Launcher(out / "logs", forward=_say) as launcher:
+        looking = threading.Event()
+        opened.callback(looking.set)  # before the session closes (the stack unwinds in reverse)
+        if args.secure and not args.no_router:
+            _watch_identities(session, rig, site, looking)
+        launcher_ = _SiteLauncher(out / "logs", _say, envs)
+        with stop_on_signals() as stop, launcher_ as launcher:
             up = Up(
                 rig, endpoint, launcher, out, _say, args.steps, args.view_port, stop,
                 layout=layout, site=site,
