@@ -291,7 +291,13 @@ class SimHostNode(Node):
         if lockstep:
             # The first step also pays every daemon's warm-up (and the on-line sequence).
             wait = self.patience if k > self.first else 5 * self.patience
-            return sent + (dt if self.gaps.open is not None else wait)
+            if self.gaps.open is not None:
+                # In an outage, keep the step's pace, but wait as long as the answers took
+                # before it: over a WAN whose round trip is longer than a step they would
+                # otherwise always come too late, and the mesh would never be back.
+                recent = self.stats.round_trips[-50:]
+                wait = min(wait, max(dt, 2 * max(recent, default=0.0)))
+            return sent + wait
         return slot
 
     def _collect(

@@ -95,9 +95,10 @@ def _merged(spawn: Spawner, tmp: Path, files: list[str]) -> dict[str, int]:
 def test_a_three_second_cut_each_site_runs_on_and_they_rejoin(
     spawn: Spawner, ns: Namespaces, tmp_path: Path
 ) -> None:
-    # 100 ms steps: after an outage the sim host waits one step for the mesh to answer again,
-    # so the step must outlast the WAN's round trip (about 60 ms here; see the README's limits).
-    rig = wan_rig(tmp_path, "wan", duration=14.0, step="100 ms")
+    # 50 ms steps, shorter than the WAN's round trip (about 60 ms here): in the outage the sim
+    # host waits as long as the answers took before it, so the mesh can be back.
+    rig = wan_rig(tmp_path, "wan", duration=14.0, step="50 ms")
+    n_steps = 280
     wan = Wan(spawn, ns, rig, tmp_path)
     relay, lab, office = _start(wan, "--hold")  # a silent cut: Zenoh's 1 s lease finds it
     time.sleep(2.0)  # steady on the hardware, across the WAN
@@ -139,7 +140,7 @@ def test_a_three_second_cut_each_site_runs_on_and_they_rejoin(
     k_on = online[0]["k"]
     steady, jump = _steady_and_jump(out, k_on)
     assert jump <= 1.5 * steady, (jump, steady)
-    assert result["steps"] == 140 and result["bindings"]["battery"]["hardware"] > 40
+    assert result["steps"] == n_steps and result["bindings"]["battery"]["hardware"] > 80
     # No message lost: every step's inputs at the office; every output the lab sent while the
     # link was up at the office too; the recorders dropped nothing.
     assert _gaps(at_office, [k.sim_in("battery")]) == {k.sim_in("battery"): 0}
@@ -151,7 +152,7 @@ def test_a_three_second_cut_each_site_runs_on_and_they_rejoin(
     for evs in (ev_office, ev_lab):
         assert all(e["dropped"] == 0 for e in _of(evs, "recorder_stats"))
     counts = _merged(spawn, tmp_path, [at_office, at_lab])
-    assert counts[k.sim_in("battery")] == 140
+    assert counts[k.sim_in("battery")] == n_steps
     assert counts[f"{k.event('site-lab')}:site_back"] == 1
     assert counts[f"{k.event('site-office')}:site_back"] == 1
     print(
