@@ -305,6 +305,11 @@ def check(rig: Rig) -> None:
                     f"stations.{s.name}",
                 )
         _check_units(spec, s.units, where, f"stations.{s.name}")
+        from hilmesh.stations.daemon.tunables import catalogue
+        from hilmesh.stations.daemon.tunables import check_declared as check_own
+
+        units = {v.name: v.unit for v in spec.variables if v.role in ("input", "output")}
+        check_own(s.tunable, catalogue(units, spec.inputs), where, f"stations.{s.name}.tunable")
         if s.rating is not None:
             rating(s.rating, s.component, f"stations.{s.name}.rating")
     for b in rig.bindings.values():

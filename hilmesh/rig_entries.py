@@ -36,6 +36,7 @@ class StationConfig:
     # The instrument simulators `hilmesh up` starts beside the station, by name, in order:
     # (name, program, arguments); program is "instrument-sim" or "modbus-sim".
     simulators: tuple[tuple[str, str, tuple[str, ...]], ...] = ()
+    tunable: tuple[str, ...] = ()  # own limits that may change running (stations.daemon.tunables)
 
     @property
     def needs_simulator(self) -> bool:
@@ -90,6 +91,7 @@ def station_entry(name: str, data: Any, where: str) -> StationConfig:
             "miss_limit",
             "cmd_timeout",
             "simulator",
+            "tunable",
         },
     )
     component = string(data.get("component"), where, f"{at}.component")
@@ -121,6 +123,9 @@ def station_entry(name: str, data: Any, where: str) -> StationConfig:
         raise ConfigError(where, "must be a whole number >= 1", f"{at}.miss_limit")
     cmd_timeout = quantity(data.get("cmd_timeout", 2.0), "s", where, f"{at}.cmd_timeout")
     simulators = _simulators(data.get("simulator"), where, f"{at}.simulator")
+    tunable = data.get("tunable", [])
+    if not isinstance(tunable, list) or not all(isinstance(n, str) for n in tunable):
+        raise ConfigError(where, "must be a list of tunable names", f"{at}.tunable")
     return StationConfig(
         name=name,
         component=component,
@@ -132,6 +137,7 @@ def station_entry(name: str, data: Any, where: str) -> StationConfig:
         cmd_timeout=cmd_timeout,
         units=units,
         simulators=simulators,
+        tunable=tuple(dict.fromkeys(tunable)),
     )
 
 

@@ -1,9 +1,11 @@
 """`hilmesh ctl RIG inject|clear|set|get`: faults inserted at a station, live tunables.
 
 Every verb asks the coordinator (the operator's one control point: `coordinator/ctl`), which
-passes `inject` and `clear` on to the station. Values are strings with units, as in
-the rig ("2 V", "[-50 A, 80 A]"), checked by pint where they are used: the station for a
-fault's parameters, the coordinator for a tunable; a refusal is one line (exit 2).
+passes `inject` and `clear` on to the station, and `set` and `get` of a station's own tunables
+(its limits, rate limits, command timeout: `set cycler.limits.V "[7.5 V, 14 V]"`). Values are
+strings with units, as in the rig ("2 V", "[-50 A, 80 A]"), checked by pint where they are
+used: the station for a fault's parameters and its own tunables, the coordinator for a
+binding's; a refusal is one line (exit 2).
 """
 
 from __future__ import annotations
@@ -36,11 +38,16 @@ def add_verbs(sub: argparse._SubParsersAction, verb: Callable[..., Any]) -> None
     )
     clr.add_argument("station", metavar="STATION")
     clr.add_argument("fault", nargs="?", metavar="FAULT")
-    st = verb(sub, "set", "change a tunable the rig declares", 'set battery.T_b "1 s"')
-    st.add_argument("name", metavar="BINDING.NAME")
+    st = verb(
+        sub,
+        "set",
+        "change a tunable the rig declares (a binding's, or a station's own limits)",
+        'set cycler.limits.V "[7.5 V, 14 V]"',
+    )
+    st.add_argument("name", metavar="BINDING.NAME|STATION.NAME")
     st.add_argument("value", metavar="VALUE", help='with units: "1 s", "[-50 A, 80 A]"')
     gt = verb(sub, "get", "the tunables the rig declares, with their values", "get battery.T_b")
-    gt.add_argument("name", nargs="?", metavar="BINDING.NAME")
+    gt.add_argument("name", nargs="?", metavar="BINDING.NAME|STATION.NAME")
     gt.add_argument("--json", action="store_true")
 
 
@@ -110,7 +117,7 @@ def run_verb(args: argparse.Namespace, rig: Any) -> int:
         unit = f" {v['unit']}" if v.get("unit") else ""
         print(f"{name} = {_value(v['value'])}{unit}")
     if not reply["tunables"]:
-        print("no tunables (a binding declares them: tunable = [...])")
+        print("no tunables (a binding or a station declares them: tunable = [...])")
     return 0
 
 

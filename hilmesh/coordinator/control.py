@@ -1,5 +1,6 @@
 """The coordinator's control verbs (`coordinator/ctl`), one function each (the live tunables'
-`set` and `get`: hilmesh.coordinator.tunables; `inject` and `clear` go on to the station).
+`set` and `get`: hilmesh.coordinator.tunables; `inject` and `clear`, and `set` and `get` of a
+station's own tunables, go on to the station).
 
 Every verb either completes or answers `ok: false` with the reason; none leaves a binding in a
 state it cannot leave. Switching to the hardware is always the on-line sequence (arm, one step
@@ -225,6 +226,40 @@ def station_fault(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
     return {"ok": True, "station": station, "faults": reply.get("faults", [])}
 
 
+def set_tunable(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
+    """`set` {name, value}: a binding's tunable here, a station's passed on to the station."""
+    target = tunables.station_target(node, req.get("name"))
+    if target is None:
+        return tunables.set_value(node, req)
+    station, name = target
+    reply = _ask_station(node, station, {"op": "set", "name": name, "value": req.get("value")})
+    return {k: reply[k] for k in ("ok", "name", "old", "new", "unit") if k in reply}
+
+
+def get_tunables(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
+    """`get` [name]: the binding's tunables, and each declaring station's, asked of it."""
+    target = tunables.station_target(node, req.get("name"))
+    if target is not None:
+        reply = _ask_station(node, target[0], {"op": "get", "name": target[1]})
+        return {"ok": True, "tunables": reply.get("tunables", {})}
+    out = tunables.get_values(node, req)
+    if req.get("name") is None:
+        for station, cfg in node.rig.stations.items():
+            if cfg.tunable:
+                reply = _ask_station(node, station, {"op": "get"})
+                out["tunables"].update(reply.get("tunables", {}))
+    return out
+
+
+def _ask_station(node: CoordinatorNode, station: str, body: dict[str, Any]) -> dict[str, Any]:
+    reply = node._query(node.keys.station_ctl(station), body, _deadline())
+    if not reply:
+        raise ControlError(f"station {station!r} did not answer")
+    if not reply.get("ok"):
+        raise ControlError(str(reply.get("error") or f"station {station}: refused"))
+    return reply
+
+
 def _deadline() -> float:
     import time
 
@@ -242,6 +277,6 @@ _VERBS: dict[str, Callable[[CoordinatorNode, dict[str, Any]], dict[str, Any]]] =
     "mark": mark,
     "inject": station_fault,
     "clear": station_fault,
-    "set": tunables.set_value,
-    "get": tunables.get_values,
+    "set": set_tunable,
+    "get": get_tunables,
 }

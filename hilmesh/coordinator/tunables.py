@@ -12,7 +12,9 @@ A binding declares them, `tunable = ["limits.I", "T_b", "staleness", "model.R_in
 
 Values come as strings with units (checked by pint against the parameter, "2 s", "[-50 A, 80 A]")
 or numbers in SI; inside everything is SI. Each change is a `tuned` event with the old and new
-value. The coordinator's `set` and `get` verbs answer through here.
+value. The coordinator's `set` and `get` verbs answer through here; a `STATION.NAME` a station
+declares (its own limits, rate limits, command timeout) is passed on to that station, which
+checks and applies it (hilmesh.coordinator.control).
 """
 
 from __future__ import annotations
@@ -66,8 +68,22 @@ def _unit_of(b: Binding, name: str) -> str:
 
 
 def declared(node: CoordinatorNode) -> list[str]:
-    """Every `BINDING.NAME` the rig lets change."""
-    return [f"{b.name}.{n}" for b in node.bindings.values() for n in b.config.tunable]
+    """Every `BINDING.NAME` and `STATION.NAME` the rig lets change."""
+    own = [f"{b.name}.{n}" for b in node.bindings.values() for n in b.config.tunable]
+    stations = node.rig.stations.items()
+    return [*own, *(f"{s}.{n}" for s, cfg in stations for n in cfg.tunable)]
+
+
+def station_target(node: CoordinatorNode, full: Any) -> tuple[str, str] | None:
+    """(station, name) when `full` names a tunable a station of the rig declares (the station
+    changes it itself: its own limits, hilmesh.stations.daemon.tunables); None otherwise."""
+    if not isinstance(full, str) or "." not in full:
+        return None
+    station, name = full.split(".", 1)
+    cfg = node.rig.stations.get(station)
+    if station in node.bindings or cfg is None or name not in cfg.tunable:
+        return None
+    return station, name
 
 
 def _find(node: CoordinatorNode, full: Any) -> tuple[Binding, str]:

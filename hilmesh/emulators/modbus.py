@@ -8,13 +8,13 @@ implementation. Function codes 1 (read coils), 3 (read holding), 4 (read input),
 and 6 (write register); anything else is exception 1, an address outside the map exception 2,
 another unit id exception 11 (gateway target did not respond).
 
-Register map (unit `unit`, default 1):
-
-- coil 0: H2 valve open; coil 1: temperature follows the ratio feed (holding 11)
-- holding 0 / input 0: stack temperature, 0.1 degC (read-only)
-- holding 1 / input 1: H2 inlet pressure downstream of the valve, 0.01 bar (read-only)
-- holding 10: load power feed, 10 W units (written by a harness; `--load` polls an instrument)
-- holding 11: fuel-cell temperature ratio feed, 1e-4 units (the model's T, 0 cold .. 1 hot)
+Register map (unit `unit`, default 1): hilmesh.stations.drivers.fcbench_map, the table the
+`fc+tcp` driver reads too: coil 0 the H2 valve, coil 1 "temperature follows the ratio feed";
+holding (and input) 0 the stack temperature (0.1 degC), 1 the H2 pressure after the valve
+(0.01 bar), 10 the load power feed (10 W, written by a harness; `--load` polls an instrument),
+11 the model's temperature ratio feed (1e-4); 20-21 the test block of physical faults (the
+kinds taken and those active, one bit each, hilmesh.stations.drivers.physical_wire): `starve`
+is a failed H2 supply, the valve reads closed whatever is written and the pressure is 0.
 
 The temperature either follows the ratio feed, T = T_amb + ratio * (T_hot - T_amb), or warms
 first-order (time constant tau) toward T_amb + (T_hot - T_amb) * min(1, P / P_full) while the
@@ -37,10 +37,16 @@ import threading
 import time
 from dataclasses import dataclass
 
-VALVE, FOLLOW = 0, 1
-TEMPERATURE, PRESSURE, LOAD_FEED, RATIO_FEED = 0, 1, 10, 11
-WRITABLE = (LOAD_FEED, RATIO_FEED)
-N_COILS, N_REGISTERS = 2, 12
+from hilmesh.stations.drivers import fcbench_map as regmap
+from hilmesh.stations.drivers.physical_wire import mask, unmask
+
+VALVE, FOLLOW = regmap.VALVE.address, regmap.FOLLOW.address
+TEMPERATURE, PRESSURE = regmap.TEMPERATURE.address, regmap.PRESSURE.address
+LOAD_FEED, RATIO_FEED = regmap.LOAD_FEED.address, regmap.RATIO_FEED.address
+WRITABLE, N_COILS, N_REGISTERS = regmap.WRITABLE, regmap.N_COILS, regmap.N_REGISTERS
+FAULT_ACTIVE = regmap.FAULT_ACTIVE.address
+KINDS = ("starve",)
+"""The physical faults the bench takes (its test block)."""
 
 
 @dataclass
@@ -66,18 +72,28 @@ class BenchSim:
         self.registers = [0] * N_REGISTERS
         self.temperature = self.thermal.T_amb
         self.requests = 0
+        self.registers[regmap.FAULT_KINDS.address] = mask(KINDS)
         self._publish()
+
+    @property
+    def faults(self) -> tuple[str, ...]:
+        """The physical faults active now (written to the test block)."""
+        return unmask(self.registers[regmap.FAULT_ACTIVE.address] & mask(KINDS))
+
+    def valve_open(self) -> bool:
+        """The valve as it is: a starved supply keeps it closed whatever was written."""
+        return self.coils[VALVE] and "starve" not in self.faults
 
     # -- physics -----------------------------------------------------------------------------
     def tick(self, dt: float) -> None:
         with self.lock:
             th = self.thermal
-            power = self.registers[LOAD_FEED] * 10.0
+            power = regmap.LOAD_FEED.value(self.registers[LOAD_FEED])
             if self.coils[FOLLOW]:
-                ratio = min(1.0, self.registers[RATIO_FEED] * 1e-4)
+                ratio = min(1.0, regmap.RATIO_FEED.value(self.registers[RATIO_FEED]))
                 self.temperature = th.T_amb + ratio * (th.T_hot - th.T_amb)
             else:
-                drawn = self.coils[VALVE] and power > 0
+                drawn = self.valve_open() and power > 0
                 share = min(1.0, power / th.P_full) if drawn else 0.0
                 target = th.T_amb + (th.T_hot - th.T_amb) * share
                 self.temperature = target + (self.temperature - target) * math.exp(-dt / th.tau)
@@ -85,14 +101,14 @@ class BenchSim:
 
     def _publish(self) -> None:
         th = self.thermal
-        share = min(1.0, self.registers[LOAD_FEED] * 10.0 / th.P_full)
-        pressure = th.p_supply * (1.0 - th.droop * share) if self.coils[VALVE] else 0.0
-        self.registers[TEMPERATURE] = _u16(round(self.temperature * 10))
-        self.registers[PRESSURE] = _u16(round(pressure * 100))
+        share = min(1.0, regmap.LOAD_FEED.value(self.registers[LOAD_FEED]) / th.P_full)
+        pressure = th.p_supply * (1.0 - th.droop * share) if self.valve_open() else 0.0
+        self.registers[TEMPERATURE] = regmap.TEMPERATURE.word(self.temperature)
+        self.registers[PRESSURE] = regmap.PRESSURE.word(pressure)
 
     def feed_power(self, watts: float) -> None:
         with self.lock:
-            self.registers[LOAD_FEED] = _u16(round(max(0.0, watts) / 10.0))
+            self.registers[LOAD_FEED] = regmap.LOAD_FEED.word(max(0.0, watts))
 
     # -- protocol ----------------------------------------------------------------------------
     def handle(self, unit: int, pdu: bytes) -> bytes:
@@ -108,7 +124,9 @@ class BenchSim:
             if fc == 1:
                 if value < 1 or address + value > N_COILS:
                     return bytes((fc | 0x80, 0x02))
-                bits = sum(1 << i for i in range(value) if self.coils[address + i])
+                coils = [*self.coils]
+                coils[VALVE] = self.valve_open()
+                bits = sum(1 << i for i in range(value) if coils[address + i])
                 data = bits.to_bytes((value + 7) // 8, "little")
                 return bytes((fc, len(data))) + data
             if fc in (3, 4):
@@ -124,13 +142,11 @@ class BenchSim:
                 return pdu
             if address not in WRITABLE:
                 return bytes((fc | 0x80, 0x02))
+            if address == FAULT_ACTIVE and value & ~mask(KINDS):
+                return bytes((fc | 0x80, 0x03))  # a fault this bench cannot have
             self.registers[address] = value
             self._publish()
             return pdu
-
-
-def _u16(value: int) -> int:
-    return max(0, min(0xFFFF, value))
 
 
 class _Handler(socketserver.BaseRequestHandler):

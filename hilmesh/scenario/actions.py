@@ -5,6 +5,7 @@ online, offline, reset, set, and inject and clear, which it passes on to the sta
     do = "inject cycler offset value='5 V' for=3s"     # for=: cleared after that long
     do = "clear cycler offset"                         # or every fault: "clear cycler"
     do = "set battery.T_b '1 s'"
+    do = "set cycler.limits.V '[7.5 V, 14 V]'"          # a station's own (it declares it)
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ def check(rig: Rig, do: tuple[str, ...]) -> str | None:
         return None
     if verb == "set":
         names = [f"{b.name}.{n}" for b in rig.bindings.values() for n in b.tunable]
+        names += [f"{s.name}.{n}" for s in rig.stations.values() for n in s.tunable]
         if len(rest) != 2:
-            return "set takes BINDING.NAME and a value"
+            return "set takes BINDING.NAME (or STATION.NAME) and a value"
         if rest[0] not in names:
             return f"{rest[0]!r} is not tunable (tunables: {', '.join(names) or 'none'})"
     return None

@@ -113,6 +113,7 @@ CONNECT_GENERIC = [
     "SYST:COMM:WDOG 2",
     "SYST:COMM:WDOG?",
     "SYST:ERR?",
+    "SIM:FAUL:CAT?",  # the instrument is its profile's emulator: which physical faults it takes
 ]
 
 
@@ -121,7 +122,7 @@ def test_dialogue_over_a_pty_is_byte_exact(spawn: Spawner) -> None:
     proc, path = sim(spawn, "--pty", "--soc", "0.8")
     url = f"scpi+serial://{path}?spacing=0&ovp=15&ocp=100&sink_ocp=120&watchdog=2&vmax=14.4"
     with (driver := scpi(url)):
-        assert wait_received(proc, "SYST:ERR?") == CONNECT_GENERIC
+        assert wait_received(proc, "SIM:FAUL:CAT?") == CONNECT_GENERIC
         assert driver.info()["protections"] == {
             "ovp": 15.0,
             "ocp": 100.0,
@@ -170,7 +171,7 @@ def test_dialogue_over_tcp_with_the_ea_profile(spawn: Spawner) -> None:
     proc, address = sim(spawn, "--tcp", "0", "--profile", "ea")
     url = f"scpi+tcp://{address}?profile=ea&spacing=0&ovp=15&ocp=50&watchdog=1.5"
     with (driver := scpi(url)):
-        assert wait_received(proc, "SYST:ERR?") == [
+        assert wait_received(proc, "SIM:FAUL:CAT?") == [
             "*CLS",
             "*IDN?",
             "SYST:LOCK ON",
@@ -191,6 +192,7 @@ def test_dialogue_over_tcp_with_the_ea_profile(spawn: Spawner) -> None:
             "SYST:COMM:WATC 1.500",
             "SYST:COMM:WATC?",
             "SYST:ERR?",
+            "SIM:FAUL:CAT?",
         ]
         assert driver.identity.startswith("EA Elektro-Automatik")
         mark = len(proc.lines("stderr"))

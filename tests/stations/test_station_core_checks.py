@@ -166,7 +166,7 @@ def test_safe_with_why_ends_the_run_without_a_timeout() -> None:
 @pytest.mark.parametrize(
     ("body", "error"),
     [
-        ({}, "no op given (ops: arm, safe, reset, status, inject, clear, faults)"),
+        ({}, "no op given (ops: arm, safe, reset, status, inject, clear, faults, set, get)"),
         ({"op": 3}, "unknown op 3"),
         ({"op": "fly"}, "unknown op 'fly'"),
     ],

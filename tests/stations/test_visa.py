@@ -29,7 +29,7 @@ def test_same_dialogue_as_over_pyserial(spawn: Spawner) -> None:
     proc, address = sim(spawn, "--tcp", "0", "--soc", "0.8")
     settings = "&ovp=15&ocp=100&sink_ocp=120&watchdog=2&vmax=14.4"
     with (driver := visa(address, settings)):
-        assert wait_received(proc, "SYST:ERR?") == CONNECT_GENERIC
+        assert wait_received(proc, "SIM:FAUL:CAT?") == CONNECT_GENERIC
         assert driver.identity == "hilmesh,generic-supply,SIM0001,1.0"
         assert driver.info()["driver"] == "scpi+visa"
         driver.exchange({"I": 12.5}, 0.0)

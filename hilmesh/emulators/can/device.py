@@ -12,7 +12,9 @@ CAN-commanded cycler). It behaves as such devices do:
   BAD_FRAMES fault; no good command for `cmd_timeout` while enabled latches COMMAND_TIMEOUT;
 - a latched fault puts it in the fault state with the inputs at rest, reported in the fault
   message, until the map's reset signal is set while the request is standby;
-- a stateful model (a battery) advances on the wall clock between the frames it sends.
+- a stateful model (a battery) advances on the wall clock between the frames it sends;
+- physical faults (a stalled dyno, an open circuit, shorted cells, a failed sensor) come in
+  in-band, in vendor frames outside the map (hilmesh.emulators.can.faults).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from typing import Any
 import can
 
 from hilmesh.components.base import Model
+from hilmesh.emulators.can.faults import FaultPort
 from hilmesh.stations.drivers.can.bus import Inbox, Outbox
 from hilmesh.stations.drivers.can.frames import FrameCodec
 from hilmesh.stations.drivers.can.mapping import CanMap, bare_message
@@ -78,12 +81,16 @@ class CanDevice:
             bus, sends, {n: c.defaults() for n, c in sends.items()}, self.lock, self._fill
         )
         self.notifier: can.Notifier | None = None
+        n_cells = float(model.rating.values.get("n_cells", 1.0))
+        self.physical = FaultPort(bus, model.spec.name, n_cells, self.lock, self._event)
 
     def start(self) -> None:
-        self.notifier = can.Notifier(self.bus, [self.inbox], timeout=0.05)
+        self.notifier = can.Notifier(self.bus, [self.inbox, self.physical], timeout=0.05)
         self.outbox.start()
+        self.physical.start()
 
     def stop(self) -> None:
+        self.physical.stop()
         self.outbox.stop()
         if self.notifier is not None:
             self.notifier.stop(timeout=1.0)
@@ -195,6 +202,7 @@ class CanDevice:
         if self.fault is not None or (hs is not None and self.mode != hs.sequence[-1]):
             for name in self._gated:
                 acting[name] = 0.0
+        acting = self.physical.drive(acting)
         dt = now - self._t_model
         self._t_model = now
         try:
@@ -207,7 +215,7 @@ class CanDevice:
             self._event(f"model refused {acting}: {exc}")
             return dict(acting)
         observed = {k: float(v) for k, v in self.model.observe(self.state).items()}
-        return {**acting, **observed, **{k: float(v) for k, v in out.items()}}
+        return self.physical.sense({**acting, **observed, **{k: float(v) for k, v in out.items()}})
 
     def _page(self, message: str, dbc: Any) -> int:
         pages = sorted({i for s in dbc.signals for i in (s.multiplexer_ids or ())})

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from hilmesh.emulators.instrument import scpi
+from hilmesh.emulators.instrument.faults import FaultBox
 from hilmesh.emulators.instrument.plant import Drive, Plant, PlantTrip, Port
 from hilmesh.emulators.instrument.scpi import ScpiError
 from hilmesh.stations.links.scpi_profile import Emulation
@@ -78,6 +79,7 @@ class Instrument:
         self.trips = 0
         self.events: list[str] = []
         self.commands = 0
+        self.faults = FaultBox(plant)  # physical faults, in-band: SIM:FAULt
         t = now()
         self._t_model = t
         self._t_heard = t
@@ -261,24 +263,23 @@ class Instrument:
             ("OUTPut:PROTection:CLEar", self._command_only(self._clear_alarm)),
             ("OUTPut[:STATe]", self._output),
             ("OUTPut:CONTactor[:STATe]", self._contactor),
-            (
-                "MEASure[:SCALar]:VOLTage[:DC]",
-                self._query_only(lambda: self._reply(self.port().V, "V")),
-            ),
-            (
-                "MEASure[:SCALar]:CURRent[:DC]",
-                self._query_only(lambda: self._reply(self.current_sign * self.port().I + 0.0, "A")),
-            ),
-            (
-                "MEASure[:SCALar]:POWer[:DC]",
-                self._query_only(lambda: self._reply(abs(self.port().P), "W")),
-            ),
+            ("MEASure[:SCALar]:VOLTage[:DC]", self._query_only(lambda: self._measure("V"))),
+            ("MEASure[:SCALar]:CURRent[:DC]", self._query_only(lambda: self._measure("I"))),
+            ("MEASure[:SCALar]:POWer[:DC]", self._query_only(lambda: self._measure("P"))),
             ("SYSTem:COMMunicate:WATChdog", self._watchdog),
             ("SYSTem:COMMunicate:WDOG", self._watchdog),
             ("SIMulation:STEP", self._step),
             ("SIMulation:STATe", self._query_only(self._observe)),
+            *self.faults.entries(),
         ]
         return [(scpi.compile_header(pattern), handler) for pattern, handler in entries]
+
+    def _measure(self, signal: str) -> str:
+        """A measurement query's reply: the terminals as the unit's sensors read them."""
+        value = self.faults.sensed(self.port())[signal]
+        if signal == "I":
+            return self._reply(self.current_sign * value + 0.0, "A")
+        return self._reply(abs(value) if signal == "P" else value, "W" if signal == "P" else "V")
 
     def _reply(self, value: float, unit: str) -> str:
         return self.emulation.reply_format.format(value=value, unit=unit)

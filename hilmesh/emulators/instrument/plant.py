@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 from hilmesh.components.base import Model
 from hilmesh.plants import PlantTrip
+from hilmesh.stations.drivers import physical
 
 __all__ = ["Drive", "Plant", "PlantTrip", "Port", "PowerLoad", "TwoTerminal", "plant_for"]
 
@@ -73,6 +74,7 @@ class TwoTerminal:
         self.model = model
         self.state: Any = model.initial(**conditions)
         self.linear = bool(getattr(model, "linear_port", True))
+        self.faults: physical.Active = {}  # the unit's physical faults (the instrument's table)
         self._line: tuple[float, float] | None = None
         self._port: tuple[tuple[object, ...], Port] | None = None
 
@@ -81,6 +83,16 @@ class TwoTerminal:
         return float(out["V"])
 
     def current(self, drive: Drive) -> float:
+        """The current through the terminals under the drive (physical.drive: none through an
+        open circuit)."""
+        asked = {"I": self._regulated(drive)}
+        return (
+            physical.drive(self.model.spec.name, self.faults, asked)["I"]
+            if self.faults
+            else asked["I"]
+        )
+
+    def _regulated(self, drive: Drive) -> float:
         if not drive.output:
             return 0.0
         lo, hi = -drive.source_current, drive.sink_current
@@ -114,7 +126,7 @@ class TwoTerminal:
         return lo
 
     def port(self, drive: Drive) -> Port:
-        key = (drive.output, drive.voltage, drive.source_current, drive.sink_current)
+        key = (drive.output, drive.voltage, drive.source_current, drive.sink_current, *self.faults)
         if self._port is not None and self._port[0] == key:
             return self._port[1]
         current = self.current(drive)
@@ -148,9 +160,11 @@ class PowerLoad:
         self.model = model
         self.stack_voltage = stack_voltage
         self.state: Any = model.initial(**conditions)
+        self.faults: physical.Active = {}
 
     def _reference(self, drive: Drive) -> float:
-        return drive.sink_power if drive.output else 0.0
+        asked = {"P_ref": drive.sink_power if drive.output else 0.0}
+        return physical.drive(self.model.spec.name, self.faults, asked)["P_ref"]
 
     def port(self, drive: Drive) -> Port:
         _, out = self.model.step(self.state, {"P_ref": self._reference(drive)}, 0.0)

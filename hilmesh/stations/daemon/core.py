@@ -25,12 +25,14 @@ import contextlib
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from hilmesh import steptrace
 from hilmesh.errors import HilmeshError
-from hilmesh.mesh.codec import CodecError, Message, decode, decode_obj, encode, make_event
+from hilmesh.mesh.codec import CodecError, Message, decode, encode, make_event
 from hilmesh.similitude.spec import Rating
+from hilmesh.stations.daemon import ctl, tunables
 from hilmesh.stations.daemon.events import EVENT_INTERVAL, EventGate
 from hilmesh.stations.daemon.faults import FAULT_COUNTERS, FaultTable, signal_units
 from hilmesh.stations.daemon.limits import (
@@ -50,8 +52,6 @@ PAUSE_S = 0.2
 """No command for this long (station clock) and the stream is paused: see CommandStream."""
 CHECK_S = 0.5
 """The instrument is talked to at least this often: commands, or `check()` while idle (s)."""
-OPS = ("arm", "safe", "reset", "status", "inject", "clear", "faults")
-MAX_WHY = 120
 
 COUNTERS = (
     "commands",
@@ -67,6 +67,14 @@ COUNTERS = (
     "reopens",
     "intruders",
 )
+
+
+@dataclass(frozen=True)
+class Loaded:
+    """The envelope and command timeout the station started with, from the rig."""
+
+    envelope: Envelope
+    cmd_timeout: float
 
 
 class StationCore:
@@ -92,6 +100,7 @@ class StationCore:
         step: float,
         max_gap: int = MAX_GAP,
         clock: Callable[[], float] = time.monotonic,
+        tunable: Sequence[str] = (),
     ) -> None:
         self.name = name
         self.component = component
@@ -101,6 +110,8 @@ class StationCore:
         self.driver = driver
         self.envelope = envelope
         self.cmd_timeout = cmd_timeout
+        self.loaded = Loaded(envelope, cmd_timeout)  # what a tunable may never go beyond
+        self.tunable = tuple(tunable)
         self.step = step
         self._put_meas = put_meas
         self._put_event = put_event
@@ -211,13 +222,13 @@ class StationCore:
     # -- lifecycle ------------------------------------------------------------------------------
     def arm(self) -> dict[str, Any]:
         if self.state == FAULT:
-            return self._reply(False, "fault latched; reset first")
+            return self.reply(False, "fault latched; reset first")
         self.stream.restart()  # a new run may start k from 0; the instrument holds its setpoint
         if self.state == STANDBY:
             self._last_cmd = None  # the timeout watches a command stream, once it has started
             self._to(ARMED)
             self._event("armed", None)
-        return self._reply(True)
+        return self.reply(True)
 
     def safe(self, why: str = "ctl safe") -> dict[str, Any]:
         error = self._to_safe()
@@ -226,22 +237,22 @@ class StationCore:
             self._event("standby", None, why=why)
         if error:
             self.latch(f"safe() failed: {error}", None)
-            return self._reply(False, self.fault)
-        return self._reply(True)
+            return self.reply(False, self.fault)
+        return self.reply(True)
 
     def reset(self) -> dict[str, Any]:
         """Leave a latched fault: close the driver, clear the instrument's own latch, open it
         again, then standby; else nothing."""
         if self.state != FAULT:
-            return self._reply(True)
+            return self.reply(True)
         error = self._reopen()
         if error:
             self._event("reset_failed", None, error=error, fault=self.fault)
-            return self._reply(False, f"re-open failed, fault stays latched: {error}")
+            return self.reply(False, f"re-open failed, fault stays latched: {error}")
         cleared, self.fault = self.fault, None
         self._to(STANDBY)
         self._event("reset", None, cleared=cleared, reopened=True)
-        return self._reply(True)
+        return self.reply(True)
 
     def latch(self, reason: str, k: int | None, **detail: Any) -> None:
         """Latch a fault: safe state now, no more commands until reset."""
@@ -255,35 +266,22 @@ class StationCore:
             self._event("fault", k, reason=reason, **detail)
 
     def ctl(self, payload: object) -> dict[str, Any]:
-        """Answer a ctl query payload `{"op": "arm"|"safe"|"reset"|"status"}`; `safe` takes an
-        optional `why` (e.g. "end of run"), reported in the standby event."""
-        try:
-            body = decode_obj(payload)
-        except CodecError as exc:
-            return self._reply(False, f"bad ctl payload: {exc}")
-        op = body.get("op")
-        if op == "arm":
-            return self.arm()
-        if op == "safe":
-            why = body.get("why")
-            if why is None:
-                return self.safe()
-            if type(why) is not str or not why.strip():
-                reply = self.safe()  # a safe request is honoured whatever else it carries
-                reply["error"] = f"why must be a non-empty string, got {type(why).__name__}"
-                return reply
-            return self.safe(why[:MAX_WHY])
-        if op == "reset":
-            return self.reset()
-        if op == "status":
-            reply = self._reply(True)
-            reply["counters"] = dict(self.counters)
-            return reply
-        if op in ("inject", "clear", "faults"):
-            return {**self._reply(True), **self.faults.answer(op, body, self._clock())}
-        if op is None:
-            return self._reply(False, f"no op given (ops: {', '.join(OPS)})")
-        return self._reply(False, f"unknown op {op!r:.40} (ops: {', '.join(OPS)})")
+        """Answer a ctl query payload (hilmesh.stations.daemon.ctl)."""
+        return ctl.answer(self, payload)
+
+    # -- what the ctl verbs and the tunables use ------------------------------------------------
+    def now(self) -> float:
+        return self._clock()
+
+    def tunable_units(self) -> dict[str, str]:
+        """The tunables this station declares -> their unit."""
+        known = tunables.catalogue(signal_units(self.component), self.inputs)
+        return {n: known[n] for n in self.tunable if n in known}
+
+    def set_envelope(self, envelope: Envelope) -> None:
+        """A tuned envelope, in force from the next command and measurement."""
+        self.envelope = envelope
+        self._limiter.envelope = envelope
 
     def info(self, driver_url: str) -> dict[str, Any]:
         try:
@@ -380,7 +378,7 @@ class StationCore:
         self.counters[kind] += 1
         self._limited(kind, msg.k, reason=verdict.reason, t=msg.t, last_k=self.stream.last_k)
 
-    def _reply(self, ok: bool, error: str | None = None) -> dict[str, Any]:
+    def reply(self, ok: bool, error: str | None = None) -> dict[str, Any]:
         reply: dict[str, Any] = {"ok": ok, "state": self.state.value, "fault": self.fault}
         if error is not None:
             reply["error"] = error

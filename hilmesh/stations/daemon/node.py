@@ -101,6 +101,7 @@ class StationNode(Node):
                 put_meas=self._put_meas,
                 put_event=lambda event: put_event(encode_obj(event)),
                 step=p.step,
+                tunable=p.config.tunable,
             )
             self._serving = True
             d.subscriber(keys.event(name), presence.intruder_watch(name, self._on_intruder))

@@ -17,6 +17,7 @@ from hilmesh.rig import Rig, StationConfig
 from hilmesh.similitude.envelope import rating_windows
 from hilmesh.similitude.law import ScalingLaw
 from hilmesh.similitude.spec import Rating, Spec
+from hilmesh.stations.daemon import tunables
 from hilmesh.stations.daemon.limits import Envelope, limit_signals, merge
 from hilmesh.stations.drivers import Driver, driver_for_url
 
@@ -86,6 +87,9 @@ def plan(rig: Rig, name: str, driver_url: str | None = None) -> Plan:
         )
     if not cfg.cmd_timeout > 0:
         raise ConfigError(rig.path, "must be positive", f"{at}.cmd_timeout")
+    units = {v.name: v.unit for v in spec.variables if v.role in ("input", "output")}
+    known = tunables.catalogue(units, spec.inputs)
+    tunables.check_declared(cfg.tunable, known, rig.path, f"{at}.tunable")
     signals = set(spec.inputs) | set(spec.outputs)
     from_rating = {s: w for s, w in rating_windows(rating.limits).items() if s in signals}
     envelope = Envelope(merge(cfg.limits, from_rating), dict(cfg.rate_limits))

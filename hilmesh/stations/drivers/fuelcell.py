@@ -3,13 +3,17 @@
 A fuel-cell bench is driven through its electronic load (SCPI, power mode) and a Modbus
 sub-device for the H2 valve and the stack temperature. The load is a
 `ScpiDriver` over `scpi+tcp` (composition: its read-backs, error-queue checks and safe state
-are reused as they are); the sub-device is read with pymodbus. Register map: see
-hilmesh.emulators.modbus.
+are reused as they are); the sub-device is read with pymodbus. Register map: the table in
+hilmesh.stations.drivers.fcbench_map, which the bench's emulator serves.
 
 The H2 valve is opened on open() and read back; every apply() first confirms on the device
 that it is open and that the stack temperature is at most `temp_max`, so power is never drawn
 from a starved or overheated stack. Safe state: load setpoint 0 and output off,
 then the H2 valve closed and read back; safe() never raises and records what failed.
+
+Physical faults (an emulated bench only): the load's (`sensor` on P, from its emulator, see
+scpi_faults) and the sub-device's test block (`starve`: the H2 supply fails), read at open;
+a bench without that block answers exception 2 and takes none.
 
 URL settings: `modbus` host:port of the sub-device (required), `unit` (1), `temp_max` (degC,
 90), `modbus_timeout` (s, 0.5); every other setting goes to the load (see scpi), with
@@ -28,7 +32,8 @@ from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ModbusException
 
 from hilmesh.errors import ConfigError
-from hilmesh.stations.drivers import Driver, DriverError, Window
+from hilmesh.stations.drivers import Driver, DriverError, Window, physical, physical_wire
+from hilmesh.stations.drivers import fcbench_map as regmap
 from hilmesh.stations.drivers.scpi import ScpiDriver
 from hilmesh.stations.drivers.settings import number_setting
 
@@ -37,8 +42,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-VALVE_COIL = 0
-TEMPERATURE_REGISTER = 0  # holding, 0.1 degC; the H2 pressure (0.01 bar) follows it
+VALVE_COIL = regmap.VALVE.address
+TEMPERATURE_REGISTER = regmap.TEMPERATURE.address  # the H2 pressure follows it
+assert regmap.PRESSURE.address == TEMPERATURE_REGISTER + 1
 OWN_SETTINGS = ("modbus", "unit", "temp_max", "modbus_timeout")
 
 
@@ -71,6 +77,8 @@ class FuelCellDriver(Driver):
         self.temperature = math.nan
         self.pressure = math.nan
         self.errors: list[str] = []
+        self.bench_kinds: tuple[str, ...] = ()  # physical faults of the sub-device
+        self.bench_active: tuple[str, ...] = ()
 
     # -- lifecycle ---------------------------------------------------------------------------
     def open(self) -> None:
@@ -91,6 +99,7 @@ class FuelCellDriver(Driver):
             self.client = client
             self.valve_open = self._read_valve()
             self._read_temperature()
+            self._discover_faults()
             self._set_valve(True)
         except Exception:
             self._drop_modbus()
@@ -153,6 +162,42 @@ class FuelCellDriver(Driver):
         self._drop_modbus()
         self.load.close()
 
+    # -- physical faults ---------------------------------------------------------------------
+    def fault_kinds(self) -> Mapping[str, Mapping[str, str]]:
+        kinds = dict(self.load.fault_kinds())
+        kinds.update({k: physical.KINDS[k] for k in self.bench_kinds})
+        return kinds
+
+    def inject(self, fault: str, signal: str | None, params: Mapping[str, float]) -> None:
+        if fault not in self.bench_kinds:
+            self.load.inject(fault, signal, params)
+            return
+        self._write_faults((*self.bench_active, fault))
+
+    def clear(self, fault: str) -> None:
+        if fault in self.bench_kinds:
+            self._write_faults(tuple(k for k in self.bench_active if k != fault))
+        else:
+            self.load.clear(fault)
+
+    def _discover_faults(self) -> None:
+        self.bench_kinds = self.bench_active = ()
+        block = regmap.FAULT_KINDS.address
+        assert regmap.FAULT_ACTIVE.address == block + 1
+        try:
+            reply = self._call("read of the test block", "read_holding_registers", block, count=2)
+        except DriverError:  # a bench without a test block: no physical faults of its own
+            return
+        allowed = physical.kinds_of("fuelcell")
+        kinds = physical_wire.unmask(reply.registers[0])
+        self.bench_kinds = tuple(k for k in kinds if k in allowed)
+        self.bench_active = physical_wire.unmask(reply.registers[1])
+
+    def _write_faults(self, active: tuple[str, ...]) -> None:
+        address = regmap.FAULT_ACTIVE.address
+        self._call("write of the test block", "write_register", address, physical_wire.mask(active))
+        self.bench_active = tuple(dict.fromkeys(active))
+
     def info(self) -> dict[str, Any]:
         return {
             "url": self.url,
@@ -165,6 +210,8 @@ class FuelCellDriver(Driver):
             "p_h2": self.pressure,
             "temp_max": self.temp_max,
             "errors": list(self.errors),
+            "physical_faults": [*self.load.emulated, *self.bench_kinds],
+            "physical_active": list(self.bench_active),
         }
 
     # -- Modbus ------------------------------------------------------------------------------

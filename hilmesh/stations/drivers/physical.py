@@ -1,12 +1,16 @@
 """Physical faults of an emulated unit: what breaks in the hardware itself, not in its sensing
 at the station. The emulators take them (the `sim://` plant in the station, the instrument
-simulator), so a rig is tested on the faults a bench can really have (here, on the driver side,
-because emulators import from the drivers and never the other way):
+simulator, the Modbus bench, the CAN device), so a rig is tested on the faults a bench can really
+have. Here, on the driver side, because emulators import what both ends share from the drivers
+and never the other way; how a fault travels to an emulator in its own protocol is in
+`hilmesh.stations.drivers.physical_wire`.
 
     open      an open circuit: no current flows, whatever is commanded (battery, ultracap)
     short     `cells` cells shorted: the terminal voltage loses their share (battery, ultracap)
     sensor    a failed sensor: `signal` reads `value` (default 0) (every kind)
     stall     a stalled dyno: the shaft stops, whatever speed is commanded (motor, engine)
+    starve    the hydrogen supply fails: the stack makes no power, its valve will not open
+              (fuel cell)
 
 Pure functions of (faults, signals): `drive` is what the unit really gets, `sense` what its
 instrument reads. `faults` maps a kind to its SI parameters (and `signal` to a signal's name).
@@ -23,6 +27,7 @@ KINDS: dict[str, dict[str, str]] = {
     "short": {"cells": "1"},
     "sensor": {"signal": "", "value": SIGNAL},
     "stall": {},
+    "starve": {},
 }
 """Kind -> parameter -> unit ("@": the signal's unit; `signal`: the kind names one)."""
 BY_COMPONENT: dict[str, tuple[str, ...]] = {
@@ -30,7 +35,7 @@ BY_COMPONENT: dict[str, tuple[str, ...]] = {
     "ultracap": ("open", "short", "sensor"),
     "motor": ("stall", "sensor"),
     "engine": ("stall", "sensor"),
-    "fuelcell": ("sensor",),
+    "fuelcell": ("sensor", "starve"),
 }
 SPEED = {"motor": "Omega", "engine": "omega"}
 
@@ -55,10 +60,12 @@ def check(component: str, kind: str, params: Mapping[str, Any], n_cells: float) 
 
 def drive(component: str, faults: Active, inputs: Mapping[str, float]) -> dict[str, float]:
     """The inputs the unit really gets: an open circuit carries no current, a stalled shaft
-    does not turn."""
+    does not turn, a starved stack is asked for nothing it could give."""
     out = dict(inputs)
     if "open" in faults and "I" in out:
         out["I"] = 0.0
+    if "starve" in faults and "P_ref" in out:
+        out["P_ref"] = 0.0
     speed = SPEED.get(component)
     if "stall" in faults and speed in out:
         out[speed] = 0.0

@@ -36,12 +36,12 @@ from typing import TYPE_CHECKING, Any
 from hilmesh.errors import ConfigError
 from hilmesh.stations.drivers import Driver, DriverError, Window
 from hilmesh.stations.drivers.scpi_direction import CURRENTS, direction_plan, validate
+from hilmesh.stations.drivers.scpi_faults import ScpiFaults
 from hilmesh.stations.drivers.scpi_settings import resolve
 from hilmesh.stations.errors import LinkDown
 from hilmesh.stations.links import scpi_line
 from hilmesh.stations.links.line import LineLink
 from hilmesh.stations.links.scpi_profile import PROTECTIONS, SIGNALS
-from hilmesh.stations.links.scpi_session import ScpiSession
 from hilmesh.stations.links.transport import (
     STREAMS,
     Link,
@@ -60,7 +60,7 @@ log = logging.getLogger(__name__)
 TRANSPORTS = (*STREAMS, "visa")
 
 
-class ScpiDriver(ScpiSession, Driver):
+class ScpiDriver(ScpiFaults, Driver):
     """One SCPI supply / load; see the module docstring for the URL settings."""
 
     def __init__(self, url: str, query: Mapping[str, str], transport: str) -> None:
@@ -90,6 +90,7 @@ class ScpiDriver(ScpiSession, Driver):
         from hilmesh.components import registry
 
         inputs = registry.spec(rating.component).inputs
+        self.kind = rating.component
         window = limits.get("V")
         if self.settings.vmin is None:
             self.vmin = max(0.0, window[0]) if window else 0.0
@@ -186,6 +187,7 @@ class ScpiDriver(ScpiSession, Driver):
         if self.settings.watchdog is not None:
             self._set("watchdog", self.settings.watchdog)
         self._check_errors("connect")
+        self._discover_faults()
         log.info("%s: %s, protections %s", self.url, self.identity, self.protections)
 
     def check(self) -> None:
@@ -319,6 +321,7 @@ class ScpiDriver(ScpiSession, Driver):
             "vmax": self.vmax,
             "counters": counters,
             "safe_errors": list(self.safe_errors),
+            "physical_faults": list(self.emulated),
         }
 
     def _line(

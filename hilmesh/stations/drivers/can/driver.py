@@ -43,6 +43,7 @@ from hilmesh.errors import ConfigError
 from hilmesh.stations.drivers import Driver, DriverError, Window, scheme_of
 from hilmesh.stations.drivers.can import fresh
 from hilmesh.stations.drivers.can.bus import Inbox, Outbox
+from hilmesh.stations.drivers.can.faults import CanFaults, FaultLink
 from hilmesh.stations.drivers.can.frames import FrameCodec
 from hilmesh.stations.drivers.can.mapping import bare_message, load_map
 from hilmesh.stations.drivers.can.socketcand import client_args, reachable
@@ -85,7 +86,7 @@ def bus_kwargs(url: str, query: Mapping[str, str]) -> dict[str, Any]:
     return out
 
 
-class CanDriver(DeviceStates, Driver):
+class CanDriver(CanFaults, DeviceStates, Driver):
     """One CAN device (inverter, engine or fuel-cell controller, BMS) through a map and a DBC."""
 
     def __init__(self, url: str, query: Mapping[str, str]) -> None:
@@ -138,6 +139,7 @@ class CanDriver(DeviceStates, Driver):
     def configure(self, limits: Mapping[str, Window], rating: Rating) -> None:
         """Every commanded window must fit its DBC signal's range, or a clamped setpoint could
         still not be encoded."""
+        self.n_cells = float(rating.values.get("n_cells", 1.0))
         for name in self.inputs:
             window = limits.get(name)
             found = self.map.command_of(name)
@@ -207,7 +209,8 @@ class CanDriver(DeviceStates, Driver):
         self.outbox = Outbox(self.bus, codecs, values, self.lock)
         self._opened = time.monotonic()
         try:
-            self.notifier = can.Notifier(self.bus, [self.inbox], timeout=0.05)
+            self.fault_link = FaultLink(self.bus, self.component, self.url)
+            self.notifier = can.Notifier(self.bus, [self.inbox, self.fault_link], timeout=0.05)
             self.outbox.start()
         except Exception as exc:
             self._shutdown()
@@ -334,6 +337,7 @@ class CanDriver(DeviceStates, Driver):
                 "sent": outbox.frames if outbox else 0,
             },
             "safe_errors": list(self.safe_errors),
+            **self.fault_info(),
         }
 
     def _shutdown(self) -> None:

@@ -1,0 +1,146 @@
+"""The station's own limits as live tunables: what a rig lets an operator tighten while the
+station runs, and nothing else. A station declares them, `tunable = ["limits.V",
+"rate_limits.I", "cmd_timeout"]`:
+
+    limits.<signal>       a command or measured signal's window [lo, hi], inside the window the
+                          station loaded (the rig's, inside the rating's): inward only, and back
+    rate_limits.<input>   a command's rate limit (the input's unit per s), > 0 and at most the
+                          rig's (any, where the rig sets none)
+    cmd_timeout           the command timeout (s), > 0 and at most the rig's
+
+Values come as strings with units (checked by pint, "[7.5 V, 14 V]", "2000 A/s", "500 ms") or
+numbers in SI. Each change is a `tuned` event of the station with the old and new value; a
+tightened window is in force from the next command and measurement (a measurement outside it
+latches, as at any time). Pure functions of (spec, loaded envelope) plus `apply` on the core.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any
+
+from hilmesh.errors import ConfigError, HilmeshError
+
+if TYPE_CHECKING:
+    from hilmesh.stations.daemon.core import StationCore
+
+_WINDOW = re.compile(r"^\s*\[?\s*(.+?)\s*(?:,|\.\.)\s*(.+?)\s*\]?\s*$")
+
+
+class TuneError(HilmeshError):
+    """A change the station refuses; one line saying why."""
+
+
+def catalogue(units: Mapping[str, str], inputs: Sequence[str]) -> dict[str, str]:
+    """Every tunable a station of these signals (signal -> unit) may declare -> its unit."""
+    out = {f"limits.{s}": u for s, u in units.items()}
+    out.update({f"rate_limits.{s}": f"({units.get(s, '1')})/s" for s in inputs})
+    out["cmd_timeout"] = "s"
+    return out
+
+
+def check_declared(names: Sequence[str], known: Mapping[str, str], where: str, at: str) -> None:
+    """A rig's station `tunable` list: every name one the station has (ConfigError)."""
+    for name in names:
+        if name not in known:
+            raise ConfigError(where, f"unknown tunable {name!r} (tunables: {', '.join(known)})", at)
+
+
+def _quantity(text: Any, unit: str, what: str) -> float:
+    from hilmesh.similitude.units import UnitError, to_si
+
+    try:
+        return to_si(text, unit)
+    except UnitError as exc:
+        raise TuneError(f"{what}: {exc}") from None
+
+
+def current(core: StationCore, name: str) -> Any:
+    """The value in force (SI; a window as [lo, hi], none: [-inf, inf])."""
+    if name == "cmd_timeout":
+        return core.cmd_timeout
+    kind, sig = name.split(".", 1)
+    if kind == "limits":
+        lo, hi = core.envelope.limits.get(sig, (-math.inf, math.inf))
+        return [lo, hi]
+    return core.envelope.rate_limits.get(sig, math.inf)
+
+
+def parse(core: StationCore, name: str, value: Any, unit: str) -> Any:
+    """The SI value of `value` for tunable `name`, checked against what the station loaded."""
+    what = f"{core.name}.{name}"
+    loaded = core.loaded
+    if name == "cmd_timeout":
+        number = _quantity(value, unit, what)
+        if not 0 < number <= loaded.cmd_timeout:
+            raise TuneError(
+                f"{what}: must be above 0 and at most the rig's {loaded.cmd_timeout:g} s"
+            )
+        return number
+    kind, sig = name.split(".", 1)
+    if kind == "rate_limits":
+        number = _quantity(value, unit, what)
+        edge = loaded.envelope.rate_limits.get(sig, math.inf)
+        if not 0 < number <= edge:
+            raise TuneError(f"{what}: must be above 0 and at most the rig's {edge:g} {unit}")
+        return number
+    if isinstance(value, list | tuple) and len(value) == 2:
+        lo_t, hi_t = value
+    else:
+        m = _WINDOW.match(value) if isinstance(value, str) else None
+        if m is None:
+            raise TuneError(f'{what}: a window is "[LO, HI]" with units, got {value!r:.60}')
+        lo_t, hi_t = m.groups()
+    lo, hi = _quantity(lo_t, unit, what), _quantity(hi_t, unit, what)
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise TuneError(f"{what}: low {lo:g} must be below high {hi:g}")
+    edge = loaded.envelope.limits.get(sig, (-math.inf, math.inf))
+    if lo < edge[0] or hi > edge[1]:
+        raise TuneError(
+            f"{what}: [{lo:g}, {hi:g}] {unit} is wider than the station's window "
+            f"[{edge[0]:g}, {edge[1]:g}] {unit}; a limit may only move inward"
+        )
+    return [lo, hi]
+
+
+def apply(core: StationCore, name: str, value: Any) -> None:
+    """Put a checked SI value in force (the caller holds the station's lock)."""
+    if name == "cmd_timeout":
+        core.cmd_timeout = float(value)
+        return
+    kind, sig = name.split(".", 1)
+    env = core.envelope
+    if kind == "limits":
+        envelope = replace(env, limits={**env.limits, sig: (float(value[0]), float(value[1]))})
+    else:
+        envelope = replace(env, rate_limits={**env.rate_limits, sig: float(value)})
+    core.set_envelope(envelope)
+
+
+def answer(core: StationCore, op: str, body: Mapping[str, Any]) -> dict[str, Any]:
+    """A station ctl `set` {name, value} or `get` {name?}; refusals say why, with the list."""
+    known = core.tunable_units()
+    shown = ", ".join(f"{core.name}.{n}" for n in known) or "none"
+    name = body.get("name")
+    if op == "get" and name is None:
+        values = {
+            f"{core.name}.{n}": {"value": current(core, n), "unit": u} for n, u in known.items()
+        }
+        return {"ok": True, "tunables": values}
+    if not isinstance(name, str) or name not in known:
+        raise TuneError(f"{core.name}.{name!s:.60} is not tunable (tunables: {shown})")
+    unit = known[name]
+    if op == "get":
+        return {
+            "ok": True,
+            "tunables": {f"{core.name}.{name}": {"value": current(core, name), "unit": unit}},
+        }
+    new = parse(core, name, body.get("value"), unit)
+    old = current(core, name)
+    apply(core, name, new)
+    full = f"{core.name}.{name}"
+    core._event("tuned", None, name=full, old=old, new=new, unit=unit)
+    return {"ok": True, "name": full, "old": old, "new": new, "unit": unit}
