@@ -253,6 +253,20 @@ class Up:
             self._spawn(g)
             self._ready(g)
 
+    def restart(self, node: str) -> None:
+        """Start a lost node's process again and wait until it is ready (a scenario's `start`,
+        as `--only NODE` does from outside); HilmeshError when it cannot be."""
+        group = next((g for g in self.groups if node in g.nodes), None)
+        if group is None or group.child is None:
+            raise HilmeshError(f"no process of {node} was launched")
+        if group.child.proc.poll() is None:
+            raise HilmeshError(f"{node} is running already")
+        name = f"{self.rig.name}-{group.name}-again"
+        group.child = self.launcher.hilmesh(name, *self._args(group), label=group.name)
+        self._ready(group)
+        group.lost = False
+        self._gone.discard(group.name)
+
     # -- run and stop ---------------------------------------------------------------------------
     def wait(self, stop: Waits) -> None:
         """Until the sim host's process ends, a node the rig cannot do without is lost, or `stop`

@@ -16,7 +16,8 @@
                                      # offline B, reset B, inject S FAULT P=V.. [for=D],
                                      # clear S [FAULT], set B.NAME VALUE (see actions);
                                      # `kill STATION` (the runner kills the station's process,
-                                     # as a crash would); or none (a step that only marks)
+                                     # as a crash would), `start STATION` (it starts it again,
+                                     # as `hilmesh up --only station:S`); or none (only marks)
     mark = "to the model"            # optional; every step is marked ("step N: ...") anyway
     check = ["event transfer battery within 100 ms", "bumpless battery <= 1.5x"]
 
@@ -61,8 +62,8 @@ from hilmesh.errors import HilmeshError
 from hilmesh.rig_entries import quantity
 from hilmesh.scenario.expr import ExprError, Node, is_condition, parse
 
-VERBS = ("switch", "online", "offline", "reset", "inject", "clear", "set", "kill")
-RUNNER_VERBS = ("kill",)
+VERBS = ("switch", "online", "offline", "reset", "inject", "clear", "set", "kill", "start")
+RUNNER_VERBS = ("kill", "start")
 """Verbs the test runner carries out itself, on the processes it launched (no `ctl` op)."""
 WHEN_TIMEOUT_S = 60.0
 

@@ -62,10 +62,10 @@ def _verb(rig: Rig, step: Step, where: str) -> None:
         if why is not None:
             raise ScenarioError(f"{where}: {why}")
         return
-    if verb == "kill":
+    if verb in ("kill", "start"):
         if len(rest) != 1 or rest[0] not in rig.stations:
             known = ", ".join(rig.stations) or "none"
-            raise ScenarioError(f"{where}: kill needs one station of the rig (stations: {known})")
+            raise ScenarioError(f"{where}: {verb} needs one station of the rig (stations: {known})")
         return
     if not rest:
         raise ScenarioError(f"{where}: {verb} needs a binding")

@@ -9,7 +9,10 @@ to their safe state as at any end of a run) and keeps the recording.
 Several scenarios run one after another on one rig (a group: `fresh = false`): each starts at
 the sum of the durations before it, is marked `scenario NAME`, and its steps `NAME: step N: ...`.
 `kill STATION` is carried out here, on the station's process the run launched (SIGKILL: a crash,
-no safe state of its own; the coordinator's fall-back is what the scenario then looks at).
+no safe state of its own; the coordinator's fall-back is what the scenario then looks at), and
+`start STATION` brings it back as `hilmesh up RIG --only station:NAME` does: the same process
+again on the same instrument simulator (its pty or port), waited for until it says it is ready;
+its bindings stay on their models until the scenario's `reset` and `online`.
 """
 
 from __future__ import annotations
@@ -125,6 +128,15 @@ def _kill(up: Any, station: str) -> str | None:
     return f"no process of {node} was launched"
 
 
+def _start(up: Any, station: str) -> str | None:
+    """Start a station's lost process again; why not, when it cannot be (None: ready)."""
+    try:
+        up.restart(f"station:{station}")
+    except HilmeshError as exc:
+        return str(exc)
+    return None
+
+
 class _Driver:
     """Drives a group's steps against the coordinator; collects what the run itself says."""
 
@@ -183,9 +195,11 @@ class _Driver:
 
         verb, target, *_ = step.do
         if verb in RUNNER_VERBS:
-            why = _kill(self.up, target)
+            why = (_kill if verb == "kill" else _start)(self.up, target)
             if why is not None:
-                bad.append(Verdict(step.label, False, why, "killed"))
+                bad.append(
+                    Verdict(step.label, False, why, f"{verb}ed" if verb == "kill" else "ready")
+                )
             return
         _, act = actions.request(self.rig, step.do)
         try:
