@@ -146,6 +146,8 @@ class _Driver:
         self.session, self.up, self.log, self.rig = session, up, log, rig
         self.key = Keys(rig.name).ctl()
         self.failures: dict[str, list[Verdict]] = {}
+        self.started = False  # a station was started again from this thread
+        self.released = threading.Event()  # the rig is down: this thread may end
 
     def ask(self, req: dict[str, Any]) -> dict[str, Any]:
         from hilmesh.view.ask import ask
@@ -153,6 +155,13 @@ class _Driver:
         return ask(self.session, self.key, req, ASK_S)
 
     def run(self, group: list[Scenario], live: _Live, stop: threading.Event) -> None:
+        try:
+            self._run(group, live, stop)
+        finally:
+            if self.started:  # a child started here dies with this thread (PDEATHSIG): wait
+                self.released.wait()
+
+    def _run(self, group: list[Scenario], live: _Live, stop: threading.Event) -> None:
         shared = len(group) > 1
         for sc, t0 in zip(group, starts(group), strict=True):
             bad = self.failures.setdefault(sc.name, [])
@@ -195,6 +204,7 @@ class _Driver:
 
         verb, target, *_ = step.do
         if verb in RUNNER_VERBS:
+            self.started = self.started or verb == "start"
             why = (_kill if verb == "kill" else _start)(self.up, target)
             if why is not None:
                 bad.append(
@@ -253,6 +263,7 @@ def run_live(
             finally:
                 stop.set()
                 up.stop()
+                drive.released.set()
                 if thread is not None:
                     thread.join(ASK_S * 2)
     path = Path(live.recording) if live.recording else None
