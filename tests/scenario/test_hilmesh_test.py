@@ -90,6 +90,10 @@ def _write(tmp_path: Path, body: str) -> Path:
             '[[step]]\nat = "1 s"\ndo = "kill nobody"\n',
             "kill needs one station of the rig (stations: cycler)",
         ),
+        (
+            '[[step]]\nat = "1 s"\ndo = "start nobody"\n',
+            "start needs one station of the rig (stations: cycler)",
+        ),
         ('fresh = "no"\n', "fresh must be true or false"),
         ('duration = "0 s"\n', "duration must be > 0 s"),
         ("check = ['rms nobody V <= \"1 V\"']\n", "unknown binding 'nobody'"),

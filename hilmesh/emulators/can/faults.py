@@ -35,7 +35,7 @@ class FaultPort(can.Listener):
         self.n_cells = n_cells
         self.lock = lock
         self.event = event
-        self.kinds = physical.kinds_of(component)
+        self.kinds = tuple(physical.kinds_of(component))
         self.active: dict[str, dict[str, Any]] = {}
         self.refused = 0
         self._task: Any = None

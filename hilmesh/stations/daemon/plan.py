@@ -87,9 +87,9 @@ def plan(rig: Rig, name: str, driver_url: str | None = None) -> Plan:
         )
     if not cfg.cmd_timeout > 0:
         raise ConfigError(rig.path, "must be positive", f"{at}.cmd_timeout")
-    units = {v.name: v.unit for v in spec.variables if v.role in ("input", "output")}
-    known = tunables.catalogue(units, spec.inputs)
-    tunables.check_declared(cfg.tunable, known, rig.path, f"{at}.tunable")
+    signal_units = {v.name: v.unit for v in spec.variables if v.role in ("input", "output")}
+    own = tunables.catalogue(signal_units, spec.inputs)
+    tunables.check_declared(cfg.tunable, own, rig.path, f"{at}.tunable")
     signals = set(spec.inputs) | set(spec.outputs)
     from_rating = {s: w for s, w in rating_windows(rating.limits).items() if s in signals}
     envelope = Envelope(merge(cfg.limits, from_rating), dict(cfg.rate_limits))

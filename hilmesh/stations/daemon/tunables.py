@@ -97,11 +97,11 @@ def parse(core: StationCore, name: str, value: Any, unit: str) -> Any:
     lo, hi = _quantity(lo_t, unit, what), _quantity(hi_t, unit, what)
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
         raise TuneError(f"{what}: low {lo:g} must be below high {hi:g}")
-    edge = loaded.envelope.limits.get(sig, (-math.inf, math.inf))
-    if lo < edge[0] or hi > edge[1]:
+    window = loaded.envelope.limits.get(sig, (-math.inf, math.inf))
+    if lo < window[0] or hi > window[1]:
         raise TuneError(
             f"{what}: [{lo:g}, {hi:g}] {unit} is wider than the station's window "
-            f"[{edge[0]:g}, {edge[1]:g}] {unit}; a limit may only move inward"
+            f"[{window[0]:g}, {window[1]:g}] {unit}; a limit may only move inward"
         )
     return [lo, hi]
 

@@ -209,7 +209,7 @@ class CanDriver(CanFaults, DeviceStates, Driver):
         self.outbox = Outbox(self.bus, codecs, values, self.lock)
         self._opened = time.monotonic()
         try:
-            self.fault_link = FaultLink(self.bus, self.component, self.url)
+            self.fault_link = FaultLink(self.bus, self.map.component, self.url)
             self.notifier = can.Notifier(self.bus, [self.inbox, self.fault_link], timeout=0.05)
             self.outbox.start()
         except Exception as exc:
