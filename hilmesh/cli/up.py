@@ -184,7 +184,8 @@ def _run(args: argparse.Namespace, rig: Rig, out: Path) -> int:
     from hilmesh.mesh.codec import CodecError, decode_obj
     from hilmesh.mesh.keys import Keys
     from hilmesh.mesh.session import stop_on_signals
-    from hilmesh.up import Up, listening, state_path, write_state
+    from hilmesh.up import Up, listening
+    from hilmesh.up_state import state_path, write_state
 
     endpoint = args.router or rig.connect[0]
     start_router = bool(args.router) or (not args.no_router and not listening(endpoint))

@@ -37,7 +37,8 @@ def run_only(args: argparse.Namespace, rig: Rig, out: Path) -> int:
     from hilmesh.mesh.config import session_config
     from hilmesh.mesh.keys import Keys
     from hilmesh.mesh.session import open_session, stop_on_signals
-    from hilmesh.up import Up, listening, read_state
+    from hilmesh.up import Up, listening
+    from hilmesh.up_state import read_state
 
     nodes = list(dict.fromkeys(args.only))
     _check(rig, nodes)

@@ -6,7 +6,7 @@ The node that steps the vehicle over the mesh is hilmesh.simhost.node.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -121,3 +121,31 @@ def sized_by_bindings(params: VehicleParams, rig: Rig) -> VehicleParams:
     for b in rig.bindings.values():
         params = sized_for(params, registry.rating(b.prototype, b.component), b.initial)
     return params
+
+
+def deadline(
+    sent: float,
+    slot: float,
+    dt: float,
+    patience: float,
+    up: bool,
+    lockstep: bool,
+    outage: bool,
+    recent: Sequence[float] = (),
+) -> float:
+    """Until when a step sent at `sent` waits for its answers (monotonic seconds).
+
+    Real time waits until the step's slot on the absolute clock. Lockstep waits `patience`
+    (the first step more: every daemon's warm-up); with no coordinator it does not wait but
+    keeps the step's wall-clock pace, so a coordinator back (a router restart) is heard before
+    the run is over. In an outage it keeps the pace too, but waits as long as the `recent`
+    answers took before it: over a WAN whose round trip outlasts a step they would otherwise
+    always come too late, and the mesh would never be back.
+    """
+    if not up:
+        return sent + dt if lockstep else sent
+    if not lockstep:
+        return slot
+    if outage:
+        return sent + min(patience, max(dt, 2 * max(recent, default=0.0)))
+    return sent + patience

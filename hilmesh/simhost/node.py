@@ -39,6 +39,7 @@ from hilmesh.rig import Rig
 from hilmesh.simhost.host import (
     Outages,
     RunStats,
+    deadline,
     local_models,
     output_windows,
     sized_by_bindings,
@@ -282,23 +283,11 @@ class SimHostNode(Node):
         return self._end_run(n)
 
     def _deadline(self, k: int, sent: float, slot: float, up: bool, lockstep: bool) -> float:
-        """How long step k waits for its answers."""
-        dt = self.rig.step
-        if not up:
-            # No coordinator: do not wait for it; in lockstep keep the wall-clock pace of the
-            # step, so that it can come back (a router restart) before the run is over.
-            return sent + dt if lockstep else sent
-        if lockstep:
-            # The first step also pays every daemon's warm-up (and the on-line sequence).
-            wait = self.patience if k > self.first else 5 * self.patience
-            if self.gaps.open is not None:
-                # In an outage, keep the step's pace, but wait as long as the answers took
-                # before it: over a WAN whose round trip is longer than a step they would
-                # otherwise always come too late, and the mesh would never be back.
-                recent = self.stats.round_trips[-50:]
-                wait = min(wait, max(dt, 2 * max(recent, default=0.0)))
-            return sent + wait
-        return slot
+        """How long step k waits for its answers (`hilmesh.simhost.host.deadline`)."""
+        patience = self.patience if k > self.first else 5 * self.patience
+        outage = self.gaps.open is not None
+        recent = self.stats.round_trips[-50:] if outage else ()
+        return deadline(sent, slot, self.rig.step, patience, up, lockstep, outage, recent)
 
     def _collect(
         self, k: int, deadline: float, waiting: set[str], received: dict[str, int], lockstep: bool
