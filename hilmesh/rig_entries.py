@@ -6,7 +6,6 @@ and the values they hold (names, flags, quantities with units).
 
 from __future__ import annotations
 
-import functools
 import math
 import re
 from collections.abc import Mapping
@@ -351,11 +350,10 @@ def quantity(value: Any, unit: str | None, where: str, at: str) -> float:
     return number
 
 
-@functools.cache
 def _registry() -> Any:
-    import pint
+    from hilmesh.similitude.units import registry
 
-    return pint.UnitRegistry()
+    return registry()
 
 
 def _parse(text: str, unit: str | None, where: str, at: str) -> float:

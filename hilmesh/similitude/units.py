@@ -1,4 +1,4 @@
-"""Unit strings at the edges, SI floats inside: one shared pint registry.
+"""Unit strings at the edges, SI floats inside: one shared pint registry, built at first use.
 
 A spec declares each variable's unit as a string ("ohm", "A*s", "m^2*kg*s^-3*A^-1", "rad/s",
 "1"); the dimensional set matrix needs the exponents over the base dimensions, exactly. Ratings
@@ -9,20 +9,64 @@ dimensionless to pint, so "rad/s" has dimension 1/[time], as in Table 2-1.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import logging
 import math
+import os
 import re
 from fractions import Fraction
-
-import pint
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hilmesh.errors import HilmeshError
 from hilmesh.similitude.spec import BASE_DIMENSIONS, Dimension
 
-ureg: pint.UnitRegistry = pint.UnitRegistry()
+if TYPE_CHECKING:
+    import pint
+
 # pint logs a warning and silently picks one reading of an ambiguous name ("amps" = atto-m/s);
 # _check_names below turns that into an error instead, so the log line would only be noise.
 logging.getLogger("pint").setLevel(logging.ERROR)
+
+# pint's own disk cache of its parsed definitions: reading them takes about 0.45 s, the cached copy
+# about 0.05 s, and every daemon reads its spec's units at start. The folder is
+# $HILMESH_UNIT_CACHE ("" = no cache), else hilmesh/pint in the user's cache directory.
+CACHE_ENV = "HILMESH_UNIT_CACHE"
+
+
+def cache_folder() -> Path | None:
+    """Where pint's cached definitions live (None: not cached)."""
+    text = os.environ.get(CACHE_ENV)
+    if text is not None:
+        return Path(text) if text else None
+    try:
+        base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    except RuntimeError:  # no home directory to find
+        return None
+    return Path(base) / "hilmesh" / "pint"
+
+
+@functools.cache
+def registry() -> pint.UnitRegistry:
+    """The one registry every unit string of hilmesh is read with (rig, specs, ratings, presets).
+
+    Built at first use, from pint's disk cache when it can. A cache that cannot be written costs
+    only the uncached build; one that cannot be read (cut short by a killed process) is removed,
+    so that the next process writes it anew.
+    """
+    import pint
+
+    folder = cache_folder()
+    if folder is not None:
+        try:
+            return pint.UnitRegistry(cache_folder=folder)
+        except Exception:  # any failure of the cache falls back to no cache
+            for item in folder.glob("*.pickle") if folder.is_dir() else ():
+                with contextlib.suppress(OSError):
+                    item.unlink()
+    return pint.UnitRegistry()
+
 
 _NAME = re.compile(r"[^\W\d]\w*")
 
@@ -37,6 +81,15 @@ class UnitError(HilmeshError):
 def _unit(unit: str) -> pint.Unit:
     if not isinstance(unit, str):
         raise UnitError(f"unit must be a string, got {unit!r}")
+    return _parsed_unit(unit)
+
+
+@functools.lru_cache(maxsize=1024)
+def _parsed_unit(unit: str) -> pint.Unit:
+    """`unit` read once per process (a spec's few units are read for every value it rates)."""
+    import pint
+
+    ureg = registry()
     text = unit.strip()
     if text in ("", "1"):
         return ureg.dimensionless
@@ -51,7 +104,7 @@ def _check_names(unit: str, text: str) -> None:
     """Reject names pint reads in several ways unless the plain (unprefixed) one comes first,
     which is the one pint picks ("Pa" = pascal, not peta-year; "amps" would be atto-m/s)."""
     for name in _NAME.findall(text):
-        options = ureg.parse_unit_name(name)
+        options = registry().parse_unit_name(name)
         if not options:
             raise UnitError(f"unknown unit {unit!r} ({name!r} is not defined)")
         if len(options) > 1 and options[0][0]:
@@ -121,7 +174,7 @@ def to_si(value: object, unit: str) -> float:
         given = target
     if not math.isfinite(magnitude):
         raise UnitError(f"{value!r} is not a finite number")
-    si = ureg.Quantity(magnitude, given).to_base_units().magnitude
+    si = registry().Quantity(magnitude, given).to_base_units().magnitude
     result = float(si)
     if not math.isfinite(result):
         raise UnitError(f"{value!r} is not finite in SI units")
@@ -131,6 +184,7 @@ def to_si(value: object, unit: str) -> float:
 def from_si(value: float, unit: str) -> float:
     """The SI float `value` expressed in `unit` (for display at the edges)."""
     target = _unit(unit)
+    ureg = registry()
     base = ureg.Quantity(1.0, target).to_base_units().units
     return float(ureg.Quantity(value, base).to(target).magnitude)
 

@@ -298,7 +298,9 @@ def _quantity(raw: Any, unit: str, var: str, where: str) -> float:
 def _to_si(text: str, unit: str, var: str, where: str) -> float:
     import pint  # imported here: only preset files need it, and it is slow to load
 
-    ureg = pint.get_application_registry()
+    from hilmesh.similitude.units import registry
+
+    ureg = registry()
     try:
         q = ureg.Quantity(text)
         return float(q.to(unit or "dimensionless").magnitude)
