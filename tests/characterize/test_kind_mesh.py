@@ -29,7 +29,9 @@ from tests.characterize.test_kinds import rating_file
 from tests.conftest import Inbox, Spawner, client_session
 
 DT = 0.05
-SECONDS = 120.0
+# 1,200 lockstep round trips: within the first 60 s each pair already shows its own difference
+# (the motor clips some 350 times, each other kind's dominant group is the one of 120 s).
+SECONDS = 60.0
 
 
 def kind_rig(

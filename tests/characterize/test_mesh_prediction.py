@@ -25,8 +25,8 @@ from hilmesh.vehicle.cycles import load_cycle
 from hilmesh.vehicle.presets import load_vehicle
 from tests.conftest import Inbox, Spawner, client_session
 
-DT = 0.05  # the rig's step: 2,400 lockstep round trips; the error hardly depends on it (below)
-SECONDS = 120.0  # the first 120 s of US06: the whole loop stays well inside the test's budget
+DT = 0.05  # the rig's step: 1,200 lockstep round trips; the error hardly depends on it (below)
+SECONDS = 60.0  # the first 60 s of US06: its first hard acceleration and braking
 
 
 def demo_rig(router: str, tmp_path: Path, config: str) -> tuple[Path, str]:
@@ -106,7 +106,7 @@ def test_a_rating_characterised_on_the_station_predicts_its_hil_error(
     """The whole chain on one station: the HIL run, then the Table 5-1 profile over the mesh on
     the same unit, its fitted rating, and the error predicted from that rating alone."""
     rig, name = demo_rig(router, tmp_path, "PAR")
-    seconds = 60.0  # half the span of the other runs: three phases share the time budget
+    seconds = SECONDS
     rms_mesh, _ = measured_error(spawn, router, rig, name, "PAR", seconds=seconds)
     fitted = tmp_path / "fitted.toml"
     char = spawn.hilmesh(
