@@ -357,6 +357,11 @@ def _registry() -> Any:
 
 
 def _parse(text: str, unit: str | None, where: str, at: str) -> float:
+    from hilmesh.similitude.units import known_quantity
+
+    known = known_quantity(text, unit)  # without pint, once a process has read the unit text
+    if known is not None:
+        return known
     import pint
 
     try:

@@ -15,11 +15,14 @@ import logging
 import math
 import os
 import re
+from collections.abc import Callable
 from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hilmesh.errors import HilmeshError
+from hilmesh.similitude import conversions
+from hilmesh.similitude.conversions import Entry
 from hilmesh.similitude.spec import BASE_DIMENSIONS, Dimension
 
 if TYPE_CHECKING:
@@ -131,7 +134,85 @@ def _dimension(dimensionality: pint.util.UnitsContainer, what: str) -> Dimension
 
 def dimension_of(unit: str) -> Dimension:
     """Exponents of `unit` over BASE_DIMENSIONS, as exact fractions ("ohm" -> (2,1,-3,-2,0,0,0))."""
+    known = _conversion(unit)
+    if known is not None:
+        return known[1]
     return _dimension(_unit(unit).dimensionality, f"unit {unit!r}")
+
+
+def _conversion(unit: str) -> Entry | None:
+    """(SI factor, dimension) of `unit` as `_unit` reads it, remembered across processes; None for
+    a unit with an offset or a dimension outside the SI base ones (pint converts those)."""
+    if not isinstance(unit, str):
+        raise UnitError(f"unit must be a string, got {unit!r}")
+    key = f"unit:{unit}"
+    known = conversions.lookup(key, cache_folder())
+    if known is None:
+        known = _entry(_unit(unit))
+        if known is not None:
+            conversions.remember(key, known, cache_folder())
+    return known
+
+
+def known_quantity(text: str, unit: str | None = None, *, base: bool = True) -> float | None:
+    """A whole quantity string as pint reads one ("10 ms", "-6000 rpm", "0.1 %") in SI base
+    units, by way of `unit` when given, from remembered conversions (pint reads each unit text
+    once); in `unit` itself if not `base`. None where the caller's pint has to answer: an
+    error, an offset unit, a number inside the unit text ("1/60 s")."""
+    match = _NUMBER.match(text) if isinstance(text, str) else None
+    if match is None or not match.group(2):
+        return None
+    given = _remembered(f"quantity:{match.group(2)}", _quantity_unit, match.group(2))
+    want = None if unit is None else _remembered(f"to:{unit}", _to_unit, unit)
+    if given is None or (unit is not None and (want is None or want[1] != given[1])):
+        return None
+    magnitude = float(match.group(1))
+    if want is None:
+        return magnitude * given[0]
+    in_unit = magnitude * (given[0] / want[0])  # as pint converts: the ratio of root factors
+    return in_unit * want[0] if base else in_unit
+
+
+def _remembered(key: str, read: Callable[[str], pint.Unit | None], text: str) -> Entry | None:
+    known = conversions.lookup(key, cache_folder())
+    if known is None:
+        unit = read(text)
+        known = None if unit is None else _entry(unit)
+        if known is not None:
+            conversions.remember(key, known, cache_folder())
+    return known
+
+
+def _quantity_unit(text: str) -> pint.Unit | None:
+    """The units of "N <text>" as pint reads the whole string, when they are all of it (a text
+    with a number of its own in it, "1/60 s", goes to pint every time)."""
+    try:
+        one, two = (registry().Quantity(f"{n} {text}") for n in (1, 2))
+    except Exception:  # pint raises several unrelated types for unreadable text
+        return None
+    same = one.magnitude == 1 and two.magnitude == 2 and one.units == two.units
+    return one.units if same else None
+
+
+def _to_unit(text: str) -> pint.Unit | None:
+    try:
+        return registry().parse_units(text)
+    except Exception:  # as above: pint will word the error when it converts
+        return None
+
+
+def _entry(unit: pint.Unit) -> Entry | None:
+    """The conversion of `unit` when it is a plain factor on SI base units (0 stays 0)."""
+    import pint
+
+    ureg = registry()
+    try:
+        zero, one, two = (ureg.Quantity(x, unit).to_base_units().magnitude for x in (0.0, 1.0, 2.0))
+        dim = _dimension(unit.dimensionality, "unit")
+    except (pint.errors.PintError, UnitError):
+        return None
+    factor = float(one)
+    return (factor, dim) if zero == 0.0 and two == 2.0 * factor else None
 
 
 def format_dimension(dim: Dimension) -> str:
@@ -155,9 +236,14 @@ def to_si(value: object, unit: str) -> float:
 
     A string's units must have the dimension of `unit`; a bare number string is read in `unit`.
     """
-    target = _unit(unit)
+    target_known = _conversion(unit)
     if isinstance(value, bool) or not isinstance(value, int | float | str):
         raise UnitError(f"expected a number or a string with units, got {value!r}")
+    if target_known is not None:
+        fast = _known_si(value, unit, target_known)
+        if fast is not None:
+            return fast
+    target = _unit(unit)
     if isinstance(value, str):
         match = _NUMBER.match(value)
         if match is None:
@@ -176,6 +262,26 @@ def to_si(value: object, unit: str) -> float:
         raise UnitError(f"{value!r} is not a finite number")
     si = registry().Quantity(magnitude, given).to_base_units().magnitude
     result = float(si)
+    if not math.isfinite(result):
+        raise UnitError(f"{value!r} is not finite in SI units")
+    return result
+
+
+def _known_si(value: int | float | str, unit: str, target: Entry) -> float | None:
+    """`to_si` from remembered conversions; None where pint has to answer (or word the error)."""
+    if isinstance(value, str):
+        match = _NUMBER.match(value)
+        if match is None:
+            return None
+        magnitude = float(match.group(1))
+        given = _conversion(match.group(2)) if match.group(2) else target
+        if given is None or given[1] != target[1]:
+            return None
+    else:
+        magnitude, given = float(value), target
+    if not math.isfinite(magnitude):
+        raise UnitError(f"{value!r} is not a finite number")
+    result = magnitude * given[0]  # as pint converts: the value times the unit's root factor
     if not math.isfinite(result):
         raise UnitError(f"{value!r} is not finite in SI units")
     return result

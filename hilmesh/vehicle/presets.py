@@ -296,9 +296,12 @@ def _quantity(raw: Any, unit: str, var: str, where: str) -> float:
 
 
 def _to_si(text: str, unit: str, var: str, where: str) -> float:
-    import pint  # imported here: only preset files need it, and it is slow to load
+    from hilmesh.similitude.units import known_quantity, registry
 
-    from hilmesh.similitude.units import registry
+    known = known_quantity(text, unit or "dimensionless", base=False)
+    if known is not None:
+        return known
+    import pint  # imported here: only preset files need it, and it is slow to load
 
     ureg = registry()
     try:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from hilmesh.similitude import units
+from hilmesh.similitude import conversions, units
 from hilmesh.similitude.units import CACHE_ENV, dimension_of, from_si, to_si
 
 CASES = [
@@ -30,6 +30,7 @@ def answers() -> list[object]:
 def fresh() -> None:
     units.registry.cache_clear()
     units._parsed_unit.cache_clear()
+    conversions.forget()
 
 
 @pytest.fixture(scope="module")
