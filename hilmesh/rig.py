@@ -10,10 +10,12 @@ from __future__ import annotations
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from hilmesh.errors import ConfigError
+from hilmesh.mesh.vocab import MeshMode, one_of
 from hilmesh.realtime.config import RealtimeConfig, realtime_entry
 from hilmesh.rig_entries import (
     BindingConfig,
@@ -42,7 +44,14 @@ __all__ = [
     "rig_from_dict",
 ]
 
-SyncMode = Literal["lockstep", "realtime"]
+
+class SyncMode(StrEnum):
+    """How a rig's time advances: each step waits for every answer, or keeps the wall clock."""
+
+    LOCKSTEP = "lockstep"
+    REALTIME = "realtime"
+
+
 DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
 
 
@@ -54,7 +63,7 @@ class Rig:
     path: str
     text: str
     step: float = 0.01
-    sync: SyncMode = "lockstep"
+    sync: SyncMode = SyncMode.LOCKSTEP
     time_scaling: bool = False
     cycle: str = "us06"
     vehicle: str = "insight"
@@ -64,7 +73,7 @@ class Rig:
     require_hardware: bool = False  # every bound binding on the hardware, from on line to end
     connect: tuple[str, ...] = DEFAULT_CONNECT
     lease_ms: int | None = None
-    mode: str = "client"  # "peer": daemons also talk directly (one trusted lab, fewer hops)
+    mode: MeshMode = MeshMode.CLIENT  # PEER: daemons also talk directly (one trusted lab)
     listen: tuple[str, ...] = ()
     stations: Mapping[str, StationConfig] = field(default_factory=dict)
     bindings: Mapping[str, BindingConfig] = field(default_factory=dict)
@@ -101,7 +110,7 @@ class Rig:
             "connect": self.connect,
             "lease_ms": self.lease_ms,
         }
-        if self.mode == "peer":
+        if self.mode is MeshMode.PEER:
             args["listen"] = self.listen or ("tcp/127.0.0.1:0",)
         return args
 
@@ -154,9 +163,10 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
     step = quantity(head.get("step", 0.01), "s", where, "rig.step")
     if not 1e-5 <= step <= 10.0:
         raise ConfigError(where, f"must be between 10 us and 10 s, got {step} s", "rig.step")
-    sync = head.get("sync", "lockstep")
-    if sync not in ("lockstep", "realtime"):
-        raise ConfigError(where, f"must be 'lockstep' or 'realtime', got {sync!r}", "rig.sync")
+    raw_sync = head.get("sync", "lockstep")
+    if raw_sync not in tuple(SyncMode):
+        raise ConfigError(where, one_of(SyncMode, raw_sync), "rig.sync")
+    sync = SyncMode(raw_sync)
     time_scaling = flag(head.get("time_scaling", False), where, "rig.time_scaling")
     cycle = string(head.get("cycle", "us06"), where, "rig.cycle")
     vehicle = string(head.get("vehicle", "insight"), where, "rig.vehicle")
@@ -175,9 +185,10 @@ def rig_from_dict(data: Mapping[str, Any], where: str, text: str = "") -> Rig:
 
     mesh = table(data, "mesh", where)
     only(mesh, {"connect", "lease", "mode", "listen"}, where, "mesh")
-    mode = mesh.get("mode", "client")
-    if mode not in ("client", "peer"):
-        raise ConfigError(where, f"must be 'client' or 'peer', got {mode!r}", "mesh.mode")
+    raw_mode = mesh.get("mode", "client")
+    if raw_mode not in (MeshMode.CLIENT, MeshMode.PEER):  # a rig's daemons are never routers
+        raise ConfigError(where, f"must be 'client' or 'peer', got {raw_mode!r}", "mesh.mode")
+    mode = MeshMode(raw_mode)
     listen_raw = mesh.get("listen", [])
     if isinstance(listen_raw, str):
         listen_raw = [listen_raw]

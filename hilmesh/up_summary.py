@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from hilmesh.mesh.vocab import Source
 from hilmesh.rig import Rig
 
 
@@ -29,7 +30,7 @@ def _ms(us: Any) -> str:
 
 
 def binding_line(name: str, counts: Mapping[str, Any], steps: int, faults: int) -> str:
-    hw = int(counts.get("hardware", 0))
+    hw = int(counts.get(Source.HARDWARE, 0))
     return (
         f"{name}: {hw} of {steps} steps on the hardware ({_pct(hw, steps)}), "
         f"{counts.get('model', 0)} on the model, {counts.get('local', 0)} on the sim host's "
@@ -100,7 +101,7 @@ def unmet(rig: Rig, result: Mapping[str, Any], online: Mapping[str, int]) -> lis
                 out.append(f"require_hardware not met: {name} never went on the hardware")
                 continue
             before = max(0, online[name] - first + 1)
-            off = steps - int(counts.get(name, {}).get("hardware", 0)) - before
+            off = steps - int(counts.get(name, {}).get(Source.HARDWARE, 0)) - before
             if off > 0:
                 out.append(
                     f"require_hardware not met: {name}: {off} of {steps} steps not answered by "

@@ -115,3 +115,21 @@ def test_session_args_client_and_peer(tmp_path: Path) -> None:
                 GOOD.replace("[stations.cycler]", '[mesh]\nmode = "mesh"\n\n[stations.cycler]'),
             )
         )
+
+
+def test_closed_words_are_read_into_their_vocabulary(tmp_path: Path) -> None:
+    """rig.sync and mesh.mode come out as their enums (equal to their strings); a word outside
+    the set is one line naming the entry and every allowed word."""
+    from hilmesh.mesh.vocab import MeshMode
+    from hilmesh.rig import SyncMode
+
+    rig = load_rig(
+        write(tmp_path, GOOD.replace('step = "10 ms"', 'step = "10 ms"\nsync = "realtime"'))
+    )
+    assert rig.sync is SyncMode.REALTIME and rig.sync == "realtime"
+    assert rig.mode is MeshMode.CLIENT
+    with pytest.raises(ConfigError) as err:
+        load_rig(write(tmp_path, GOOD.replace('step = "10 ms"', 'step = "10 ms"\nsync = "fast"')))
+    text = str(err.value)
+    assert "rig.sync" in text and "'lockstep' or 'realtime'" in text and "'fast'" in text
+    assert "\n" not in text

@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hilmesh.mesh.vocab import Source
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -38,7 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--signal", action="append", metavar="NAME", help="output signal(s) to compare")
     p.add_argument(
         "--test-source",
-        default="hardware",
+        default=Source.HARDWARE,
         metavar="SRC",
         help="compare only out messages with this src ('any' for all; default hardware)",
     )

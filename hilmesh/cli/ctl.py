@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from hilmesh.cli.common import RigRef, RigThenVerb, add_rig_options
 from hilmesh.errors import HilmeshError
+from hilmesh.mesh.vocab import Source
 
 if TYPE_CHECKING:
     import zenoh
@@ -91,7 +92,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     st.add_argument("--json", action="store_true")
     sw = _verb(sub, "switch", "move a binding to its hardware or its model", "switch battery model")
     sw.add_argument("binding", metavar="BINDING")
-    sw.add_argument("to", choices=("hardware", "model"))
+    sw.add_argument("to", choices=(Source.HARDWARE, Source.MODEL))
     sw.add_argument(
         "--now",
         action="store_true",
@@ -218,7 +219,7 @@ def outcome(req: dict[str, Any], reply: dict[str, Any], waited: bool) -> tuple[b
     """(done, what happened) for an acting verb's final reply."""
     op, state, note = req["op"], reply.get("state"), reply.get("note")
     joining = reply.get("joining", reply.get("want_online") or state == "preconditioning")
-    if op == "online" or (op == "switch" and req.get("to") == "hardware"):
+    if op == "online" or (op == "switch" and req.get("to") == Source.HARDWARE):
         if state == "online":
             return True, note if note == "already on the hardware" else "on the hardware"
         if not waited and joining:

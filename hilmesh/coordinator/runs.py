@@ -22,6 +22,7 @@ from hilmesh.coordinator.binding import Binding, Result
 from hilmesh.coordinator.events import EventStream
 from hilmesh.coordinator.states import State
 from hilmesh.mesh.codec import CodecError, Message, encode
+from hilmesh.mesh.vocab import Source
 
 WATCH_S = 0.01
 """How often the watchdog thread looks at pending steps (s). Every step also looks, under the
@@ -88,7 +89,7 @@ class RunWatch:
             self._state_k[name] = b.last_k
             state = b.model.observe(b.shadow)
             try:
-                payload = encode(Message(b.last_k, b.last_t, state, "model"))
+                payload = encode(Message(b.last_k, b.last_t, state, Source.MODEL))
             except CodecError:  # a non-finite state: the shadow's own envelope check reports it
                 continue
             out.append((pub, payload))

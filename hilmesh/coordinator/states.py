@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Mapping
-from typing import Literal
 
+from hilmesh.coordinator.transfer import Target
 from hilmesh.errors import HilmeshError
+from hilmesh.mesh.vocab import Source
 
 
 class State(enum.Enum):
@@ -55,6 +56,6 @@ def check(old: State, new: State) -> None:
         raise InvalidTransition(f"cannot go from {old.value} to {new.value}")
 
 
-def source_of(state: State) -> Literal["hardware", "model"]:
+def source_of(state: State) -> Target:
     """Which source feeds the vehicle in `state`."""
-    return "hardware" if state is State.ONLINE else "model"
+    return Source.HARDWARE if state is State.ONLINE else Source.MODEL

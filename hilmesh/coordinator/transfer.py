@@ -23,8 +23,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
 
+from hilmesh.mesh.vocab import Source as Src
+
 Method = Literal["offset", "crossfade"]
-Source = Literal["hardware", "model"]
+# The two sources a binding switches between; their strings too, while callers still pass them.
+Target = Literal[Src.HARDWARE, Src.MODEL, "hardware", "model"]
+Source = Target  # the name callers import
 
 
 @dataclass(frozen=True, slots=True)

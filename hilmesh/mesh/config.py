@@ -20,8 +20,9 @@ from typing import Any
 import zenoh
 
 from hilmesh.errors import ConfigError
+from hilmesh.mesh.vocab import MeshMode
 
-MODES = ("peer", "client", "router")
+MODES = tuple(MeshMode)
 # Protocols whose address is host:port.
 _HOST_PORT = frozenset(("tcp", "udp", "tls", "quic", "ws"))
 _HOSTNAME = re.compile(
@@ -166,7 +167,7 @@ def session_config(
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(_WHERE, f"value {value!r} is not finite", path)
         _insert(conf, path, value)
-    if mode == "client" and not configured_endpoints(conf, "connect"):
+    if mode == MeshMode.CLIENT and not configured_endpoints(conf, "connect"):
         raise ConfigError(
             _WHERE,
             "client mode needs at least one connect endpoint (the router), e.g. tcp/127.0.0.1:7447",

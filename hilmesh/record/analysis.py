@@ -22,6 +22,7 @@ import numpy as np
 import zenoh
 
 from hilmesh.errors import HilmeshError
+from hilmesh.mesh.vocab import Source
 from hilmesh.record.columns import Column, read_columns
 from hilmesh.record.reader import open_log
 from hilmesh.record.runinfo import from_model_outputs
@@ -292,7 +293,7 @@ def binding_specs(
     binding: str,
     reference: Reference = "model",
     signals: Sequence[str] | None = None,
-    test_source: str | None = "hardware",
+    test_source: str | None = Source.HARDWARE,
 ) -> list[tuple[str, TraceSpec, TraceSpec]]:
     """(signal, test, reference) for each output signal of a binding.
 
@@ -327,7 +328,7 @@ def analyze(
     bindings: Sequence[str] | None = None,
     reference: Reference = "model",
     signals: Sequence[str] | None = None,
-    test_source: str | None = "hardware",
+    test_source: str | None = Source.HARDWARE,
 ) -> list[BindingResult]:
     """Compare every output signal of the bindings (all bindings of the log when None)."""
     path = Path(path)

@@ -16,6 +16,7 @@ from typing import Literal
 import numpy as np
 
 from hilmesh.errors import HilmeshError
+from hilmesh.mesh.vocab import Source
 
 Mode = Literal["model", "fault"]
 
@@ -90,7 +91,7 @@ def binding_spans(file: str | Path, binding: str) -> list[Span]:
     at = valid[first]
     t = np.where(np.isfinite(col.t[at]), col.t[at], k.astype(np.float64))
     names = np.array([*col.sources, ""], dtype=object)
-    on_model = names[col.src[at]] == "model"
+    on_model = names[col.src[at]] == Source.MODEL
     faults = []
     for topic in events:
         for payload in cols[topic].payloads or []:

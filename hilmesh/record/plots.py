@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hilmesh.errors import HilmeshError
+from hilmesh.mesh.vocab import Source
 from hilmesh.record.analysis import BindingResult, Trace
 from hilmesh.record.modes import Span, binding_spans
 from hilmesh.record.runinfo import (
@@ -90,11 +91,11 @@ def legend_words(
     if role == "reference" and ref_info is not None and trace.file is not None:
         what = f"hardware {ref_info.hardware}" if ref_info.hardware else trace.file.name
         return f"reference run, {what}, rescaled"
-    if kind == "model" or (kind == "out" and trace.source == "model"):
+    if kind == "model" or (kind == "out" and trace.source == Source.MODEL):
         return "prototype model"
     if kind == "out" and from_model:
         return "published: shadow model (not measured)"
-    if kind == "out" and trace.source == "hardware":
+    if kind == "out" and trace.source == Source.HARDWARE:
         return "hardware, rescaled"
     if kind == "out":
         return "fed back to the vehicle"

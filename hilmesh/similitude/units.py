@@ -18,7 +18,7 @@ import re
 from collections.abc import Callable
 from fractions import Fraction
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from hilmesh.errors import HilmeshError
 from hilmesh.similitude import conversions
@@ -186,8 +186,9 @@ def _remembered(key: str, read: Callable[[str], pint.Unit | None], text: str) ->
 def _quantity_unit(text: str) -> pint.Unit | None:
     """The units of "N <text>" as pint reads the whole string, when they are all of it (a text
     with a number of its own in it, "1/60 s", goes to pint every time)."""
+    ureg: Any = registry()
     try:
-        one, two = (registry().Quantity(f"{n} {text}") for n in (1, 2))
+        one, two = (ureg.Quantity(f"{n} {text}") for n in (1, 2))
     except Exception:  # pint raises several unrelated types for unreadable text
         return None
     same = one.magnitude == 1 and two.magnitude == 2 and one.units == two.units
@@ -195,8 +196,9 @@ def _quantity_unit(text: str) -> pint.Unit | None:
 
 
 def _to_unit(text: str) -> pint.Unit | None:
+    ureg: Any = registry()
     try:
-        return registry().parse_units(text)
+        return ureg.parse_units(text)
     except Exception:  # as above: pint will word the error when it converts
         return None
 

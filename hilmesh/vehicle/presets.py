@@ -303,7 +303,7 @@ def _to_si(text: str, unit: str, var: str, where: str) -> float:
         return known
     import pint  # imported here: only preset files need it, and it is slow to load
 
-    ureg = registry()
+    ureg: Any = registry()
     try:
         q = ureg.Quantity(text)
         return float(q.to(unit or "dimensionless").magnitude)
