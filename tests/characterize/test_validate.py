@@ -7,16 +7,36 @@ from functools import cache
 
 import pytest
 
-from hilmesh.characterize.thesis import CASES, run_case
+from hilmesh.characterize import thesis
+from hilmesh.characterize.thesis import CASES, Case, Outcome, run_case
 from hilmesh.cli import main
+
+_RUNS: dict[tuple[str, float], Outcome] = {}
+
+
+def shared_run(case: Case, dt: float | None = None) -> Outcome:
+    """`run_case`, each (case, step) run once for the whole module: the command's runs and the
+    checks below are the same runs (`dt` None is the case's own step)."""
+    key = (case.key, case.request.dt if dt is None else dt)
+    if key not in _RUNS:
+        _RUNS[key] = run_case(case, dt)
+    return _RUNS[key]
+
+
+@pytest.fixture
+def shared(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The `validate` command runs its cases through `shared_run`."""
+    monkeypatch.setattr(thesis, "run_case", shared_run)
 
 
 @cache
 def outcomes() -> dict[str, dict]:
-    return {c.key: run_case(c).to_dict() for c in CASES}
+    return {c.key: shared_run(c).to_dict() for c in CASES}
 
 
-def test_every_case_runs_and_prints_beside_the_thesis(capsys: pytest.CaptureFixture[str]) -> None:
+def test_every_case_runs_and_prints_beside_the_thesis(
+    shared: None, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["validate"]) == 0
     text = capsys.readouterr().out
     with capsys.disabled():
@@ -30,7 +50,9 @@ def test_every_case_runs_and_prints_beside_the_thesis(capsys: pytest.CaptureFixt
     assert "none printed" in text  # the fuel cell: the thesis gives groups, no simulation
 
 
-def test_json_holds_each_figure_thesis_and_ours(capsys: pytest.CaptureFixture[str]) -> None:
+def test_json_holds_each_figure_thesis_and_ours(
+    shared: None, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["validate", "--json", "--case", "motor", "--case", "engine"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert [c["case"] for c in out["cases"]] == ["motor", "engine"]
