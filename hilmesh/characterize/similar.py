@@ -114,11 +114,6 @@ def _time_hold(law: ScalingLaw) -> TimeHold | None:
     return TimeHold(free[0], period)
 
 
-def _time_parameter(law: ScalingLaw) -> str | None:
-    hold = _time_hold(law)
-    return None if hold is None else hold.parameter
-
-
 def groups(law: ScalingLaw) -> tuple[GroupRef, ...]:
     """The groups a hardware unit can differ in under `law` (the time group only in real time)."""
     p, h = law.prototype.values, law.hardware.values
