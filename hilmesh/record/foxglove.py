@@ -95,15 +95,6 @@ def _is_event(topic: str) -> bool:
     return len(parts) == 4 and parts[0] == "hil" and parts[2] == "event"
 
 
-def _step_of(m: LogMessage) -> int | None:
-    data = m.data
-    if isinstance(data, dict):
-        k = data.get("k")
-        if type(k) is int and k >= 0:
-            return k
-    return None
-
-
 class SimClock:
     """Log time on the sim timeline: start of the recording + k * step for stepped messages;
     anything else (events without k, unreadable payloads) by interpolating wall -> sim over the

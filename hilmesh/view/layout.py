@@ -19,7 +19,6 @@ from hilmesh.view.services import service_name
 
 HARDWARE = "#1f77b4"
 MODEL = "#ff7f0e"
-OTHER = "#2ca02c"
 
 
 def _words(spec: Any, name: str) -> str:
