@@ -146,9 +146,9 @@ def encode(msg: Message) -> bytes:
         signals = _signals(signals, None)
     body: dict[str, Any] = {"k": k, "t": t, "s": signals}
     if source:
-        if type(source) is not str:
+        if not isinstance(source, str):
             raise CodecError(f"source must be a string, got {type(source).__name__}")
-        body["src"] = source
+        body["src"] = source if type(source) is str else str(source)  # a Source: its word
     payload: bytes = _packer().pack(body)
     if len(payload) > MAX_PAYLOAD:
         raise CodecError(f"message of {len(payload)} bytes exceeds MAX_PAYLOAD={MAX_PAYLOAD}")

@@ -210,3 +210,13 @@ def test_codec_cost_fits_a_1khz_loop() -> None:
     bare = best(lambda: msgpack.unpackb(msgpack.packb(raw)))
     print(f"\ncodec encode+decode: {ours:.2f} us (raw msgpack {bare:.2f} us, x{ours / bare:.1f})")
     assert ours < 100.0  # a tenth of a 1 ms step; typically ~10 us
+
+
+def test_a_source_member_goes_on_the_wire_as_its_word() -> None:
+    from hilmesh.mesh.vocab import Source
+
+    for member in Source:
+        payload = encode(Message(3, 0.03, {"V": 1.0}, member))
+        assert payload == encode(Message(3, 0.03, {"V": 1.0}, member.value))
+        back = decode(payload)
+        assert back.source == member and type(back.source) is str
