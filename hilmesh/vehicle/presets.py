@@ -296,9 +296,14 @@ def _quantity(raw: Any, unit: str, var: str, where: str) -> float:
 
 
 def _to_si(text: str, unit: str, var: str, where: str) -> float:
+    from hilmesh.similitude.units import known_quantity, registry
+
+    known = known_quantity(text, unit or "dimensionless", base=False)
+    if known is not None:
+        return known
     import pint  # imported here: only preset files need it, and it is slow to load
 
-    ureg = pint.get_application_registry()
+    ureg: Any = registry()
     try:
         q = ureg.Quantity(text)
         return float(q.to(unit or "dimensionless").magnitude)
