@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 
 from hilmesh.coordinator.binding import Binding, Result
+from hilmesh.coordinator.runs import Todo
 from hilmesh.coordinator.states import State
 from hilmesh.mesh import presence
 from hilmesh.mesh.codec import CodecError, decode_obj
@@ -29,7 +30,7 @@ class MeshHeard:
     by_station: dict[str, Binding]
     events: Any
     host: dict[str, Any]
-    _todo: list[tuple[str, str]]
+    _todo: list[tuple[Todo, str]]
 
     log: Callable[[str], None]
 
@@ -89,12 +90,12 @@ class MeshHeard:
         if name == "simhost":
             if put:
                 self._begin_run()  # at once, so the run's first step is not taken as old
-                self._todo.append(("arm", ""))
+                self._todo.append((Todo.ARM, ""))
             else:
-                self._todo.append(("run_end", ""))
+                self._todo.append((Todo.RUN_END, ""))
             return
         if name.startswith("recorder") and put:  # recorder, or recorder-<site>
-            self._todo.append(("latched", ""))  # a recorder (back) on the mesh hears the faults
+            self._todo.append((Todo.LATCHED, ""))  # a recorder (back) on the mesh hears the faults
             return
         b = self.by_station.get(name)
         if b is None:
@@ -106,4 +107,4 @@ class MeshHeard:
         else:
             self.events.emit("station_seen", station=name, binding=b.name)
             if b.state is State.FAULT and b.config.auto_return and b.hardware is not None:
-                self._todo.append(("return", b.name))
+                self._todo.append((Todo.RETURN, b.name))

@@ -34,7 +34,7 @@ from hilmesh.coordinator.events import EventStream
 from hilmesh.coordinator.groups import StationGroups
 from hilmesh.coordinator.heard import MeshHeard
 from hilmesh.coordinator.links import LinkStats
-from hilmesh.coordinator.runs import RunWatch
+from hilmesh.coordinator.runs import RunWatch, Todo
 from hilmesh.coordinator.states import State
 from hilmesh.coordinator.stationlink import StationQueries
 from hilmesh.mesh import presence
@@ -46,8 +46,9 @@ from hilmesh.mesh.codec import (
     encode_obj,
 )
 from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
+from hilmesh.mesh.vocab import Source
 from hilmesh.node import Node
-from hilmesh.rig import Rig
+from hilmesh.rig import Rig, SyncMode
 from hilmesh.similitude.envelope import output_envelope, rating_windows
 
 NAME = "coordinator"
@@ -76,7 +77,7 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
         self._session: zenoh.Session | None = None
         self._timeouts: dict[str, float] = {}  # binding -> staleness limit (s)
         self._listener: Listener | None = None
-        self._todo: list[tuple[str, str]] = []  # (what, binding) for the watchdog thread
+        self._todo: list[tuple[Todo, str]] = []  # (what, binding) for the watchdog thread
         self._run_active = False
         self._stop: threading.Event | None = None
         self.events = EventStream(NAME)
@@ -115,7 +116,7 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
                 # A frozen station shows only as silence: N missed steps of wall time. In
                 # lockstep a step has no wall-clock deadline, so a busy machine's pause is not
                 # taken for a frozen station: at least LOCKSTEP_STALE_S.
-                floor = LOCKSTEP_STALE_S if rig.sync == "lockstep" else 0.02
+                floor = LOCKSTEP_STALE_S if rig.sync == SyncMode.LOCKSTEP else 0.02
                 self._timeouts[cfg.name] = max(floor, st.miss_limit * rig.step)
         self._init_groups(set(self.by_station))
 
@@ -196,7 +197,7 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
                     refused[b.name] = r.refused
                     self.events.limited("refused", binding=b.name, k=k, reason=r.refused)
                 if r.model_out is not None:
-                    self._pubs[b.name][1].put(encode(Message(k, t, r.model_out, "model")))
+                    self._pubs[b.name][1].put(encode(Message(k, t, r.model_out, Source.MODEL)))
                 self._publish(b, r)
             self._check_stale(now)
             return refused
@@ -225,7 +226,7 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
         # The command first: the station's round trip is the critical path, the rest overlaps it.
         self._command(b, k, result)
         if result.model_out is not None:
-            self._pubs[b.name][1].put(encode(Message(k, t, result.model_out, "model")))
+            self._pubs[b.name][1].put(encode(Message(k, t, result.model_out, Source.MODEL)))
         self._publish(b, result)
         self._check_stale(time.monotonic())
 
@@ -309,7 +310,7 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
         self.events.emit(
             "transfer",
             binding=b.name,
-            to="model",
+            to=Source.MODEL,
             reason="fault",
             k=b.last_k,
             offset=dict(b.transfer.offset) if b.transfer else {},

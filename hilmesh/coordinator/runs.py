@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from enum import Enum
 from typing import TYPE_CHECKING, Any
 
 import zenoh
@@ -32,6 +33,15 @@ STATE_S = 0.1
 """How often each binding's shadow state goes out on `sim/<binding>/state` (s)."""
 
 
+class Todo(Enum):
+    """Work a Zenoh callback hands to the watchdog thread (it may block: queries, waits)."""
+
+    RETURN = "return"  # a station back: bring its binding back to the hardware (auto_return)
+    ARM = "arm"  # a run begins: arm the stations
+    RUN_END = "run_end"  # the sim host's token went: the run is over
+    LATCHED = "latched"  # a recorder (back) on the mesh: say the latched faults again
+
+
 class RunWatch:
     """A run's start and end, and the watchdog (see the module's docstring)."""
 
@@ -39,7 +49,7 @@ class RunWatch:
     events: EventStream
     _lock: threading.Lock
     _stop: threading.Event | None
-    _todo: list[tuple[str, str]]
+    _todo: list[tuple[Todo, str]]
     _run_active: bool
     _timeouts: dict[str, float]
     _state_pubs: dict[str, Any]
@@ -70,13 +80,13 @@ class RunWatch:
                     states = self._states()
             self._put_states(states)
             for what, name in todo:
-                if what == "return":
+                if what is Todo.RETURN:
                     self._auto_return(self.bindings[name])
-                elif what == "arm":
+                elif what is Todo.ARM:
                     self._arm_for_run(5.0)
-                elif what == "run_end":
+                elif what is Todo.RUN_END:
                     self._on_run(False)
-                elif what == "latched":
+                elif what is Todo.LATCHED:
                     self._report_latched()
 
     def _states(self) -> list[tuple[Any, bytes]]:

@@ -31,11 +31,12 @@ from hilmesh.errors import HilmeshError
 from hilmesh.mesh import presence
 from hilmesh.mesh.codec import CodecError, encode_obj, make_event
 from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
+from hilmesh.mesh.vocab import Source
 from hilmesh.node import Node, NodeError
 from hilmesh.realtime.config import RealtimeConfig
 from hilmesh.realtime.pacing import collect_in_slack, wait_until
 from hilmesh.realtime.stepstats import StepStats
-from hilmesh.rig import Rig
+from hilmesh.rig import Rig, SyncMode
 from hilmesh.simhost.host import (
     Outages,
     RunStats,
@@ -52,7 +53,9 @@ from hilmesh.vehicle.presets import load_vehicle
 
 NAME = "simhost"
 PROGRESS_S = 0.5
-SOURCES = frozenset({"hardware", "model", "predicted"})
+SOURCES = frozenset(Source)
+ON_HARDWARE = frozenset({Source.HARDWARE, Source.PREDICTED})
+"""Sources that count as a step on the hardware (a prediction stands for a late measurement)."""
 
 Trace = list[tuple[int, dict[str, dict[str, float]]]]
 
@@ -105,7 +108,7 @@ class SimHostNode(Node):
         self.stats = RunStats()
         self.step_stats = StepStats(
             self.bound.values(),
-            realtime=rig.sync == "realtime",
+            realtime=rig.sync == SyncMode.REALTIME,
             max_overruns=self.realtime.max_overruns,
             grace_steps=round(self.realtime.grace_s / rig.step),
         )
@@ -113,7 +116,7 @@ class SimHostNode(Node):
             {name: registry.spec(kind).outputs for kind, name in self.bound.items()}
         )
         self.answers: dict[str, dict[str, int]] = {
-            name: {"hardware": 0, "model": 0, "local": 0, "refused": 0}
+            name: {Source.HARDWARE: 0, Source.MODEL: 0, "local": 0, "refused": 0}
             for name in self.bound.values()
         }
         self.gaps = Outages()
@@ -196,7 +199,7 @@ class SimHostNode(Node):
     def _steps(self, stop: threading.Event) -> dict[str, Any]:
         kinds = tuple(self.bound)
         names, by_name = self.bound, {name: kind for kind, name in self.bound.items()}
-        lockstep = self.rig.sync == "lockstep"
+        lockstep = self.rig.sync == SyncMode.LOCKSTEP
         dt, n, first = self.rig.step, self.n_steps, self.first
         stats, step_stats, local = self.stats, self.step_stats, self.local
         feedback, answers, link, alive = self.feedback, self.answers, self.link, self._coord_alive
@@ -320,7 +323,7 @@ class SimHostNode(Node):
             if a.k == k:
                 waiting.discard(got)
                 answers[a.binding][
-                    "hardware" if a.source in ("hardware", "predicted") else "model"
+                    Source.HARDWARE if a.source in ON_HARDWARE else Source.MODEL
                 ] += 1
             elif not lockstep:  # the answer of a step that already missed its deadline
                 slot = self._t_start + (a.k - self.first + 1) * self.rig.step
