@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 from hilmesh.errors import ConfigError, HilmeshError
+from hilmesh.similitude.tuning import TuneError, inward, quantity
 
 if TYPE_CHECKING:
     from hilmesh.coordinator.binding import Binding
@@ -36,11 +36,6 @@ PLAIN = {"T_b": "s", "method": "", "compensate": "", "staleness": "s"}
 """The tunables every binding has, with their units ("": not a quantity)."""
 METHODS = ("offset", "crossfade")
 MAX_STALENESS_S = 60.0
-_WINDOW = re.compile(r"^\s*\[?\s*(.+?)\s*(?:,|\.\.)\s*(.+?)\s*\]?\s*$")
-
-
-class TuneError(HilmeshError):
-    """A change the coordinator refuses; one line saying why."""
 
 
 def catalogue(spec: Spec, prototype: Rating) -> dict[str, str]:
@@ -127,13 +122,7 @@ def bound(b: Binding, sig: str) -> tuple[float, float]:
     return lo, hi
 
 
-def _quantity(text: Any, unit: str, what: str) -> float:
-    from hilmesh.similitude.units import UnitError, to_si
-
-    try:
-        return to_si(text, unit)
-    except UnitError as exc:
-        raise TuneError(f"{what}: {exc}") from None
+_quantity = quantity
 
 
 def parse(b: Binding, name: str, value: Any) -> Any:
@@ -141,23 +130,8 @@ def parse(b: Binding, name: str, value: Any) -> Any:
     unit = _unit_of(b, name)
     what = f"{b.name}.{name}"
     if name.startswith("limits."):
-        if isinstance(value, list | tuple) and len(value) == 2:
-            lo_t, hi_t = value
-        else:
-            m = _WINDOW.match(value) if isinstance(value, str) else None
-            if m is None:
-                raise TuneError(f'{what}: a window is "[LO, HI]" with units, got {value!r:.60}')
-            lo_t, hi_t = m.groups()
-        lo, hi = _quantity(lo_t, unit, what), _quantity(hi_t, unit, what)
-        if not lo < hi:
-            raise TuneError(f"{what}: low {lo:g} must be below high {hi:g}")
         edge = bound(b, name.split(".", 1)[1])
-        if lo < edge[0] or hi > edge[1]:
-            raise TuneError(
-                f"{what}: [{lo:g}, {hi:g}] {unit} is wider than the rig's window "
-                f"[{edge[0]:g}, {edge[1]:g}] {unit}; a limit may only move inward"
-            )
-        return [lo, hi]
+        return inward(value, unit, what, edge, "the rig's window")
     if name == "method":
         if value not in METHODS:
             raise TuneError(f"{what}: must be {' or '.join(METHODS)}, got {value!r:.40}")

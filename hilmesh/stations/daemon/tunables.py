@@ -17,21 +17,15 @@ latches, as at any time). Pure functions of (spec, loaded envelope) plus `apply`
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
-from hilmesh.errors import ConfigError, HilmeshError
+from hilmesh.errors import ConfigError
+from hilmesh.similitude.tuning import TuneError, inward, quantity
 
 if TYPE_CHECKING:
     from hilmesh.stations.daemon.core import StationCore
-
-_WINDOW = re.compile(r"^\s*\[?\s*(.+?)\s*(?:,|\.\.)\s*(.+?)\s*\]?\s*$")
-
-
-class TuneError(HilmeshError):
-    """A change the station refuses; one line saying why."""
 
 
 def catalogue(units: Mapping[str, str], inputs: Sequence[str]) -> dict[str, str]:
@@ -49,13 +43,7 @@ def check_declared(names: Sequence[str], known: Mapping[str, str], where: str, a
             raise ConfigError(where, f"unknown tunable {name!r} (tunables: {', '.join(known)})", at)
 
 
-def _quantity(text: Any, unit: str, what: str) -> float:
-    from hilmesh.similitude.units import UnitError, to_si
-
-    try:
-        return to_si(text, unit)
-    except UnitError as exc:
-        raise TuneError(f"{what}: {exc}") from None
+_quantity = quantity
 
 
 def current(core: StationCore, name: str) -> Any:
@@ -87,23 +75,8 @@ def parse(core: StationCore, name: str, value: Any, unit: str) -> Any:
         if not 0 < number <= edge:
             raise TuneError(f"{what}: must be above 0 and at most the rig's {edge:g} {unit}")
         return number
-    if isinstance(value, list | tuple) and len(value) == 2:
-        lo_t, hi_t = value
-    else:
-        m = _WINDOW.match(value) if isinstance(value, str) else None
-        if m is None:
-            raise TuneError(f'{what}: a window is "[LO, HI]" with units, got {value!r:.60}')
-        lo_t, hi_t = m.groups()
-    lo, hi = _quantity(lo_t, unit, what), _quantity(hi_t, unit, what)
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise TuneError(f"{what}: low {lo:g} must be below high {hi:g}")
     window = loaded.envelope.limits.get(sig, (-math.inf, math.inf))
-    if lo < window[0] or hi > window[1]:
-        raise TuneError(
-            f"{what}: [{lo:g}, {hi:g}] {unit} is wider than the station's window "
-            f"[{window[0]:g}, {window[1]:g}] {unit}; a limit may only move inward"
-        )
-    return [lo, hi]
+    return inward(value, unit, what, window, "the station's window")
 
 
 def apply(core: StationCore, name: str, value: Any) -> None:
