@@ -27,7 +27,13 @@ from pathlib import Path
 from typing import Any
 
 from hilmesh.components import registry
-from hilmesh.demo_compare import difference, format_run_against_run, predicted, run_against_run
+from hilmesh.demo_compare import (
+    difference,
+    format_run_against_run,
+    guess_text,
+    predicted,
+    run_against_run,
+)
 from hilmesh.errors import HilmeshError
 from hilmesh.launch import Launcher
 from hilmesh.mesh.codec import CodecError, decode_obj
@@ -306,6 +312,9 @@ def _result(run: RunSpec, up: dict[str, Any], done: dict[str, Any], out: Path) -
     # Bias (the mean of the difference), RMS with and without it, and how the error develops
     # along the cycle (thesis: it grows in the charge-depleting run): both RMS by thirds.
     stats = difference(log)
+    guess = predicted(
+        PROTOTYPE, run.rating, VEHICLES[run.config], run.cycle, run.step, run.plant != "1rc"
+    )
     return {
         "vehicle": run.config,
         "hardware": run.hardware,
@@ -313,9 +322,12 @@ def _result(run: RunSpec, up: dict[str, Any], done: dict[str, Any], out: Path) -
         "plant": run.plant,
         **stats,
         "rms_pct": round(100.0 * stats["rms_v"] / INITIAL_OCV[run.config], 3),
-        "predicted_rms_v": predicted(
-            PROTOTYPE, run.rating, VEHICLES[run.config], run.cycle, run.step, run.plant != "1rc"
-        ),
+        "predicted_rms_v": guess.rms_v,
+        "predicted_lower_bound": guess.lower_bound,
+        "predicted_form_v": None if guess.form_v is None else round(guess.form_v, 4),
+        "predicted_reached_v": guess.reached_v,
+        "predicted_reached_s": round(guess.reached_s, 3),
+        "prediction": guess,  # the trace, for run against run (not in the JSON)
         "initial_ocv_v": INITIAL_OCV[run.config],
         "steps_per_s": done.get("steps_per_s"),
         "log": str(log),
@@ -329,7 +341,7 @@ def format_table(result: dict[str, Any]) -> str:
     lines = [
         f"against the shadow model (pack volts; plant {result.get('plant', '1rc')})",
         "vehicle  hardware        bias (V)  RMS (V)  RMS, bias removed (V)  % of initial OCV  "
-        "RMS by thirds, with bias | bias removed (V)  predicted (V) "
+        "RMS by thirds, with bias | bias removed (V)                predicted (V) "
         "| thesis: bias    RMS      %",
     ]
     for r in result["runs"]:
@@ -344,7 +356,7 @@ def format_table(result: dict[str, Any]) -> str:
         lines.append(
             f"{r['vehicle']:<8} {r['hardware']:<15} {r['bias_v']:>8.3f} {r['rms_total_v']:>8.3f}  "
             f"{r['rms_v']:>21.3f}  {r['rms_pct']:>16.3f}  {with_bias:<18} | {removed:<18} "
-            f"{r['predicted_rms_v']:>12.3f} | {ref}"
+            f"{guess_text(r):>27} | {ref}"
         )
     if result.get("against"):
         thesis = {v: THESIS[(v, HARDWARE[0])] for v in VEHICLES if (v, HARDWARE[0]) in THESIS}
@@ -354,6 +366,7 @@ def format_table(result: dict[str, Any]) -> str:
 
 def main_json(result: dict[str, Any]) -> str:
     keep = ("vehicle", "hardware", "rating", "plant", "bias_v", "rms_total_v", "rms_v", "rms_pct")
-    more = ("rms_thirds_v", "rms_thirds_unbiased_v", "predicted_rms_v", "steps")
+    more = ("rms_thirds_v", "rms_thirds_unbiased_v", "predicted_rms_v", "predicted_lower_bound")
+    more += ("predicted_form_v", "predicted_reached_v", "predicted_reached_s", "steps")
     runs = [{k: r[k] for k in (*keep, *more)} for r in result["runs"]]
     return json.dumps({"runs": runs, "against": result.get("against", [])})

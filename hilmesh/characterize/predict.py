@@ -12,9 +12,12 @@ Which cause is to blame, each on its own line:
   (error zero to rounding) and then with one group (or one pair) from the hardware, without the
   window. The error each causes alone, its share, and the pairs' interaction (the pair's error
   trace minus the two single ones) say which groups must match for a given cycle.
-- the model's form (batteries): what the hardware does that its 1-RC rating cannot, from the
-  characterisation's residual carried through the run's current (`floor`); independent of the
-  groups, it adds in quadrature: total = sqrt(pi-mismatch^2 + form^2).
+- the model's form (batteries): what the hardware does that its 1-RC rating cannot. Where the
+  hardware's plant is at hand (`form="run"`), the hardware driven by the run's own scaled current
+  against its rating on the same current (`formrun`): a trace that shares the current with the
+  groups' error, so the total is the RMS of their sum. Otherwise the characterisation's residual
+  carried through the run's current in proportion (`floor`, the r^2 reading), taken as
+  independent: total = sqrt(pi-mismatch^2 + form^2).
 Shares are of the sum of squared errors in pi-group units (each signal's error over its
 characteristic value), so a motor's torque and current add up; for a storage unit (one signal)
 that is the share of the sum of squares in volts.
@@ -26,11 +29,12 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from itertools import combinations
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from hilmesh.characterize.floor import Floor, form_floor
+from hilmesh.characterize.formrun import FormRun, combined, form_at_run, hardware_plant, reached
 from hilmesh.characterize.report import prediction_dict
 from hilmesh.characterize.signals import SignalError, centred_rms, signal_error
 from hilmesh.characterize.similar import GroupRef, Side, blend, groups
@@ -45,7 +49,7 @@ from hilmesh.characterize.simulate import (
     sized_part,
     sized_storage,
 )
-from hilmesh.characterize.window import Trip
+from hilmesh.characterize.window import Trip, windows
 from hilmesh.record.analysis import Comparison
 from hilmesh.similitude.law import ScalingLaw
 from hilmesh.similitude.spec import Rating
@@ -68,6 +72,8 @@ __all__ = [
 WINDOW = "window"  # the name of the clipping line, beside the groups
 FORM = "form"  # the name of the model-form line
 MATCHED = 1e-6  # |ln(H/P)| below this: a group the hardware matches
+FormMethod = Literal["run", "r2", "none"]
+FORMS: tuple[FormMethod, ...] = ("run", "r2", "none")
 
 
 @dataclass(frozen=True)
@@ -108,15 +114,36 @@ class Prediction:
     similar_signals: Mapping[str, SignalError] = field(default_factory=dict)
     window: Effect | None = None  # the clipping's part (None: nothing was held)
     trip: Trip | None = None
-    form: Effect | None = None  # the model-form floor's part (None: no characterisation known)
-    floor: Floor | None = None
+    form: Effect | None = None  # the model form's part (None: no characterisation known)
+    floor: Floor | None = None  # the r^2 reading of the form (at the profile's current)
+    form_run: FormRun | None = None  # the form at the run's own currents (the form's part if set)
 
     @property
     def total_rms(self) -> float:
-        """The expected bias-removed RMS of the leading signal: the pi-mismatch run's and the
-        model-form floor, added in quadrature."""
+        """The expected bias-removed RMS of the leading signal: the pi-mismatch trace plus the
+        form's at the run's currents, or (r^2 reading) the two in quadrature."""
+        if self.form_run is not None:
+            return combined(self.trace.error, self.form_run)
         f = self.form.rms if self.form is not None else 0.0
         return math.hypot(self.error.rms_unbiased, f)
+
+    @property
+    def quadrature_rms(self) -> float:
+        """The pi-mismatch and the form's part added as if independent (for comparison)."""
+        f = self.form.rms if self.form is not None else 0.0
+        return math.hypot(self.error.rms_unbiased, f)
+
+    @property
+    def reached_rms(self) -> float:
+        """total_rms over the steps the form's characterisation reached (all, if not stopped)."""
+        if self.form_run is None:
+            return self.total_rms
+        return reached(self.trace.error, self.form_run)
+
+    @property
+    def lower_bound(self) -> bool:
+        """The form could not be characterised over the whole run: the total is a lower bound."""
+        return self.form_run is not None and self.form_run.lower_bound
 
     @property
     def primary(self) -> str:
@@ -183,6 +210,8 @@ def predict(
     pairs: bool = True,
     only: Sequence[str] | None = None,
     target_pct: float = 0.1,
+    form: FormMethod = "run",
+    plant: tuple[Any, str] | None = None,
 ) -> Prediction:
     """The predicted error of `hardware` standing in for `prototype`, and each cause's part.
 
@@ -190,6 +219,10 @@ def predict(
     the error grows with the mismatch; if in proportion to |ln(H/P)|, the group may differ by
     exp(+-|ln(H/P)| * target/error_alone) for its error alone to stay within `target_pct` % of
     the reference (Prediction.allowed).
+
+    `form`: "run", the model form at the run's currents on the hardware's plant (`plant`, a
+    Model and what it is; default the stand-in that ships for the rating), the r^2 reading
+    where there is none; "r2", that reading only; "none", no form part.
     """
     pred = Predictor(setup, prototype)
     spec, scales = pred.spec, pred.scales()
@@ -214,7 +247,7 @@ def predict(
             sig[s] = signal_error(s, unit, full.t, full.hardware[s], free.hardware[s], scales[s])
         lead = sig[full.primary]
         window = Effect((WINDOW,), lead.rms, lead.bias, lead.drift, signals=sig)
-    form, floor = _form(full, law, scales)
+    form_part, floor, form_run = _form(full, law, scales, setup, form, plant)
     effects: list[Effect] = []
     pair_effects: list[Effect] = []
     if sensitivity:
@@ -224,7 +257,7 @@ def predict(
             single[name] = {s: tr.errors(s) - base.errors(s) for s in spec.outputs}
             half = pred.simulate(blend(law, {**all_p, name: 0.5}), window=False)
             effects.append(effect(tr, (name,), half.stats().rms_unbiased))
-        causes = [*effects, *(e for e in (window, form) if e is not None)]
+        causes = [*effects, *(e for e in (window, form_part) if e is not None)]
         total = sum(e.weight for e in causes)
         tiny = 1e-18  # in pi-group units: below this the shares say nothing (rounding)
 
@@ -233,7 +266,7 @@ def predict(
 
         effects = [share(e) for e in effects]
         window = share(window) if window is not None else None
-        form = share(form) if form is not None else None
+        form_part = share(form_part) if form_part is not None else None
         if pairs:
             for a, b in combinations(names, 2):
                 tr = pred.simulate(blend(law, {**all_p, a: "H", b: "H"}), window=False)
@@ -257,21 +290,49 @@ def predict(
         similar_signals=base.signal_errors(spec, scales),
         window=window,
         trip=full.trip,
-        form=form,
+        form=form_part,
         floor=floor,
+        form_run=form_run,
     )
 
 
 def _form(
-    full: Trace, law: ScalingLaw, scales: Mapping[str, float]
-) -> tuple[Effect | None, Floor | None]:
-    """The model-form floor's Effect for a battery whose characterisation is known."""
-    if "I" not in full.inputs or "I" not in law.input_gains or "V" not in law.output_gains:
-        return None, None
+    full: Trace,
+    law: ScalingLaw,
+    scales: Mapping[str, float],
+    setup: Setup,
+    method: FormMethod,
+    plant: tuple[Any, str] | None,
+) -> tuple[Effect | None, Floor | None, FormRun | None]:
+    """The model form's Effect for a battery: at the run's currents on its plant (`method`
+    "run", where a plant is at hand), else the r^2 floor where its characterisation is known."""
+    if method not in FORMS:
+        raise ValueError(f"form must be one of {', '.join(FORMS)}, got {method!r}")
+    if method == "none" or "I" not in full.inputs or "I" not in law.input_gains:
+        return None, None, None
+    if "V" not in law.output_gains:
+        return None, None, None
+    g_v = abs(float(law.output_gains["V"]))
+    limits = windows(law.hardware, law.spec, setup.limits) if setup.window else {}
     current = full.inputs["I"] * float(law.input_gains["I"])
-    floor = form_floor(law.hardware, current, float(law.output_gains["V"]))
-    if floor is None:
-        return None, None
+    if "I" in limits:  # what the hardware gets: the command held in its window
+        current = np.clip(current, *limits["I"])
+    floor = form_floor(law.hardware, current, g_v)
+    run = None
+    if method == "run":
+        plant = plant if plant is not None else hardware_plant(law.hardware)
+    if method == "run" and plant is not None:
+        from hilmesh.components import registry
+
+        model = registry.model(law.hardware, law.spec)
+        start = model.initial(**law.scale_states(dict(setup.initial)))
+        i_lim = windows(law.hardware, law.spec).get("I")
+        run = form_at_run(plant[0], model, start, current, setup.dt, g_v, plant[1], i_lim)
     v = full.prototype["V"]
+    if run is not None:
+        sig = signal_error("V", "V", full.t, v + run.trace, v, scales["V"])
+        return Effect((FORM,), sig.rms, sig.bias, sig.drift, signals={"V": sig}), floor, run
+    if floor is None:
+        return None, floor, None
     sig = SignalError("V", "V", 0.0, floor.rms, floor.rms, math.nan, 0.0, scales["V"], v[0], len(v))
-    return Effect((FORM,), floor.rms, 0.0, 0.0, signals={"V": sig}), floor
+    return Effect((FORM,), floor.rms, 0.0, 0.0, signals={"V": sig}), floor, None

@@ -81,8 +81,11 @@ def prediction_dict(p: Prediction) -> dict[str, Any]:
     if p.window is not None:
         window = {"held": p.clamped, "clamps": dict(p.trace.clamps), **_effect(p.window, storage)}
     form = None
-    if p.form is not None and p.floor is not None:
-        form = {**_effect(p.form, storage), **p.floor.to_dict()}
+    linear = None if p.floor is None else {"method": "r2", **p.floor.to_dict()}
+    if p.form is not None and p.form_run is not None:
+        form = {**_effect(p.form, storage), **p.form_run.to_dict(), "linear": linear}
+    elif p.form is not None and linear is not None:
+        form = {**_effect(p.form, storage), **linear}
     out: dict[str, Any] = {
         "component": p.component,
         "prototype": p.prototype,
@@ -106,6 +109,9 @@ def prediction_dict(p: Prediction) -> dict[str, Any]:
         "window": window,
         "form": form,
         "total_rms": p.total_rms,
+        "quadrature_rms": p.quadrature_rms,
+        "lower_bound": p.lower_bound,
+        "reached_rms": p.reached_rms,
         "trip": None if p.trip is None else vars(p.trip),
         "similar": {name: e.to_dict() for name, e in p.similar_signals.items()},
         "groups": group_rows,
@@ -126,6 +132,7 @@ def prediction_dict(p: Prediction) -> dict[str, Any]:
             steps=c.n,
             similar_rms_v=p.similar.rms_unbiased,
             total_rms_v=p.total_rms,
+            quadrature_rms_v=p.quadrature_rms,
             drift_v=p.trace.drift(),
         )
     return out
@@ -199,21 +206,51 @@ def text_report(d: dict[str, Any], v0: float | None = None) -> str:
 
 
 def _form_lines(d: dict[str, Any]) -> list[str]:
-    """The model-form floor and the total it makes with the pi-mismatch error."""
+    """The model form's part and the total it makes with the pi-mismatch error."""
     f = d.get("form")
     u = d["signals"][d["signal"]]["unit"]
     if f is None:
         if d["component"] != "battery":
             return []
         return [f"model form: no characterisation of {d['hardware']} is known (no floor added)"]
-    return [
-        f"model form: {d['hardware']} is a 1-RC reading with r^2 {f['r2']:.4g} ({f['source']}): "
+    if f["method"] == "r2":
+        return [
+            "model form: " + _linear_line(d["hardware"] + " is ", f, u),
+            f"predicted, pi-mismatch and model form together (in quadrature): RMS bias removed "
+            f"{_q(d['total_rms'], u)}",
+        ]
+    lines = [
+        f"model form at this run's currents: the hardware ({f['source']}) driven by "
+        f"the run's hardware current ({_q(f['current_rms_a'], 'A')} RMS, peak "
+        f"{_q(f['current_peak_a'], 'A')}) at {f['dt']:g} s steps from its rating's rest "
+        f"voltage, against its rating on the same current, rescaled x{f['gain_v']:.4g}: RMS "
+        f"bias removed {_q(f['rms'], u)}, bias {_q(f['bias'], u)}",
+    ]
+    if f["linear"] is not None:
+        lines.append("  the linear reading instead: " + _linear_line("", f["linear"], u))
+    if f["stopped"] is not None:
+        lines.append(
+            f"the characterisation cannot be made at the cycle's currents: {f['stopped']}; the "
+            f"form after it is unknown ({f['steps_done']} of {f['steps']} steps characterised; "
+            f"up to there the prediction is {_q(d['reached_rms'], u)})"
+        )
+    bound = "at least " if d["lower_bound"] else ""
+    lines.append(
+        f"predicted, pi-mismatch and model form together (the two traces summed: they share the "
+        f"current): RMS bias removed {bound}{_q(d['total_rms'], u)}"
+        f"{' (a lower bound)' if d['lower_bound'] else ''}; in quadrature it would be "
+        f"{_q(d['quadrature_rms'], u)}"
+    )
+    return lines
+
+
+def _linear_line(who: str, f: dict[str, Any], u: str) -> str:
+    return (
+        f"{who}a 1-RC reading with r^2 {f['r2']:.4g} ({f['source']}): "
         f"residual {_q(f['residual_v'], u)} at {_q(f['current_char_a'], 'A')} RMS on its "
         f"characterisation, carried through this run's {_q(f['current_run_a'], 'A')} RMS and "
-        f"rescaled x{f['gain_v']:.4g}: floor RMS {_q(f['rms'], u)}",
-        f"predicted, pi-mismatch and model form together (in quadrature): RMS bias removed "
-        f"{_q(d['total_rms'], u)}",
-    ]
+        f"rescaled x{f['gain_v']:.4g}: floor RMS {_q(f['rms_v'], u)}"
+    )
 
 
 def _groups(d: dict[str, Any]) -> list[str]:
@@ -267,9 +304,14 @@ def _groups(d: dict[str, Any]) -> list[str]:
     f = d.get("form")
     if f is not None:
         share = "-" if f["share"] is None else f"{100 * f['share']:.1f} %"
+        what, r2 = "model form (1-RC reading, r^2)", f"{f['r2']:.4g}" if "r2" in f else ""
+        if f["method"] == "run":
+            what = "model form at the run's currents"
         lines.append(
-            f"{'form':<7} {'model form (1-RC reading, r^2)':<34} {'':>10} {f['r2']:>10.4g} "
-            f"{'':>7}  " + (f"{'':>15}  " if curves else "") + f"{_num(f['rms'], u):>10} {share:>7}"
+            f"{'form':<7} {what:<34} {'':>10} {r2:>10} {'':>7}  "
+            + (f"{'':>15}  " if curves else "")
+            + f"{_num(f['rms'], u):>10} {share:>7} {_num(f['bias'], u, sign=True):>10} "
+            f"{_num(f['drift'], u, sign=True):>10}"
         )
     if d["pairs"]:
         pairs = ", ".join(

@@ -33,6 +33,7 @@ DEFAULT_DT = 0.05
 # The loops a run may trace (hilmesh.characterize.simulate.LOOPS; spelled here so that
 # `hilmesh --help` does not import the simulation and pint).
 LOOPS: tuple[str, ...] = ("prototype", "hardware")
+FORMS: tuple[str, ...] = ("run", "r2", "none")  # hilmesh.characterize.predict.FORMS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -114,6 +115,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="the hardware's window of one signal, with units (as a rig's limits), e.g. "
         "'Omega=-5000 rpm,5000 rpm' (repeatable; over a rig's station limits)",
     )
+    p.add_argument(
+        "--form",
+        choices=FORMS,
+        default="run",
+        help="the model form's part (batteries): run, the hardware's plant (the stand-in that "
+        "ships for a NAME-fitted rating) driven by this run's scaled current against its rating "
+        "(the r^2 reading where no plant ships; default); r2, the characterisation's residual "
+        "carried in proportion to the current; none",
+    )
     p.add_argument("--no-sensitivity", action="store_true", help="the total error only")
     p.add_argument("--no-pairs", action="store_true", help="no pairwise runs")
     p.add_argument("--csv", metavar="FILE", help="write the trace (t, inputs, X_P, X_H, error)")
@@ -166,6 +176,7 @@ def run(args: argparse.Namespace) -> int:
         sensitivity=not args.no_sensitivity,
         pairs=not (args.no_pairs or args.no_sensitivity),
         target_pct=args.target,
+        form=args.form,
     )
     check_followed(pred.trip, pred.component)
     shape = shape_part(prep, pred) if not args.no_sensitivity else None
