@@ -366,7 +366,9 @@ def format_table(result: dict[str, Any]) -> str:
 
 def main_json(result: dict[str, Any]) -> str:
     keep = ("vehicle", "hardware", "rating", "plant", "bias_v", "rms_total_v", "rms_v", "rms_pct")
-    more = ("rms_thirds_v", "rms_thirds_unbiased_v", "predicted_rms_v", "predicted_lower_bound")
-    more += ("predicted_form_v", "predicted_reached_v", "predicted_reached_s", "steps")
+    more = (
+        *("rms_thirds_v", "rms_thirds_unbiased_v", "predicted_rms_v", "predicted_lower_bound"),
+        *("predicted_form_v", "predicted_reached_v", "predicted_reached_s", "steps"),
+    )
     runs = [{k: r[k] for k in (*keep, *more)} for r in result["runs"]]
     return json.dumps({"runs": runs, "against": result.get("against", [])})

@@ -108,8 +108,11 @@ def run_against_run(
             stats = {"error": str(exc)}
         guess: dict[str, Any] = {}
         pa, pb = a.get("prediction"), b.get("prediction")
-        both = isinstance(pa, Predicted) and isinstance(pb, Predicted)
-        if both and len(pa.trace) == len(pb.trace):
+        if (
+            isinstance(pa, Predicted)
+            and isinstance(pb, Predicted)
+            and pa.trace.shape == pb.trace.shape
+        ):
             guess["predicted_rms_v"] = round(float(np.std(pa.trace - pb.trace)), 4)
             guess["predicted_lower_bound"] = pa.lower_bound or pb.lower_bound
         out.append({"vehicle": vehicle, "test": unmatched, "reference": matched, **stats, **guess})

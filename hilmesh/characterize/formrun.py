@@ -101,7 +101,7 @@ def departure(
     plant_state: Any,
     rating: Any,
     rating_state: Any,
-    current: Sequence[float],
+    current: Sequence[float] | np.ndarray,
     dt: float,
 ) -> tuple[np.ndarray, str | None]:
     """V_plant - V_rating (hardware volts) under the same current, step by step: two Models
@@ -181,13 +181,17 @@ def combined(pi_error: np.ndarray, form: FormRun) -> float:
 
 
 def hardware_plant(rating: Any) -> tuple[Any, str] | None:
-    """The plant that stands for `rating`'s hardware on the bench, and what it is: the fitted
-    stand-in where one ships for it (None: none ships, or PyBaMM is not installed)."""
+    """The plant that stands for `rating`'s hardware on the bench, and what it is: for a
+    `NAME-fitted` rating (what characterising NAME's fitted stand-in gives), that stand-in. None
+    otherwise (a printed rating's hardware is the real battery, which is not here), or without
+    PyBaMM."""
     from hilmesh.plants import plant_model
-    from hilmesh.plants.standin import shipped
+    from hilmesh.plants.standin import FITTED, shipped
 
+    if rating.component != "battery" or not rating.name.endswith(FITTED):
+        return None
     standin = shipped(rating.name)
-    if rating.component != "battery" or standin is None:
+    if standin is None:
         return None
     try:
         plant = plant_model(rating, "pybamm")

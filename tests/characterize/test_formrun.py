@@ -185,3 +185,10 @@ def test_the_odyssey_stand_in_departs_from_its_rating_far_beyond_the_linear_floo
     assert pred.form_run is not None and pred.floor is not None
     assert "stand-in" in pred.form_run.source and not pred.lower_bound
     assert pred.form_run.rms > 3.0 * pred.floor.rms, (pred.form_run.rms, pred.floor.rms)
+
+
+def test_only_a_rating_characterised_on_a_shipped_stand_in_has_a_plant_at_hand() -> None:
+    """A printed rating's hardware is a real battery (not here): its form stays the r^2
+    reading; `NAME-fitted` was measured on NAME's stand-in, which then stands for it."""
+    assert fr.hardware_plant(registry.rating("deka-6tagm")) is None
+    assert fr.hardware_plant(registry.rating(PROTOTYPE)) is None
