@@ -127,7 +127,8 @@ driver = "{driver_url}"
 rating = "{run.rating}"
 # The EV1's peaks (about 340 A on the pack) pull a single 12 V AGM battery below the Deka's
 # 9.6 V end-of-discharge figure for a few seconds; like the Odyssey's manual for high-rate
-# pulses, this bench allows 7.2 V, so the matched battery can run the whole EV cycle.
+# pulses, this bench allows 7.2 V, so the matched battery's model can run the whole EV cycle
+# (the electrochemical stand-in keeps its rating's 9.6 V cut-off and trips near 270 A, 299 s in).
 limits = {{ V = ["7.2 V", "15 V"] }}
 miss_limit = 50
 {simulator}
