@@ -1,13 +1,21 @@
-"""Delay compensation across sites: fidelity with and without it at 0, 20 and 50 ms one way.
+"""Delay compensation across sites: the fed-back error against one-way delay, with and without it,
+for the demo's two vehicles, beside the zero-delay loop of the same run.
 
-The battery station reaches the router through `hilmesh relay`, which holds every byte the given
-time in each direction; the rig runs in real time at 100 Hz with a matched battery (so any error is
-the link's). Fidelity is the bias-removed RMS of the pack voltage the vehicle used at each step
-against the prototype model's voltage of the step before (what a zero-delay loop would have fed
-back). With `compensate`, the coordinator answers each step at once from the shadow model plus the
-last observed hardware - model offset. The baseline printed first is the relay's own added delay.
+The demo's PAR (Insight) and EV (EV1) drive US06 in real time at 100 Hz on the prototype pack of 30
+Deka 6TAGM, emulated by the demo's unmatched battery (an Odyssey PC680 on a simulated cycler,
+with its measurement noise and resolution): the hardware is not the model, so the hardware -
+shadow residual moves with the current and a prediction has something to get right. The station
+reaches the router through `hilmesh relay`, which holds every byte the given time each way.
 
-    python -m bench.compensation [--seconds 20] [--delays 0,20,50]
+The error is what the vehicle was fed back at step k+1 less the hardware's own (rescaled) answer
+to step k, which is what a zero-delay loop feeds back: bias-removed RMS of the pack voltage over
+the whole run, the on-line sequence included. The transfer is a hard switch (T_b = 0), so every
+run is scored on the link alone, not on a bumpless blend they would all share. With `compensate`
+the coordinator answers each step at once from the shadow plus the residual predicted by
+`hilmesh.coordinator.predict`; without, the vehicle uses the last answer it has.
+
+    python -m bench.compensation [--seconds 20] [--delays 0,20,50,100] [--cases PAR,EV]
+        [--plot FILE] [--jitter-ms MS --loss FRACTION, where the relay has them]
 """
 
 from __future__ import annotations
@@ -15,6 +23,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import subprocess
 import sys
 import tempfile
 import threading
@@ -24,11 +33,16 @@ from typing import Any
 
 import numpy as np
 
+from hilmesh.components import registry
+from hilmesh.demo import INITIAL_OCV, PROTOTYPE, VEHICLES, soc_for_ocv
 from hilmesh.launch import Launcher
 from hilmesh.mesh.codec import decode
 from hilmesh.mesh.config import session_config
 from hilmesh.mesh.keys import Keys
 from hilmesh.mesh.session import open_session
+from hilmesh.similitude.law import ScalingLaw
+
+HARDWARE = "odyssey-pc680"
 
 RIG = """\
 [rig]
@@ -36,7 +50,7 @@ name = "{name}"
 step = "10 ms"
 sync = "realtime"
 cycle = "us06"
-vehicle = "ev1"
+vehicle = "{vehicle}"
 start = "20 s"
 duration = "{seconds} s"
 
@@ -45,20 +59,41 @@ connect = ["{endpoint}"]
 
 [stations.cycler]
 component = "battery"
-driver = "sim://battery?rating=deka-6tagm&SOC=0.6"
-miss_limit = 30
+driver = "sim://battery?rating={hardware}&SOC={soc:.6f}&noise_V=0.002&quant_V=0.001&seed=7"
+limits = {{ V = ["7.2 V", "15 V"] }}
+miss_limit = 50
 
 [bindings.battery]
 component = "battery"
-prototype = "deka-6tagm-pack30"
+prototype = "{prototype}"
 station = "cycler"
-initial = {{ SOC = 0.6 }}
+initial = {{ SOC = {soc:.6f} }}
+transfer = {{ method = "offset", T_b = "0 s" }}
 compensate = {compensate}
 """
 
 
-def one_run(delay_ms: int, compensate: bool, seconds: float, work: Path) -> dict[str, Any]:
-    name = f"d{delay_ms}{'c' if compensate else 'n'}"
+def relay_args(delay_ms: int, jitter_ms: float, loss: float) -> list[str]:
+    """The relay's options; jitter and loss only if asked (and only where the relay has them)."""
+    args = ["--delay-ms", str(delay_ms)]
+    if jitter_ms or loss:
+        usage = subprocess.run(
+            [sys.executable, "-m", "hilmesh", "relay", "--help"], capture_output=True, text=True
+        ).stdout
+        if "--jitter-ms" not in usage or "--loss" not in usage:
+            raise SystemExit("bench.compensation: this hilmesh relay has no --jitter-ms / --loss")
+        args += ["--jitter-ms", f"{jitter_ms:g}", "--loss", f"{loss:g}"]
+    return args
+
+
+def one_run(
+    case: str, delay_ms: int, compensate: bool, seconds: float, work: Path, relay: list[str]
+) -> dict[str, Any]:
+    name = f"{case.lower()}-d{delay_ms}{'c' if compensate else 'n'}"
+    soc = soc_for_ocv(PROTOTYPE, INITIAL_OCV[case])
+    spec, proto = registry.spec("battery"), registry.rating(PROTOTYPE)
+    law = ScalingLaw(spec, proto, registry.rating(HARDWARE))
+    gain = float(law.output_gains["V"])
     with Launcher(work / f"logs-{name}") as launcher:
         router = launcher.hilmesh("router", "router", "--listen", "tcp/127.0.0.1:0")
         endpoint = router.wait_line(r"listening on (\S+)", 60).group(1)
@@ -66,35 +101,42 @@ def one_run(delay_ms: int, compensate: bool, seconds: float, work: Path) -> dict
         rig.write_text(
             RIG.format(
                 name=name,
+                vehicle=VEHICLES[case],
                 seconds=seconds,
                 endpoint=endpoint,
+                hardware=HARDWARE,
+                prototype=PROTOTYPE,
+                soc=soc,
                 compensate="true" if compensate else "false",
             )
         )
         station_endpoint = endpoint
         if delay_ms:
-            relay = launcher.hilmesh(
-                "relay",
-                "relay",
-                "--to",
-                endpoint.split("/", 1)[1],
-                "--listen",
-                "127.0.0.1:0",
-                "--delay-ms",
-                str(delay_ms),
-            )
-            station_endpoint = "tcp/" + relay.wait_line(r"(127\.0\.0\.1:\d+)", 60).group(1)
-        models: dict[int, float] = {}
+            proc = launcher.hilmesh(
+                "relay", "relay", "--to", endpoint.split("/", 1)[1], "--listen", "127.0.0.1:0",
+                *relay,
+            )  # fmt: skip
+            station_endpoint = "tcp/" + proc.wait_line(r"(127\.0\.0\.1:\d+)", 60).group(1)
+        hardware: dict[int, float] = {}
+        answers: dict[int, float] = {}
+        sources: dict[int, str] = {}
         lock = threading.Lock()
 
-        def on_model(smp: Any) -> None:
+        def on_meas(smp: Any) -> None:
             m = decode(smp.payload.to_bytes())
             with lock:
-                models[m.k] = m.signals["V"]
+                hardware[m.k] = m.signals["V"] * gain
+
+        def on_out(smp: Any) -> None:
+            m = decode(smp.payload.to_bytes())
+            with lock:
+                answers[m.k] = m.signals["V"]
+                sources[m.k] = m.source
 
         conf = session_config("client", connect=[endpoint])
         with open_session(conf) as session:
-            sub = session.declare_subscriber(Keys(name).sim_model("battery"), on_model)
+            sub = session.declare_subscriber(Keys(name).meas("cycler"), on_meas)
+            sub_out = session.declare_subscriber(Keys(name).sim_out("battery"), on_out)
             station = launcher.hilmesh(
                 "station", "station", "cycler", "--rig", str(rig), "--connect", station_endpoint
             )
@@ -106,45 +148,104 @@ def one_run(delay_ms: int, compensate: bool, seconds: float, work: Path) -> dict
             host.wait()
             summary = json.loads(host.wait_line(r"^\{", 10).string)
             sub.undeclare()
+            sub_out.undeclare()
     with trace.open() as fh:
         rows = list(csv.DictReader(fh))
     used = {int(r["k"]): float(r["battery.V"]) for r in rows}
-    ks = [k for k in sorted(used) if k - 1 in models]
-    diff = np.array([used[k] - models[k - 1] for k in ks[1:]])
+    # From the first step the hardware answers for (the on-line sequence's rest steps before it
+    # are the model's, and the hardware's answer to them is at rest, not to the vehicle's input).
+    first = min((k for k, s in sources.items() if s != "model"), default=min(used))
+    ks = [k for k in sorted(used) if k > first and k - 1 in hardware]
+    diff = np.array([used[k] - hardware[k - 1] for k in ks])
     centred = diff - diff.mean()
+    with (work / f"{name}-steps.csv").open("w") as fh:
+        fh.write("k,used,answer,hardware\n")
+        for k in sorted(used):
+            fh.write(f"{k},{used[k]},{answers.get(k - 1, '')},{hardware.get(k - 1, '')}\n")
+    # The coordinator's answers against the hardware's, the misses of the vehicle aside.
+    both = [k for k in sorted(answers) if k in hardware and k >= first]
+    ans = np.array([answers[k] - hardware[k] for k in both])
     return {
+        "case": case,
         "delay_ms": delay_ms,
         "compensate": compensate,
         "steps": summary["steps"],
+        "scored": len(ks),
         "late": summary["late"],
         "rms_v": float(np.sqrt(np.mean(centred * centred))),
         "bias_v": float(diff.mean()),
+        "answer_rms_v": float(np.std(ans)) if ans.size else float("nan"),
     }
+
+
+def plot(results: list[dict[str, Any]], path: Path) -> None:
+    """The error against delay, per case, with the zero-delay loop and twice it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = sorted({r["case"] for r in results}, reverse=True)
+    fig, axes = plt.subplots(1, len(cases), figsize=(5.5 * len(cases), 4), squeeze=False)
+    for ax, case in zip(axes[0], cases, strict=True):
+        mine = [r for r in results if r["case"] == case]
+        base = next((r["rms_v"] for r in mine if r["delay_ms"] == 0 and not r["compensate"]), None)
+        for comp, label in ((False, "uncompensated"), (True, "compensated (predictor)")):
+            pts = sorted((r["delay_ms"], r["rms_v"]) for r in mine if r["compensate"] is comp)
+            ax.plot(*zip(*pts, strict=True), "o-", label=label)
+        if base is not None:
+            ax.axhline(base, color="k", ls="--", lw=1, label="zero-delay loop")
+            ax.axhline(2 * base, color="k", ls=":", lw=1, label="2 x zero-delay")
+        ax.set_title(f"{case} ({VEHICLES[case]}), US06, {HARDWARE} for {PROTOTYPE}")
+        ax.set_xlabel("one-way delay (ms)")
+        ax.set_ylabel("fed-back pack voltage error, bias-removed RMS (V)")
+        ax.set_yscale("log")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.compensation", description=__doc__)
     p.add_argument("--seconds", type=float, default=20.0, help="length of each run (default 20)")
-    p.add_argument("--delays", default="0,20,50", help="one-way delays in ms (default 0,20,50)")
+    p.add_argument("--delays", default="0,20,50,100", help="one-way delays, ms (0,20,50,100)")
+    p.add_argument("--cases", default="PAR,EV", help="the demo's vehicles (default PAR,EV)")
+    p.add_argument("--plot", type=Path, help="write the error against delay to this PNG")
+    p.add_argument("--jitter-ms", type=float, default=0.0, help="relay jitter (if it has it)")
+    p.add_argument("--loss", type=float, default=0.0, help="relay loss fraction (if it has it)")
+    p.add_argument("--baseline", action="store_true", help="first measure the relay's own delay")
     args = p.parse_args(argv)
-    delays = [int(d) for d in args.delays.split(",")]
+    delays = sorted({int(d) for d in args.delays.split(",")} | {0})
+    cases = [c.strip().upper() for c in args.cases.split(",")]
+    relay = relay_args(0, args.jitter_ms, args.loss)[2:]
     work = Path(tempfile.mkdtemp(prefix="hilmesh-bench-comp-"))
+    if args.baseline:
+        from bench.delay import main as delay_main
 
-    from bench.delay import main as delay_main
-
-    for d in (x for x in delays if x):
-        delay_main(["--delay-ms", str(d), "--n", "300"])  # the relay's own delay (baseline)
+        for d in (x for x in delays if x):
+            delay_main(["--delay-ms", str(d), "--n", "300"])  # the relay's own added delay
     results = []
-    for d in delays:
-        for compensate in (False, True):
-            r = one_run(d, compensate, args.seconds, work)
-            results.append(r)
-            print(
-                f"one-way delay {d:>3} ms, compensation {'on ' if compensate else 'off'}: "
-                f"bias-removed RMS {r['rms_v']:.3f} V (bias {r['bias_v']:+.3f} V), "
-                f"{r['late']} deadline misses in {r['steps']} steps",
-                flush=True,
-            )
+    for case in cases:
+        base = None
+        for d in delays:
+            for compensate in (False, True):
+                r = one_run(case, d, compensate, args.seconds, work, ["--delay-ms", str(d), *relay])
+                results.append(r)
+                if d == 0 and not compensate:
+                    base = r["rms_v"]
+                ratio = f"{r['rms_v'] / base:5.2f} x zero-delay" if base else ""
+                print(
+                    f"{case:>3} one-way {d:>3} ms, compensation {'on ' if compensate else 'off'}: "
+                    f"bias-removed RMS {r['rms_v']:.3f} V (bias {r['bias_v']:+.3f} V) {ratio}, "
+                    f"{r['late']} deadline misses in {r['steps']} steps "
+                    f"(answers alone {r['answer_rms_v']:.3f} V)",
+                    flush=True,
+                )
+    if args.plot:
+        plot(results, args.plot)
+        print(f"plot: {args.plot}")
     print(json.dumps(results))
     return 0
 

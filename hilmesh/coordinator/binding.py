@@ -22,6 +22,7 @@ from typing import Any
 from hilmesh.components.base import Model
 from hilmesh.coordinator import shadow
 from hilmesh.coordinator import transfer as xfer
+from hilmesh.coordinator.predict import Predictor
 from hilmesh.coordinator.results import Counters, Hardware, Output, Pending, Result, Window
 from hilmesh.coordinator.states import ATTACHED, State, check, source_of
 from hilmesh.coordinator.transfer import Source, Transfer
@@ -45,6 +46,9 @@ MAX_JUMP_S = 60.0
 refused as far-future."""
 K_LIMIT = 2**53
 """Step indices at or beyond this are not exact in a float time base: refused."""
+LOST_AFTER = 8
+"""A predicted step whose measurement has not come when one this many steps newer has is taken
+as lost by the link (an ordered link is late in order; this much reordering is allowed)."""
 
 
 class Binding:
@@ -82,7 +86,7 @@ class Binding:
         self.last_ref: dict[str, float] = {}  # the shadow's output of that step (its basis)
         self.last_hw: dict[str, float] = {}
         self._join = False
-        self._offset: dict[str, float] | None = None  # hardware - model, for compensation
+        self.predictor: Predictor | None = None  # delay compensation, this on-line period
         self.last_t = 0.0
         self.last_k = -1
         self._max_jump = max(1, round(MAX_JUMP_S / step))
@@ -195,9 +199,14 @@ class Binding:
             # align the shadow to it; the step is answered from the model once the rest
             # measurement is in (or at once on a fault), so lockstep runs exactly one such step.
             rest = {name: 0.0 for name, _ in self._in_gains}
-            self.pending[k] = Pending(k, t, model_out, now, inputs, rest=True)
+            pending = self.pending[k] = Pending(k, t, model_out, now, inputs, rest=True)
             self.counters.commands += 1
-            return Result(command=rest, t_hw=t * self._time_factor, model_out=model_out)
+            result = Result(command=rest, t_hw=t * self._time_factor, model_out=model_out)
+            if self.config.compensate:
+                # Real time across sites: the model answers the rest steps now, not a round
+                # trip later (every step of the sequence would miss its deadline).
+                self._answer(result, pending, model_out, "model")
+            return result
         if self.state is State.ONLINE:
             command: dict[str, float] = {}
             for name, gain in self._in_gains:
@@ -210,14 +219,14 @@ class Binding:
             pending = self.pending[k] = Pending(k, t, model_out, now, inputs)
             self.counters.commands += 1
             result = Result(command=command, t_hw=t * self._time_factor, model_out=model_out)
-            if self.config.compensate and self._offset is not None:
-                # Delay compensation: answer now with the shadow model plus the last observed
-                # hardware - model offset, instead of waiting a link delay for the measurement.
-                predicted = {n: model_out[n] + d for n, d in self._offset.items()}
-                out = self._publishable(t, predicted, model_out)
-                pending.answered = True
-                self.counters.hardware_steps += 1
-                result.outputs.append(Output(k, t, out, "predicted"))
+            if self.config.compensate:
+                # Delay compensation: answer now from the shadow and the residual predicted
+                # from the delayed measurements (hilmesh.coordinator.predict).
+                if self.predictor is None:
+                    scale = {n: max(abs(lo), abs(hi)) for n, lo, hi in self._input_windows}
+                    self.predictor = Predictor(self._inputs, self.dt, scale)
+                predicted = self.predictor.predict(k, inputs, model_out)
+                self._answer(result, pending, predicted, "predicted")
             return result
         self.counters.model_steps += 1
         out = self._publishable(t, model_out, model_out)
@@ -234,9 +243,9 @@ class Binding:
             if bad is not None:
                 self.pending[k] = p  # answered by the flush below
                 return self.trip(f"rest measurement {bad}", p.t)
-            self.counters.model_steps += 1
-            out = self._publishable(p.t, p.model_out, p.model_out)
-            result = Result(outputs=[Output(k, p.t, out, "model")])
+            result = Result()
+            if not p.answered:
+                self._answer(result, p, p.model_out, "model")
             if self.state is State.PRECONDITIONING:
                 result.aligned = self.align(meas, p)
                 self._go_hardware()
@@ -267,14 +276,34 @@ class Binding:
             self.transfer = xfer.start(
                 "hardware", p.t, old, hw, self.config.transfer_method, self.config.T_b
             )
-        if self.config.compensate:
-            first = self._offset is None
-            self._offset = {n: hw[n] - p.model_out[n] for n in hw}
-            if not first:
-                return Result()  # the step was answered by the prediction
+        if p.answered:
+            return self._learned(k, hw)  # the step was answered by its prediction
         self.counters.hardware_steps += 1
         out = self._publishable(p.t, hw, p.model_out)
         return Result(outputs=[Output(k, p.t, out, "hardware")])
+
+    def _answer(self, result: Result, p: Pending, out: dict[str, float], source: str) -> None:
+        """Answer pending step `p` now (its measurement is still to come)."""
+        p.answered = True
+        if source == "model":
+            self.counters.model_steps += 1
+        else:
+            self.counters.hardware_steps += 1
+        result.outputs.append(Output(p.k, p.t, self._publishable(p.t, out, p.model_out), source))
+
+    def _learned(self, k: int, hw: dict[str, float]) -> Result:
+        """A predicted step's measurement: teach the predictor; answered steps LOST_AFTER
+        before it whose measurement never came are forgotten (a lossy link), counted."""
+        result = Result()
+        if self.predictor is not None:
+            line = self.predictor.measured(k, hw)
+            if line is not None:
+                result.events.append(("compensation", {"k": k, "what": line}))
+        lost = [j for j, q in self.pending.items() if q.answered and j < k - LOST_AFTER]
+        for j in lost:
+            del self.pending[j]
+        self.counters.lost_meas += len(lost)
+        return result
 
     def _bad_measurement(self, meas: Mapping[str, Any]) -> str | None:
         for name, _ in self._out_gains:
@@ -378,7 +407,7 @@ class Binding:
         """STANDBY or PRECONDITIONING -> ONLINE; the transfer starts at the first measurement."""
         self._set(State.ONLINE)
         self._join = True  # a transfer running goes on until the join replaces it
-        self._offset = None  # a prediction waits for this period's first measurement
+        self.predictor = None  # a prediction learns anew in each on-line period
         self.counters.transfers += 1
 
     def switch(self, to: Source, t: float) -> None:

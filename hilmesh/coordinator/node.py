@@ -279,6 +279,8 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
         """Outputs to the vehicle (network and local sink); a fault's events and safe command."""
         if result.aligned is not None:
             self.events.emit("shadow_aligned", binding=b.name, k=b.last_k, **result.aligned)
+        for kind, detail in result.events:
+            self.events.emit(kind, binding=b.name, **detail)
         if result.online:
             tr = b.transfer
             self.events.emit(

@@ -23,6 +23,7 @@ def status(b: Any) -> dict[str, Any]:
         "pending": len(b.pending),
         "k": b.last_k,
         "counters": vars(b.counters).copy(),
+        "compensation": None if b.predictor is None else b.predictor.status(),
         "transfer": None
         if b.transfer is None
         else {

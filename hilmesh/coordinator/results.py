@@ -28,6 +28,7 @@ class Counters:
     faults: int = 0
     hardware_steps: int = 0  # steps answered by the hardware
     model_steps: int = 0  # steps answered by the shadow model
+    lost_meas: int = 0  # measurements of predicted steps that never came (a lossy link)
 
 
 @dataclass(slots=True)
@@ -85,7 +86,8 @@ class Result:
     output of the step (published as the reference); `outputs` answer steps of the vehicle;
     `refused` says why an input was not taken; `fault` is a fault latched just now; `online`
     marks the measurement that completed the on-line sequence; `aligned` what its re-alignment
-    of the shadow changed (old and new state, the rest measurement, why).
+    of the shadow changed (old and new state, the rest measurement, why); `events` are (kind,
+    detail) for the operator (delay compensation falling back, recovering).
     """
 
     command: dict[str, float] | None = None
@@ -96,3 +98,4 @@ class Result:
     fault: str | None = None
     online: bool = False
     aligned: dict[str, Any] | None = None
+    events: list[tuple[str, dict[str, Any]]] = field(default_factory=list)

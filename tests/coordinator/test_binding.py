@@ -196,7 +196,7 @@ def test_online_without_rest_answer_falls_back() -> None:
     assert b.source == "model" and b.state is State.FAULT
 
 
-def test_compensation_answers_from_the_prediction_after_the_first_measurement() -> None:
+def test_compensation_answers_every_step_at_once_and_learns_the_residual_by_step() -> None:
     spec = registry.spec("battery")
     proto = registry.rating(PROTO)
     cfg = BindingConfig(
@@ -213,15 +213,19 @@ def test_compensation_answers_from_the_prediction_after_the_first_measurement() 
     b.attach(Hardware("cycler", hw, {}), ScalingLaw(spec, proto, hw))
     b.switch("hardware", 0.0)
     first = b.on_input(0, 0.0, {"I": 10.0}, now=0.0)
-    assert not first.outputs, "no offset observed yet: wait for the hardware"
-    got = b.on_measurement(0, {"V": (first.model_out["V"] + 3.0) / 30.0})  # type: ignore[index]
-    assert got.outputs[0].source == "hardware"
-    r = b.on_input(1, 0.01, {"I": 20.0}, now=0.0)
-    assert r.command is not None and r.outputs[0].source == "predicted"
-    assert out(r) == {"V": pytest.approx(r.model_out["V"] + 3.0)}  # type: ignore[index]
-    assert not b.on_measurement(1, {"V": (r.model_out["V"] + 2.0) / 30.0}).outputs  # type: ignore[index]
+    assert first.outputs[0].source == "predicted", "answered now, not a round trip later"
+    assert out(first) == first.model_out, "nothing learned yet: the shadow's own output"
+    second = b.on_input(1, 0.01, {"I": 20.0}, now=0.0)
+    # The measurement of step 0 arrives after step 1 went out (one step in flight).
+    assert not b.on_measurement(0, {"V": (first.model_out["V"] + 3.0) / 30.0}).outputs  # type: ignore[index]
+    assert not b.on_measurement(1, {"V": (second.model_out["V"] + 2.0) / 30.0}).outputs  # type: ignore[index]
+    assert b.predictor is not None and b.predictor.delay == 0
+    # The residual fell by 1 V for 10 A more: at 20 A it is 2 V, at 10 A 3 V again.
     r = b.on_input(2, 0.02, {"I": 20.0}, now=0.0)
-    assert out(r) == {"V": pytest.approx(r.model_out["V"] + 2.0)}  # type: ignore[index]
+    assert out(r) == {"V": pytest.approx(r.model_out["V"] + 2.0, abs=0.05)}  # type: ignore[index]
+    r = b.on_input(3, 0.03, {"I": 10.0}, now=0.0)
+    assert out(r) == {"V": pytest.approx(r.model_out["V"] + 3.0, abs=0.05)}  # type: ignore[index]
+    assert b.counters.hardware_steps == 4 and b.counters.measurements == 2
 
 
 # -- hostile input ------------------------------------------------------------------------------
