@@ -22,7 +22,7 @@ from typing import Any
 from hilmesh.components.base import Model
 from hilmesh.coordinator import shadow
 from hilmesh.coordinator import transfer as xfer
-from hilmesh.coordinator.predict import Predictor
+from hilmesh.coordinator.predict import Compensating, Predictor
 from hilmesh.coordinator.results import Counters, Hardware, Output, Pending, Result, Window
 from hilmesh.coordinator.states import ATTACHED, State, check, source_of
 from hilmesh.coordinator.transfer import Source, Transfer
@@ -46,12 +46,9 @@ MAX_JUMP_S = 60.0
 refused as far-future."""
 K_LIMIT = 2**53
 """Step indices at or beyond this are not exact in a float time base: refused."""
-LOST_AFTER = 8
-"""A predicted step whose measurement has not come when one this many steps newer has is taken
-as lost by the link (an ordered link is late in order; this much reordering is allowed)."""
 
 
-class Binding:
+class Binding(Compensating):
     """One component: shadow model always, hardware when on line and healthy."""
 
     def __init__(
@@ -220,13 +217,8 @@ class Binding:
             self.counters.commands += 1
             result = Result(command=command, t_hw=t * self._time_factor, model_out=model_out)
             if self.config.compensate:
-                # Delay compensation: answer now from the shadow and the residual predicted
-                # from the delayed measurements (hilmesh.coordinator.predict).
-                if self.predictor is None:
-                    scale = {n: max(abs(lo), abs(hi)) for n, lo, hi in self._input_windows}
-                    self.predictor = Predictor(self._inputs, self.dt, scale)
-                predicted = self.predictor.predict(k, inputs, model_out)
-                self._answer(result, pending, predicted, "predicted")
+                # Answer now from the shadow and the residual the measurements taught.
+                self._answer(result, pending, self._predict(k, inputs, model_out), "predicted")
             return result
         self.counters.model_steps += 1
         out = self._publishable(t, model_out, model_out)
@@ -277,33 +269,10 @@ class Binding:
                 "hardware", p.t, old, hw, self.config.transfer_method, self.config.T_b
             )
         if p.answered:
-            return self._learned(k, hw)  # the step was answered by its prediction
+            return self._learned(p, hw)  # the step was answered by its prediction
         self.counters.hardware_steps += 1
         out = self._publishable(p.t, hw, p.model_out)
         return Result(outputs=[Output(k, p.t, out, "hardware")])
-
-    def _answer(self, result: Result, p: Pending, out: dict[str, float], source: str) -> None:
-        """Answer pending step `p` now (its measurement is still to come)."""
-        p.answered = True
-        if source == "model":
-            self.counters.model_steps += 1
-        else:
-            self.counters.hardware_steps += 1
-        result.outputs.append(Output(p.k, p.t, self._publishable(p.t, out, p.model_out), source))
-
-    def _learned(self, k: int, hw: dict[str, float]) -> Result:
-        """A predicted step's measurement: teach the predictor; answered steps LOST_AFTER
-        before it whose measurement never came are forgotten (a lossy link), counted."""
-        result = Result()
-        if self.predictor is not None:
-            line = self.predictor.measured(k, hw)
-            if line is not None:
-                result.events.append(("compensation", {"k": k, "what": line}))
-        lost = [j for j, q in self.pending.items() if q.answered and j < k - LOST_AFTER]
-        for j in lost:
-            del self.pending[j]
-        self.counters.lost_meas += len(lost)
-        return result
 
     def _bad_measurement(self, meas: Mapping[str, Any]) -> str | None:
         for name, _ in self._out_gains:

@@ -11,13 +11,16 @@ module only has the residual to predict: a Smith predictor whose model error is 
 
 Why a regression on the step's inputs and not the last offset held: the residual of a unit that
 differs from its prototype (another battery's resistance, an instrument's lag) has a part that
-follows the input at once (a resistance mismatch dR x I) and a part that drifts slowly (open-
-circuit voltage, polarisation). Holding the offset of step k - d carries the first part d steps
-stale, which at 50 ms one way and a current stepping by 100 A is most of the error. So per output
-the residual is fitted as e = a + b . u over the matched steps, by exponentially weighted least
-squares (forgetting with time constant `memory`: the slow part is tracked, the instant part is
-learned), and the prediction is e(k) = a + b . u(k), with u(k) known now. A ridge on b pulls the
-fit back to the held mean when the inputs have not moved enough to tell b (no wind-up at rest).
+follows the input at once (a resistance mismatch dR x I) and a part that drifts (open-circuit
+voltage as the two units' SOC run apart, polarisation). Holding the offset of step k - d carries
+the first part d steps stale, and the second too. So per output the residual is fitted as
+e = a + b . u + c . t over the matched steps, by exponentially weighted least squares (forgetting
+with time constant `memory`, so the fit stays local): b learns the instant part, a + c t tracks
+the drift and extrapolates it over the steps in flight, where a mean alone would lag by the
+memory. The prediction is e(k) = a + b . u(k) + c . t(k), u(k) being known now. A ridge on b
+pulls the fit back to the held mean when the inputs have not moved enough to tell b (no wind-up
+at rest). On the demo's EV at 50 ms one way this takes the answers' error from about 2.5 V
+(nothing), and 0.3 V (a and b alone), to about 0.1 V, the measurement's own noise being 0.06 V.
 A learned correction over repeated cycles was rejected: it needs the cycle to repeat exactly,
 which a driver-in-the-loop or a changed SOC breaks, while this learns within a few seconds.
 
@@ -34,18 +37,28 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from hilmesh.coordinator.results import Counters, Output, Pending, Result
+
 WINDOW = 256
 """Steps a measurement may lag the newest step predicted and still be learned from."""
-MEMORY_S = 1.0
-"""Time constant (s) of the fit's forgetting: the residual's slow part drifts over seconds."""
+MEMORY_S = 0.3
+"""Time constant (s) of the fit's forgetting: short, so the fit stays local (the residual is
+not linear in the input over a whole cycle), long against the noise (30 steps of 10 ms)."""
 RIDGE = 0.05
 """Ridge on the input slopes (inputs normalised to their scale): below this much excitation,
 the fit holds the mean offset rather than guess a slope."""
+RIDGE_TREND = 0.001
+"""Ridge on the trend (time in units of the memory): light, the trend is what carries the slow
+part over the steps in flight (on the demo's EV, 0.05 doubles the error at 50 ms)."""
 FALLBACK_AFTER = 3
 """Measurements beyond the window in a row that mean the delay is, not one stray."""
+LOST_AFTER = 8
+"""A predicted step whose measurement has not come when one this many steps newer has is taken
+as lost by the link (an ordered link is late in order; this much reordering is allowed)."""
 
 
 @dataclass
@@ -91,6 +104,7 @@ class Predictor:
         self._history: dict[int, tuple[np.ndarray, dict[str, float]]] = {}
         self._newest = -1
         self._old_in_row = 0
+        self._ref = 0  # the step the fit's time regressor is centred on (the newest measured)
         self._forget = math.exp(-self.dt / self.memory)
         self._scale = np.array([max(abs(self.scale.get(n, 1.0)), 1e-12) for n in self.inputs])
 
@@ -111,21 +125,27 @@ class Predictor:
         for name, fit in self._fits.items():
             if name not in out:
                 continue
-            e = fit.last if self.fallback or phi is None else float(fit.theta @ phi)
+            e = fit.last if self.fallback or phi is None else float(fit.theta @ self._at(phi, k))
             if not math.isfinite(e):
                 self.counts.not_finite += 1
                 e = fit.last if math.isfinite(fit.last) else 0.0
             out[name] = shadow[name] + e
         return out
 
-    def measured(self, k: int, hw: Mapping[str, float]) -> str | None:
-        """The hardware's answer to step k (prototype domain) arrived: learn from it. Returns
-        a line for the operator when the predictor falls back or recovers, else None."""
+    def measured(
+        self, k: int, hw: Mapping[str, float], shadow: Mapping[str, float] | None = None
+    ) -> str | None:
+        """The hardware's answer to step k (prototype domain) arrived: learn from it. `shadow`
+        is the shadow's output of step k if the caller still has it (the offset held in the
+        fall-back). Returns a line for the operator when the predictor falls back or
+        recovers, else None."""
         entry = self._history.pop(k, None)
         if entry is None:
             if k < self._newest - self.window:
                 self.counts.too_old += 1
                 self._old_in_row += 1
+                if shadow is not None:
+                    self._hold(hw, shadow)
                 if self._old_in_row >= FALLBACK_AFTER and not self.fallback:
                     self.fallback = True
                     self.counts.fallbacks += 1
@@ -144,33 +164,65 @@ class Predictor:
         self.counts.learned += 1
         self._old_in_row = 0
         self.delay = self._newest - k
+        if not self._fits:
+            self._ref = k
+        elif k > self._ref:
+            self._recentre(k)
         for name, e in residual.items():
-            self._learn(name, phi, e)
+            self._learn(name, self._at(phi, k), e)
         if self.fallback:
             self.fallback = False
             return f"delay back within the predictor's window ({self.delay} steps in flight)"
         return None
 
     # -- the fit --------------------------------------------------------------------------------
+    def _hold(self, hw: Mapping[str, float], shadow: Mapping[str, float]) -> None:
+        """The simple method's offset, hw - shadow of one step, for the fall-back."""
+        for name, v in shadow.items():
+            e = float(hw.get(name, math.nan)) - float(v)
+            if math.isfinite(e):
+                self._fit(name, len(self.inputs) + 2, e).last = e
+
+    def _fit(self, name: str, n: int, e: float) -> _Fit:
+        """Output `name`'s fit, begun at residual `e` (the offset held; slopes zero)."""
+        fit = self._fits.get(name)
+        if fit is None:
+            theta = np.zeros(n)
+            theta[0] = e
+            fit = self._fits[name] = _Fit(np.zeros((n, n)), np.zeros(n), theta, e)
+        return fit
+
     def _features(self, inputs: Mapping[str, float]) -> np.ndarray | None:
         u = [inputs.get(n, math.nan) for n in self.inputs]
         if not all(isinstance(v, float | int) and math.isfinite(v) for v in u):
             return None
         return np.concatenate(([1.0], np.asarray(u, dtype=float) / self._scale))
 
+    def _at(self, phi: np.ndarray, k: int) -> np.ndarray:
+        """The features of step k: its inputs' and its time since the newest measured step
+        (in units of the fit's memory), so the slow part of the residual is extrapolated over
+        the steps in flight rather than lagging by the memory."""
+        return np.append(phi, (k - self._ref) * self.dt / self.memory)
+
+    def _recentre(self, k: int) -> None:
+        """Move the time regressor's origin to step k (the fit itself does not change)."""
+        shift = (k - self._ref) * self.dt / self.memory
+        self._ref = k
+        for fit in self._fits.values():
+            T = np.eye(fit.r.size)
+            T[-1, 0] = -shift  # tau' = tau - shift x 1
+            fit.S = T @ fit.S @ T.T
+            fit.r = T @ fit.r
+
     def _learn(self, name: str, phi: np.ndarray, e: float) -> None:
-        fit = self._fits.get(name)
         n = phi.size
-        if fit is None:
-            # The first residual is the offset held; slopes start at zero.
-            theta = np.zeros(n)
-            theta[0] = e
-            fit = self._fits[name] = _Fit(np.zeros((n, n)), np.zeros(n), theta, e)
+        fit = self._fit(name, n, e)
         fit.S = self._forget * fit.S + np.outer(phi, phi)
         fit.r = self._forget * fit.r + phi * e
         fit.last = e
         ridge = np.full(n, RIDGE)
         ridge[0] = 1e-9  # the mean offset itself is never shrunk
+        ridge[-1] = RIDGE_TREND
         try:
             theta = np.linalg.solve(fit.S + np.diag(ridge), fit.r)
         except np.linalg.LinAlgError:
@@ -186,3 +238,49 @@ class Predictor:
             "fallback": self.fallback,
             "fit": {n: [float(x) for x in f.theta] for n, f in self._fits.items()},
         }
+
+
+class Compensating:
+    """The Binding's side of delay compensation: answering a pending step at once, and what a
+    predicted step's measurement does when it comes (teach the predictor, forget lost ones)."""
+
+    predictor: Predictor | None
+    pending: dict[int, Pending]
+    counters: Counters
+    dt: float
+    _inputs: tuple[str, ...]
+    _input_windows: tuple[tuple[str, float, float], ...]
+
+    def _publishable(self, t: float, new: dict[str, float], ref: dict[str, float]) -> Any: ...
+
+    def _predict(
+        self, k: int, inputs: Mapping[str, float], model_out: dict[str, float]
+    ) -> dict[str, float]:
+        """Step k's prediction; the predictor starts with the on-line period's first step."""
+        if self.predictor is None:
+            scale = {n: max(abs(lo), abs(hi)) for n, lo, hi in self._input_windows}
+            self.predictor = Predictor(self._inputs, self.dt, scale)
+        return self.predictor.predict(k, inputs, model_out)
+
+    def _answer(self, result: Result, p: Pending, out: dict[str, float], source: str) -> None:
+        """Answer pending step `p` now (its measurement is still to come)."""
+        p.answered = True
+        if source == "model":
+            self.counters.model_steps += 1
+        else:
+            self.counters.hardware_steps += 1
+        result.outputs.append(Output(p.k, p.t, self._publishable(p.t, out, p.model_out), source))
+
+    def _learned(self, p: Pending, hw: dict[str, float]) -> Result:
+        """A predicted step's measurement: teach the predictor; answered steps LOST_AFTER
+        before it whose measurement never came are forgotten (a lossy link), counted."""
+        result = Result()
+        if self.predictor is not None:
+            line = self.predictor.measured(p.k, hw, p.model_out)
+            if line is not None:
+                result.events.append(("compensation", {"k": p.k, "what": line}))
+        lost = [j for j, q in self.pending.items() if q.answered and j < p.k - LOST_AFTER]
+        for j in lost:
+            del self.pending[j]
+        self.counters.lost_meas += len(lost)
+        return result
