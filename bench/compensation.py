@@ -163,7 +163,7 @@ def one_run(
         for k in sorted(used):
             fh.write(f"{k},{used[k]},{answers.get(k - 1, '')},{hardware.get(k - 1, '')}\n")
     # The coordinator's answers against the hardware's, the misses of the vehicle aside.
-    both = [k for k in sorted(answers) if k in hardware and k >= first]
+    both = [k for k in sorted(answers) if k in hardware and sources[k] != "model"]
     ans = np.array([answers[k] - hardware[k] for k in both])
     return {
         "case": case,
@@ -175,6 +175,7 @@ def one_run(
         "rms_v": float(np.sqrt(np.mean(centred * centred))),
         "bias_v": float(diff.mean()),
         "answer_rms_v": float(np.std(ans)) if ans.size else float("nan"),
+        "unanswered": sum(1 for k in range(min(used), max(used) + 1) if k not in answers),
     }
 
 

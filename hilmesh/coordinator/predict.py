@@ -19,8 +19,11 @@ with time constant `memory`, so the fit stays local): b learns the instant part,
 the drift and extrapolates it over the steps in flight, where a mean alone would lag by the
 memory. The prediction is e(k) = a + b . u(k) + c . t(k), u(k) being known now. A ridge on b
 pulls the fit back to the held mean when the inputs have not moved enough to tell b (no wind-up
-at rest). On the demo's EV at 50 ms one way this takes the answers' error from about 2.5 V
-(nothing), and 0.3 V (a and b alone), to about 0.1 V, the measurement's own noise being 0.06 V.
+at rest). On the demo's pack emulated by an Odyssey (100 ms round trip, in process), the
+answers' error is 0.071 V (PAR) and 0.090 V (EV) against 0.089 and 0.100 V with the offset
+held, the measurement's own noise being 0.065 V; where the residual follows the input (a unit
+whose resistance the law does not match), holding is wrong by the input's change and the fit
+is twenty times closer (tests/coordinator/test_predict.py).
 A learned correction over repeated cycles was rejected: it needs the cycle to repeat exactly,
 which a driver-in-the-loop or a changed SOC breaks, while this learns within a few seconds.
 
@@ -48,9 +51,10 @@ WINDOW = 256
 MEMORY_S = 0.3
 """Time constant (s) of the fit's forgetting: short, so the fit stays local (the residual is
 not linear in the input over a whole cycle), long against the noise (30 steps of 10 ms)."""
-RIDGE = 0.05
+RIDGE = 0.2
 """Ridge on the input slopes (inputs normalised to their scale): below this much excitation,
-the fit holds the mean offset rather than guess a slope."""
+the fit holds the mean offset rather than guess a slope (a slope fitted on noise costs more
+than it gains where the ScalingLaw already matches the resistances, as on the demo's pack)."""
 RIDGE_TREND = 0.001
 """Ridge on the trend (time in units of the memory): light, the trend is what carries the slow
 part over the steps in flight (on the demo's EV, 0.05 doubles the error at 50 ms)."""

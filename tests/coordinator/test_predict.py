@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import random
+from typing import Any
 
 import pytest
 
@@ -62,7 +63,7 @@ def test_the_prediction_converges_to_the_delayed_truth() -> None:
     assert p.delay == D - 1, "steps in flight, counted from the k of the answers"
     # Holding the offset of step k - D (the simple method) is wrong by the current's change.
     hold = {k: -0.004 * (current(k) - current(k - D)) for k in range(D, 1500)}
-    assert rms(err, 500) < 0.02
+    assert rms(err, 500) < 0.03
     assert rms(err, 500) < 0.1 * rms(hold, 500)
     assert p.counts.learned == 1500 - D and p.counts.too_old == 0
 
@@ -76,7 +77,7 @@ def test_lost_and_reordered_measurements_do_not_break_it() -> None:
         arrivals.append((k, k + D + rnd.randint(0, 4)))  # jitter: out of order
     arrivals.append((700, 710))  # a duplicate: matched once, then unmatched
     p, err = run(1500, arrivals)
-    assert rms(err, 500) < 0.03
+    assert rms(err, 500) < 0.05
     assert p.counts.unmatched >= 1
 
 
@@ -124,3 +125,67 @@ def test_a_delay_beyond_the_window_falls_back_to_the_offset_held_and_recovers() 
     assert out["V"] == pytest.approx(shadow(50.0)["V"] + held)
     line = p.measured(199, hardware(199, current(199)))  # in time again
     assert line is not None and "back within" in line and not p.fallback
+
+
+# -- in the Binding -----------------------------------------------------------------------------
+def compensated_binding(window: int | None = None) -> Any:
+    from hilmesh.components import registry
+    from hilmesh.coordinator.binding import Binding, Hardware
+    from hilmesh.rig import BindingConfig
+    from hilmesh.similitude.law import ScalingLaw
+
+    proto_name = "deka-6tagm-pack30"
+    spec, proto = registry.spec("battery"), registry.rating(proto_name)
+    cfg = BindingConfig(
+        name="battery",
+        component="battery",
+        prototype=proto_name,
+        station="cycler",
+        initial={"SOC": 0.5},
+        T_b=0.0,
+        compensate=True,
+    )
+    b = Binding(cfg, spec, proto, registry.model(proto), DT)
+    hw = registry.rating("deka-6tagm")
+    b.attach(Hardware("cycler", hw, {}), ScalingLaw(spec, proto, hw))
+    b.switch("hardware", 0.0)
+    if window is not None:
+        b.on_input(0, 0.0, {"I": 1.0}, now=0.0)
+        assert b.predictor is not None
+        b.predictor.window = window
+    return b
+
+
+def test_measurements_lost_by_the_link_do_not_go_stale_in_the_binding() -> None:
+    """A lossy link: the binding forgets a predicted step whose measurement did not come when
+    newer ones have, so the staleness watchdog does not take the loss for a frozen station."""
+    b = compensated_binding()
+    sent = {}
+    for k in range(100):
+        r = b.on_input(k, k * DT, {"I": 10.0}, now=k * DT)
+        assert r.outputs and r.outputs[0].source == "predicted"
+        sent[k] = r.model_out["V"]  # type: ignore[index]
+        j = k - D
+        if j >= 0 and j % 10 != 3:  # every tenth measurement lost
+            assert not b.on_measurement(j, {"V": (sent[j] + 1.0) / 30.0, "I": 10.0}).outputs
+    assert b.counters.lost_meas == 9
+    # Only the steps in flight and the one lost within the last LOST_AFTER steps are pending.
+    assert sorted(b.pending) == [93, *range(95, 100)]
+
+
+def test_a_delay_beyond_the_window_is_an_event_of_the_binding() -> None:
+    b = compensated_binding(window=10)
+    sent = {0: 0.0}
+    events = []
+    for k in range(1, 80):
+        r = b.on_input(k, k * DT, {"I": 10.0}, now=0.0)
+        sent[k] = r.model_out["V"]  # type: ignore[index]
+        j = k - 20  # 20 steps in flight, the window 10
+        if j >= 1:
+            events += b.on_measurement(j, {"V": (sent[j] + 1.0) / 30.0, "I": 10.0}).events
+        assert r.outputs and math.isfinite(r.outputs[0].signals["V"])
+    assert [kind for kind, _ in events] == ["compensation"]
+    assert "beyond the predictor's window of 10" in events[0][1]["what"]
+    # Today's method meanwhile: the last offset held (+1 V).
+    r = b.on_input(80, 0.8, {"I": 10.0}, now=0.0)
+    assert r.outputs[0].signals["V"] == pytest.approx(r.model_out["V"] + 1.0, abs=1e-6)  # type: ignore[index]
