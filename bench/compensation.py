@@ -43,6 +43,11 @@ from hilmesh.mesh.session import open_session
 from hilmesh.similitude.law import ScalingLaw
 
 HARDWARE = "odyssey-pc680"
+NOISE = "&noise_V=0.002&quant_V=0.001&seed=7"
+"""The demo's instrument: 2 mV noise and 1 mV resolution on the 12 V battery, 0.06 V RMS on the
+pack: the floor of any prediction, which the zero-delay loop passes on as the truth."""
+NOISE_V = (0.002**2 + 0.001**2 / 12) ** 0.5
+"""That noise's RMS on the unit (V): gaussian plus the resolution's uniform error."""
 
 RIG = """\
 [rig]
@@ -59,7 +64,7 @@ connect = ["{endpoint}"]
 
 [stations.cycler]
 component = "battery"
-driver = "sim://battery?rating={hardware}&SOC={soc:.6f}&noise_V=0.002&quant_V=0.001&seed=7"
+driver = "sim://battery?rating={hardware}&SOC={soc:.6f}{noise}"
 limits = {{ V = ["7.2 V", "15 V"] }}
 miss_limit = 50
 
@@ -87,7 +92,13 @@ def relay_args(delay_ms: int, jitter_ms: float, loss: float) -> list[str]:
 
 
 def one_run(
-    case: str, delay_ms: int, compensate: bool, seconds: float, work: Path, relay: list[str]
+    case: str,
+    delay_ms: int,
+    compensate: bool,
+    seconds: float,
+    work: Path,
+    relay: list[str],
+    noise: bool = True,
 ) -> dict[str, Any]:
     name = f"{case.lower()}-d{delay_ms}{'c' if compensate else 'n'}"
     soc = soc_for_ocv(PROTOTYPE, INITIAL_OCV[case])
@@ -108,6 +119,7 @@ def one_run(
                 prototype=PROTOTYPE,
                 soc=soc,
                 compensate="true" if compensate else "false",
+                noise=NOISE if noise else "",
             )
         )
         station_endpoint = endpoint
@@ -175,6 +187,7 @@ def one_run(
         "rms_v": float(np.sqrt(np.mean(centred * centred))),
         "bias_v": float(diff.mean()),
         "answer_rms_v": float(np.std(ans)) if ans.size else float("nan"),
+        "noise_v": gain * NOISE_V if noise else 0.0,
         "unanswered": sum(1 for k in range(min(used), max(used) + 1) if k not in answers),
     }
 
@@ -197,9 +210,12 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
         if base is not None:
             ax.axhline(base, color="k", ls="--", lw=1, label="zero-delay loop")
             ax.axhline(2 * base, color="k", ls=":", lw=1, label="2 x zero-delay")
-        ax.set_title(f"{case} ({VEHICLES[case]}), US06, {HARDWARE} for {PROTOTYPE}")
+        noise = max((r.get("noise_v", 0.0) for r in mine), default=0.0)
+        if noise:
+            ax.axhline(noise, color="tab:green", ls="-.", lw=1, label="the measurement's noise")
+        ax.set_title(f"{case} ({VEHICLES[case]}) on US06, an {HARDWARE} for the pack", fontsize=10)
         ax.set_xlabel("one-way delay (ms)")
-        ax.set_ylabel("fed-back pack voltage error, bias-removed RMS (V)")
+        ax.set_ylabel("fed-back pack voltage error, RMS (V)")
         ax.set_yscale("log")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
@@ -216,6 +232,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--plot", type=Path, help="write the error against delay to this PNG")
     p.add_argument("--jitter-ms", type=float, default=0.0, help="relay jitter (if it has it)")
     p.add_argument("--loss", type=float, default=0.0, help="relay loss fraction (if it has it)")
+    p.add_argument("--clean", action="store_true", help="an instrument without noise")
     p.add_argument("--baseline", action="store_true", help="first measure the relay's own delay")
     args = p.parse_args(argv)
     delays = sorted({int(d) for d in args.delays.split(",")} | {0})
@@ -232,7 +249,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         base = None
         for d in delays:
             for compensate in (False, True):
-                r = one_run(case, d, compensate, args.seconds, work, ["--delay-ms", str(d), *relay])
+                r = one_run(
+                    case, d, compensate, args.seconds, work, ["--delay-ms", str(d), *relay],
+                    noise=not args.clean,
+                )  # fmt: skip
                 results.append(r)
                 if d == 0 and not compensate:
                     base = r["rms_v"]

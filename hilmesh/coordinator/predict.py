@@ -105,7 +105,7 @@ class Predictor:
 
     def __post_init__(self) -> None:
         self._fits: dict[str, _Fit] = {}
-        self._history: dict[int, tuple[np.ndarray, dict[str, float]]] = {}
+        self._history: dict[int, tuple[np.ndarray | None, dict[str, float]]] = {}
         self._newest = -1
         self._old_in_row = 0
         self._ref = 0  # the step the fit's time regressor is centred on (the newest measured)
