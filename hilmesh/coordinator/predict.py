@@ -58,6 +58,9 @@ than it gains where the ScalingLaw already matches the resistances, as on the de
 RIDGE_TREND = 0.001
 """Ridge on the trend (time in units of the memory): light, the trend is what carries the slow
 part over the steps in flight (on the demo's EV, 0.05 doubles the error at 50 ms)."""
+BOUND = 3.0
+"""A predicted residual may be at most this many times the largest one observed (decaying with
+the fit's memory) beyond the last: a fit extrapolating on inputs it never saw stays bounded."""
 FALLBACK_AFTER = 3
 """Measurements beyond the window in a row that mean the delay is, not one stray."""
 LOST_AFTER = 8
@@ -75,6 +78,7 @@ class PredictorCounts:
     unmatched: int = 0  # of a step never predicted, or again
     not_finite: int = 0  # measurements or predictions with a NaN or an infinity, not used
     fallbacks: int = 0
+    bounded: int = 0  # predictions beyond BOUND x the residuals seen, replaced by the last
 
 
 @dataclass
@@ -85,6 +89,7 @@ class _Fit:
     r: np.ndarray
     theta: np.ndarray
     last: float = 0.0  # the last residual observed (the fall-back's offset)
+    span: float = 0.0  # the largest residual observed, in magnitude (bounds a prediction)
 
 
 @dataclass
@@ -133,6 +138,10 @@ class Predictor:
             if not math.isfinite(e):
                 self.counts.not_finite += 1
                 e = fit.last if math.isfinite(fit.last) else 0.0
+            elif abs(e) > BOUND * fit.span + abs(fit.last):
+                # an extrapolation far beyond any residual seen: the last one observed instead
+                self.counts.bounded += 1
+                e = fit.last
             out[name] = shadow[name] + e
         return out
 
@@ -224,6 +233,7 @@ class Predictor:
         fit.S = self._forget * fit.S + np.outer(phi, phi)
         fit.r = self._forget * fit.r + phi * e
         fit.last = e
+        fit.span = max(fit.span * self._forget, abs(e))
         ridge = np.full(n, RIDGE)
         ridge[0] = 1e-9  # the mean offset itself is never shrunk
         ridge[-1] = RIDGE_TREND

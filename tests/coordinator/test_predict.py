@@ -189,3 +189,15 @@ def test_a_delay_beyond_the_window_is_an_event_of_the_binding() -> None:
     # Today's method meanwhile: the last offset held (+1 V).
     r = b.on_input(80, 0.8, {"I": 10.0}, now=0.0)
     assert r.outputs[0].signals["V"] == pytest.approx(r.model_out["V"] + 1.0, abs=1e-6)  # type: ignore[index]
+
+
+def test_a_prediction_far_beyond_every_residual_seen_is_bounded() -> None:
+    from hilmesh.coordinator.predict import Predictor
+
+    p = Predictor(inputs=("I",), dt=0.01, scale={"I": 10.0})
+    for k in range(200):  # a residual of 0.1 that grows a little with I, for small I
+        i = 1.0 + 0.01 * (k % 7)
+        p.predict(k, {"I": i}, {"V": 12.0})
+        p.measured(k, {"V": 12.1 + 0.01 * i}, {"V": 12.0})
+    out = p.predict(200, {"I": 1e6}, {"V": 12.0})  # an input far outside what it learned on
+    assert abs(out["V"] - 12.0) <= 0.2 and p.counts.bounded == 1, (out, p.counts)
