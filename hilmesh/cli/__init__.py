@@ -44,7 +44,7 @@ SUMMARIES: dict[str, str] = {
     "print each result beside the thesis's number",
     "certs": "make a CA and daemon certificates (TLS, mutual TLS)",
     "acl": "print the router's access control for a rig",
-    "relay": "forward a TCP port with a fixed one-way delay (emulate a long link)",
+    "relay": "forward a TCP port with delay, jitter, loss, a bandwidth cap, cuts (a long link)",
     "view": "show a running rig live in Foxglove (WebSocket server)",
     "topic": "list, echo or time the keys of a running rig",
     "station_info": "rating, envelope, driver, state and counters of a running station",

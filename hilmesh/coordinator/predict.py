@@ -40,11 +40,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from hilmesh.coordinator.results import Counters, Output, Pending, Result
+
+if TYPE_CHECKING:
+    import numpy as np
+else:
+    np = None  # numpy, imported by the first Predictor: a coordinator without one starts without it
 
 WINDOW = 256
 """Steps a measurement may lag the newest step predicted and still be learned from."""
@@ -109,6 +112,9 @@ class Predictor:
     fallback: bool = False
 
     def __post_init__(self) -> None:
+        global np
+        import numpy as np
+
         self._fits: dict[str, _Fit] = {}
         self._history: dict[int, tuple[np.ndarray | None, dict[str, float]]] = {}
         self._newest = -1

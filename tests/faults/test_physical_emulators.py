@@ -109,6 +109,7 @@ def test_scpi_cycler_shorted_cell_and_open_circuit(spawn: Spawner, tmp_path: Pat
     assert code == 2 and "whole number of cells from 1 to 5" in err, err  # the emulator refuses
     code, said, err = _ctl(spawn, rig, router, "inject", "cycler", "short", "cells=1")
     assert code == 0 and "short (cells=1)" in said, err
+    _more(router, "battery", "cycler")  # measured with the short in, before it is cleared
     code, said, err = _ctl(spawn, rig, router, "clear", "cycler", "short")
     assert code == 0, err
     code, said, err = _ctl(spawn, rig, router, "inject", "cycler", "open", "--for", "2 s")
@@ -137,9 +138,10 @@ def test_scpi_cycler_shorted_cell_and_open_circuit(spawn: Spawner, tmp_path: Pat
     asked = [s["I"] for s in _between(cmds, open_in, open_out)]
     opened = _between(meas, open_in, open_out)
     assert opened and all(s["I"] == 0.0 for s in opened), opened[:5]
-    assert any(abs(i) > 0.5 for i in asked), asked[:10]
+    # a current was asked (the cycle's, small when the vehicle stands still), and none flowed
+    assert any(abs(i) > 0.05 for i in asked), asked[:10]
     after = [s["I"] for t, s in meas if t > open_out["wall"] + 0.1]
-    assert any(abs(i) > 0.5 for i in after), after[:10]  # the circuit closed again by itself
+    assert any(abs(i) > 0.05 for i in after), after[:10]  # the circuit closed again by itself
 
 
 def test_fuelcell_load_sensor_and_a_starved_stack(spawn: Spawner, tmp_path: Path) -> None:
