@@ -9,10 +9,13 @@ metadata, so `hilmesh ctl events FILE.mcap` needs no rig file.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import queue
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -157,52 +160,61 @@ def run_events(args: argparse.Namespace) -> int:
     if log is not None and rig is None:
         name, connect = recording_rig(log)
         connect = connect_of(args) or connect
-    if log is not None and args.lines:
-        events = [e for e in recorded_events(log) if not kinds or e.get("kind") in kinds]
-        if not args.json:
-            print(f"(last {min(args.lines, len(events))} of {len(events)} events in {log})")
-        for e in events[-args.lines :]:
-            seen.add((e.get("source"), e.get("kind"), e.get("wall")))
-            print(event_line(e, args.json))
-    if not args.follow:
-        return 0
-    if name is None or not connect:
+    if args.follow and (name is None or not connect):
         raise HilmeshError(f"{log} names no rig or router to follow: give RIG or --connect")
-    _follow(name, connect, kinds, seen, args)
+    with contextlib.ExitStack() as stack:
+        # Live events are heard from before the recording is read: an event put meanwhile is
+        # in one or the other (both: printed once), never in neither.
+        live = stack.enter_context(_listening(name, connect)) if args.follow else None
+        if log is not None and args.lines:
+            events = [e for e in recorded_events(log) if not kinds or e.get("kind") in kinds]
+            if not args.json:
+                print(f"(last {min(args.lines, len(events))} of {len(events)} events in {log})")
+            for e in events[-args.lines :]:
+                seen.add((e.get("source"), e.get("kind"), e.get("wall")))
+                print(event_line(e, args.json))
+        if live is not None:
+            _follow(live, kinds, seen, args)
     return 0
 
 
-def _follow(
-    rig: str, connect: tuple[str, ...], kinds: set[str], seen: set[tuple[Any, ...]], args: Any
-) -> None:
-    import queue
-
+@contextlib.contextmanager
+def _listening(rig: Any, connect: tuple[str, ...]) -> Iterator[queue.SimpleQueue[bytes]]:
+    """The rig's live events, onto a queue, for as long as the block runs."""
     from hilmesh.cli.common import operator_session
-    from hilmesh.mesh.codec import CodecError, decode_obj
     from hilmesh.mesh.keys import Keys
-    from hilmesh.mesh.session import stop_on_signals
 
     got: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-    end = time.monotonic() + args.duration if args.duration else math.inf
-    with stop_on_signals() as stop, operator_session(connect) as session:
+    with operator_session(connect) as session:
         sub = session.declare_subscriber(
             Keys(rig).events(), lambda s: got.put(s.payload.to_bytes())
         )
         try:
-            while not stop.is_set() and time.monotonic() < end:
-                try:
-                    payload = got.get(timeout=min(0.1, max(0.0, end - time.monotonic())))
-                except queue.Empty:
-                    continue
-                try:
-                    e = decode_obj(payload)
-                except CodecError as exc:
-                    print(f"(unreadable event: {exc})", flush=True)
-                    continue
-                if (kinds and e.get("kind") not in kinds) or (
-                    (e.get("source"), e.get("kind"), e.get("wall")) in seen
-                ):
-                    continue
-                print(event_line(e, args.json), flush=True)
+            yield got
         finally:
             sub.undeclare()
+
+
+def _follow(
+    got: queue.SimpleQueue[bytes], kinds: set[str], seen: set[tuple[Any, ...]], args: Any
+) -> None:
+    from hilmesh.mesh.codec import CodecError, decode_obj
+    from hilmesh.mesh.session import stop_on_signals
+
+    end = time.monotonic() + args.duration if args.duration else math.inf
+    with stop_on_signals() as stop:
+        while not stop.is_set() and time.monotonic() < end:
+            try:
+                payload = got.get(timeout=min(0.1, max(0.0, end - time.monotonic())))
+            except queue.Empty:
+                continue
+            try:
+                e = decode_obj(payload)
+            except CodecError as exc:
+                print(f"(unreadable event: {exc})", flush=True)
+                continue
+            if (kinds and e.get("kind") not in kinds) or (
+                (e.get("source"), e.get("kind"), e.get("wall")) in seen
+            ):
+                continue
+            print(event_line(e, args.json), flush=True)
