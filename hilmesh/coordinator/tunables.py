@@ -122,9 +122,6 @@ def bound(b: Binding, sig: str) -> tuple[float, float]:
     return lo, hi
 
 
-_quantity = quantity
-
-
 def parse(b: Binding, name: str, value: Any) -> Any:
     """The SI value of `value` for tunable `name`, checked; TuneError (one line) if not."""
     unit = _unit_of(b, name)
@@ -142,7 +139,7 @@ def parse(b: Binding, name: str, value: Any) -> Any:
         if got is None:
             raise TuneError(f"{what}: must be true or false, got {value!r:.40}")
         return got
-    number = _quantity(value, unit, what)
+    number = quantity(value, unit, what)
     if name == "T_b" and number < 0:
         raise TuneError(f"{what}: must not be negative")
     if name == "staleness" and not 0 < number <= MAX_STALENESS_S:

@@ -5,24 +5,16 @@ from __future__ import annotations
 
 import re
 import subprocess
-import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-SCEN = ROOT / "deploy" / "scenarios"
+from tests.scenario.runs import SCEN, hilmesh_test
 
 
 def _test(*args: str, timeout: float = 150) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "hilmesh", "test", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=ROOT,
-    )
+    return hilmesh_test(*args, timeout=timeout)
 
 
 @pytest.mark.alone  # real-time scenarios: "late <= 5 %", "every step on the hardware"

@@ -6,23 +6,15 @@ from __future__ import annotations
 
 import re
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-SCEN = ROOT / "deploy" / "scenarios"
+from tests.scenario.runs import ROOT, SCEN, hilmesh_test
 
 
 def _test(*args: str, timeout: float = 200) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "hilmesh", "test", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=ROOT,
-    )
+    return hilmesh_test(*args, timeout=timeout)
 
 
 @pytest.mark.alone  # a real-time rig: the fall-back is bounded in ms

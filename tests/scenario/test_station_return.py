@@ -7,23 +7,15 @@ from __future__ import annotations
 
 import re
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-SCEN = ROOT / "deploy" / "scenarios"
+from tests.scenario.runs import SCEN, hilmesh_test
 
 
 def _test(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "hilmesh", "test", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=ROOT,
-    )
+    return hilmesh_test(*args, timeout=timeout)
 
 
 @pytest.mark.slow

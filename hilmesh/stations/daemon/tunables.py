@@ -43,9 +43,6 @@ def check_declared(names: Sequence[str], known: Mapping[str, str], where: str, a
             raise ConfigError(where, f"unknown tunable {name!r} (tunables: {', '.join(known)})", at)
 
 
-_quantity = quantity
-
-
 def current(core: StationCore, name: str) -> Any:
     """The value in force (SI; a window as [lo, hi], none: [-inf, inf])."""
     if name == "cmd_timeout":
@@ -62,7 +59,7 @@ def parse(core: StationCore, name: str, value: Any, unit: str) -> Any:
     what = f"{core.name}.{name}"
     loaded = core.loaded
     if name == "cmd_timeout":
-        number = _quantity(value, unit, what)
+        number = quantity(value, unit, what)
         if not 0 < number <= loaded.cmd_timeout:
             raise TuneError(
                 f"{what}: must be above 0 and at most the rig's {loaded.cmd_timeout:g} s"
@@ -70,7 +67,7 @@ def parse(core: StationCore, name: str, value: Any, unit: str) -> Any:
         return number
     kind, sig = name.split(".", 1)
     if kind == "rate_limits":
-        number = _quantity(value, unit, what)
+        number = quantity(value, unit, what)
         edge = loaded.envelope.rate_limits.get(sig, math.inf)
         if not 0 < number <= edge:
             raise TuneError(f"{what}: must be above 0 and at most the rig's {edge:g} {unit}")
