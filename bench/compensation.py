@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 
 from hilmesh.components import registry
-from hilmesh.demo import INITIAL_OCV, PROTOTYPE, VEHICLES, soc_for_ocv
-from hilmesh.launch import Launcher
+from hilmesh.demo.chapter5 import INITIAL_OCV, PROTOTYPE, VEHICLES, soc_for_ocv
+from hilmesh.launch.children import Launcher
 from hilmesh.mesh.codec import decode
 from hilmesh.mesh.config import session_config
 from hilmesh.mesh.keys import Keys

@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.baseline import format_result, zenoh_pingpong
-from hilmesh import steptrace
+from hilmesh.realtime import steptrace
 
 HEAD = """\
 [rig]
@@ -194,7 +194,8 @@ def up(
     work: Path, name: str, text: str, steps: int | None = None, trace: bool = False
 ) -> dict[str, Any]:
     """`hilmesh up` of one rig on its own router; the run's JSON summary. `trace`: every
-    process marks each step's points (`hilmesh.steptrace`), read back as `result["trace"]`."""
+    process marks each step's points (`hilmesh.realtime.steptrace`), read back as
+    `result["trace"]`."""
     rig = work / f"{name}.toml"
     rig.write_text(text)
     args = [sys.executable, "-m", "hilmesh", "up", str(rig), "--router", "tcp/127.0.0.1:0"]

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from hilmesh import steptrace
-from hilmesh.steptrace import StepTrace, load, segments, step_path
+from hilmesh.realtime import steptrace
+from hilmesh.realtime.steptrace import StepTrace, load, segments, step_path
 from tests.conftest import Spawner
 from tests.mesh.test_up import COMPOSED, write_rig
 

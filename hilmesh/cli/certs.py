@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from hilmesh import certs
+from hilmesh.mesh.security import certs
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

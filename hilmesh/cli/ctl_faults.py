@@ -65,7 +65,7 @@ def fault_request(verb: str, fault: str | None, words: Sequence[str], for_s: Any
             params[name] = value
         req["params"] = params
         if for_s is not None:
-            from hilmesh.rig_entries import quantity
+            from hilmesh.configfile.check import quantity
 
             req["for"] = quantity(for_s, "s", "--for", "for")
     return req

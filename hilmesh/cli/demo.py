@@ -53,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hilmesh.demo import Stopped, format_table, main_json, run_demo
+    from hilmesh.demo.chapter5 import Stopped, format_table, main_json, run_demo
     from hilmesh.mesh.session import stop_on_signals
 
     out = Path(args.out) if args.out else Path("hilmesh-out") / time.strftime("demo-%Y%m%d-%H%M%S")

@@ -57,8 +57,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hilmesh.cli.serve import serve
-    from hilmesh.nodes import NodeOptions, make_node
-    from hilmesh.process import label
+    from hilmesh.compose.nodes import NodeOptions, make_node
+    from hilmesh.compose.process import label
 
     rig_from_words(args, "nodes")  # `hilmesh node RIG NODE...` as well as `--rig RIG`
     rig = rig_from_args(args)

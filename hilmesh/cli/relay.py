@@ -61,8 +61,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def faults_of(args: argparse.Namespace) -> Any:
     """The `LinkFaults` the arguments ask for; a bad one is a ConfigError naming its option."""
+    from hilmesh.configfile.check import quantity, share
     from hilmesh.mesh.linkfaults import LinkFaults
-    from hilmesh.rig_entries import quantity, share
 
     def time_of(value: str | None, what: str) -> float | None:
         return None if value is None else quantity(value, "s", what, "")

@@ -87,7 +87,7 @@ def check_file(path: str | Path) -> list[str]:
     rig = _load_collecting(data, where, text, problems)
     if rig is None:
         return problems
-    from hilmesh.sites import site_problems
+    from hilmesh.rig.sites import site_problems
 
     checks = (_check_entries(rig), _check_units(rig, data), _check_mesh(rig), site_problems(rig))
     for lines in checks:

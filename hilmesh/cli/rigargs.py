@@ -15,7 +15,7 @@ from hilmesh.errors import ConfigError
 
 if TYPE_CHECKING:
     from hilmesh.rig import Rig
-    from hilmesh.rig_entries import BindingConfig, StationConfig
+    from hilmesh.rig.entries import BindingConfig, StationConfig
 
 
 def is_rig_file(text: str) -> bool:

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from hilmesh.compose.process import Process
+from hilmesh.mesh.node import Node
 from hilmesh.mesh.session import stop_on_signals
-from hilmesh.node import Node
-from hilmesh.process import Process
 from hilmesh.rig import Rig
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hilmesh.errors import HilmeshError
-from hilmesh.up_lines import Lines, Watch
+from hilmesh.launch.lines import Lines, Watch
 
 if TYPE_CHECKING:
     from hilmesh.rig import Rig
@@ -180,12 +180,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, rig: Rig, out: Path) -> int:
-    from hilmesh.launch import Launcher
+    from hilmesh.launch.children import Launcher
+    from hilmesh.launch.state import state_path, write_state
+    from hilmesh.launch.up import Up, listening
     from hilmesh.mesh.codec import CodecError, decode_obj
     from hilmesh.mesh.keys import Keys
     from hilmesh.mesh.session import stop_on_signals
-    from hilmesh.up import Up, listening
-    from hilmesh.up_state import state_path, write_state
 
     endpoint = args.router or rig.connect[0]
     start_router = bool(args.router) or (not args.no_router and not listening(endpoint))
@@ -238,7 +238,7 @@ def _end(
 ) -> int:
     """The end-of-run lines, always in this order: nodes that did not end cleanly, one line per
     binding and one for the run (stdout; stderr with --json), what was not met, the JSON."""
-    from hilmesh.up_summary import summary_lines, unmet
+    from hilmesh.launch.summary import summary_lines, unmet
 
     for node, r in result["nodes"].items():
         if r["status"] not in (0, None):

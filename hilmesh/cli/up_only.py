@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from hilmesh.errors import HilmeshError
+from hilmesh.launch.lines import Lines
 from hilmesh.rig import Rig
-from hilmesh.up_lines import Lines
 
 _say = Lines()
 
@@ -33,12 +33,12 @@ def _check(rig: Rig, nodes: list[str]) -> None:
 
 def run_only(args: argparse.Namespace, rig: Rig, out: Path) -> int:
     from hilmesh.cli.up import _serving
-    from hilmesh.launch import Launcher
+    from hilmesh.launch.children import Launcher
+    from hilmesh.launch.state import read_state
+    from hilmesh.launch.up import Up, listening
     from hilmesh.mesh.config import session_config
     from hilmesh.mesh.keys import Keys
     from hilmesh.mesh.session import open_session, stop_on_signals
-    from hilmesh.up import Up, listening
-    from hilmesh.up_state import read_state
 
     nodes = list(dict.fromkeys(args.only))
     _check(rig, nodes)

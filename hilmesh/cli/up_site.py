@@ -17,15 +17,15 @@ from pathlib import Path
 from typing import Any
 
 from hilmesh.errors import ConfigError, HilmeshError
-from hilmesh.launch import Launcher
+from hilmesh.launch.children import Launcher
+from hilmesh.launch.lines import Lines, Watch
 from hilmesh.rig import Rig
-from hilmesh.up_lines import Lines, Watch
 
 _say = Lines()
 
 
 def _site(rig: Rig, name: str) -> None:
-    from hilmesh.sites import site_problems
+    from hilmesh.rig.sites import site_problems
 
     if not rig.sites:
         raise ConfigError(rig.path, "--site: the rig has no [sites]")
@@ -40,8 +40,8 @@ def _site(rig: Rig, name: str) -> None:
 
 def _links_said(rig: Rig, site: str) -> None:
     """One line per other site's router this one cannot reach yet (the site runs on)."""
-    from hilmesh.sites import links_of
-    from hilmesh.up import listening
+    from hilmesh.launch.up import listening
+    from hilmesh.rig.sites import links_of
 
     by_router = {s.router: s.name for s in rig.sites.values()}
     for link in links_of(rig.sites, site):
@@ -59,7 +59,7 @@ def identities(rig: Rig, site: str, folder: str | Path) -> dict[str, dict[str, s
     first node's; the access control lets such a process act as any of its stations). A file
     that is missing is one ConfigError naming the command that makes it."""
     from hilmesh.mesh.security.settings import CLIENT_CONFIG_ENV
-    from hilmesh.sites import node_name, site_layout
+    from hilmesh.rig.sites import node_name, site_layout
 
     out: dict[str, dict[str, str]] = {}
     for process, nodes in site_layout(rig, site).items():
@@ -98,7 +98,7 @@ class _SiteLauncher(Launcher):
 def _watch_identities(session: Any, rig: Rig, site: str, stop: threading.Event) -> Any:
     """A thread that says every connection the site's access control refuses (by the name
     its certificate shows), until `stop`."""
-    from hilmesh.site_router import IdentityWatch
+    from hilmesh.launch.site_router import IdentityWatch
 
     watch = IdentityWatch(rig, site, _say)
 
@@ -113,11 +113,11 @@ def _watch_identities(session: Any, rig: Rig, site: str, stop: threading.Event) 
 
 def _watch_sites(session: Any, rig: Rig, site: str) -> Any:
     """The router's line per node joining or leaving, and the other sites lost and back,
-    recorded as events of `site-<site>` (hilmesh.site_router.SiteWatch)."""
+    recorded as events of `site-<site>` (hilmesh.launch.site_router.SiteWatch)."""
     from hilmesh.cli.up import _alive_log
+    from hilmesh.launch.site_router import SiteWatch
     from hilmesh.mesh.codec import encode_obj, make_event
     from hilmesh.mesh.keys import Keys
-    from hilmesh.site_router import SiteWatch
 
     source = f"site-{site}"
     key = Keys(rig.name).event(source)
@@ -139,11 +139,11 @@ def _watch_sites(session: Any, rig: Rig, site: str) -> Any:
 
 def run_site(args: argparse.Namespace, rig: Rig, out: Path) -> int:
     from hilmesh.cli.up import _QUIET, _end
+    from hilmesh.launch.site_router import site_router_config
+    from hilmesh.launch.up import Up, listening
     from hilmesh.mesh.config import session_config
     from hilmesh.mesh.session import MeshError, open_session, stop_on_signals
-    from hilmesh.site_router import site_router_config
-    from hilmesh.sites import site_layout
-    from hilmesh.up import Up, listening
+    from hilmesh.rig.sites import site_layout
 
     site = args.site
     _site(rig, site)

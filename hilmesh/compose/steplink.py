@@ -15,7 +15,7 @@ from typing import Any
 from hilmesh.coordinator.binding import Output
 from hilmesh.coordinator.node import CoordinatorNode
 from hilmesh.mesh.keys import Keys
-from hilmesh.node import Declarations
+from hilmesh.mesh.node import Declarations
 from hilmesh.simhost.link import Answer, Answers, put_inputs
 
 

@@ -27,7 +27,6 @@ from typing import Any
 
 import zenoh
 
-from hilmesh import steptrace
 from hilmesh.components import registry
 from hilmesh.coordinator.binding import Binding, Output, Result
 from hilmesh.coordinator.events import EventStream
@@ -46,8 +45,9 @@ from hilmesh.mesh.codec import (
     encode_obj,
 )
 from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
+from hilmesh.mesh.node import Node
 from hilmesh.mesh.vocab import Source
-from hilmesh.node import Node
+from hilmesh.realtime import steptrace
 from hilmesh.rig import Rig, SyncMode
 from hilmesh.similitude.envelope import output_envelope, rating_windows
 

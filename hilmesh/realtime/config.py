@@ -23,8 +23,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from hilmesh.configfile.check import flag, only, quantity
 from hilmesh.errors import ConfigError
-from hilmesh.rig_entries import flag, only, quantity
 
 KEYS = {
     "enabled",

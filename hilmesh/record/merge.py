@@ -26,7 +26,7 @@ from mcap.writer import CompressionType, Writer
 from hilmesh.errors import HilmeshError
 from hilmesh.record.offset import Offset, estimate_offset
 from hilmesh.record.reader import Log, LogMessage
-from hilmesh.sites import node_name, sites_of
+from hilmesh.rig.sites import node_name, sites_of
 
 if TYPE_CHECKING:
     from hilmesh.rig import Rig

@@ -15,7 +15,7 @@ import zenoh
 
 from hilmesh.mesh import presence
 from hilmesh.mesh.keys import Keys
-from hilmesh.node import Node
+from hilmesh.mesh.node import Node
 from hilmesh.record.common import RecorderStats
 from hilmesh.rig import Rig
 
@@ -37,7 +37,7 @@ class RecorderNode(Node):
         info_timeout: float = 2.0,
         site: str | None = None,
     ) -> None:
-        from hilmesh.sites import node_name
+        from hilmesh.rig.sites import node_name
 
         super().__init__(node_name(NAME, site))  # one recorder per site: recorder-<site>
         self.site = site

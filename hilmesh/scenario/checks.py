@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from hilmesh.rig_entries import quantity
+from hilmesh.configfile.check import quantity
 from hilmesh.scenario.expr import COMPARE, ExprError, Node, is_condition, parse, quantity_si
 from hilmesh.scenario.recording import Missing, Recording, Window
 
@@ -217,7 +217,7 @@ def _bumpless(c: Check, rec: Recording, win: Window, _: list[str]) -> Verdict:
 
 def _bound(text: str) -> tuple[float, str, float]:
     """(SI value, the unit as written, SI per that unit) of a quantity string."""
-    from hilmesh.rig_entries import _registry
+    from hilmesh.configfile.check import registry as _registry
 
     si, _unit = quantity_si(text)
     q = _registry().Quantity(text)

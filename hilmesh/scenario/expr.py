@@ -48,7 +48,7 @@ COMPARE = ("<", "<=", ">", ">=", "==", "!=")
 
 def quantity_si(text: str) -> tuple[float, str]:
     """A quantity string in SI, with its SI unit as pint writes it ("" when dimensionless)."""
-    from hilmesh.rig_entries import _registry
+    from hilmesh.configfile.check import registry as _registry
 
     try:
         q = _registry().Quantity(text).to_base_units()

@@ -58,8 +58,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hilmesh.configfile.check import quantity
 from hilmesh.errors import HilmeshError
-from hilmesh.rig_entries import quantity
 from hilmesh.scenario.expr import ExprError, Node, is_condition, parse
 
 VERBS = ("switch", "online", "offline", "reset", "inject", "clear", "set", "kill", "start")

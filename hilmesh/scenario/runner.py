@@ -235,11 +235,11 @@ def run_live(
     """Run the scenarios one after another on a fresh rig with a router of its own; the
     recording and, per scenario, the verdicts of the run itself (steps that never ran, verbs
     refused)."""
-    from hilmesh.launch import Launcher
+    from hilmesh.launch.children import Launcher
+    from hilmesh.launch.up import Up
     from hilmesh.mesh.config import resolve_port_zero, session_config
     from hilmesh.mesh.keys import Keys
     from hilmesh.mesh.session import open_session, stop_on_signals
-    from hilmesh.up import Up
 
     endpoint = resolve_port_zero("tcp/127.0.0.1:0")
     live = _Live()

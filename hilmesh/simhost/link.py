@@ -19,7 +19,7 @@ import zenoh
 
 from hilmesh.mesh.codec import CodecError, Message, decode, encode
 from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
-from hilmesh.node import Declarations
+from hilmesh.mesh.node import Declarations
 
 
 class Answer(NamedTuple):

@@ -25,14 +25,14 @@ from typing import Any
 
 import zenoh
 
-from hilmesh import steptrace
 from hilmesh.components import registry
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh import presence
 from hilmesh.mesh.codec import CodecError, encode_obj, make_event
 from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
+from hilmesh.mesh.node import Node, NodeError
 from hilmesh.mesh.vocab import Source
-from hilmesh.node import Node, NodeError
+from hilmesh.realtime import steptrace
 from hilmesh.realtime.config import RealtimeConfig
 from hilmesh.realtime.pacing import collect_in_slack, wait_until
 from hilmesh.realtime.stepstats import StepStats

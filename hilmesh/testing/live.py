@@ -18,8 +18,8 @@ START_S = 90.0
 
 class LiveRig:
     def __init__(self, rig_file: str | Path, out: Path, duration: str | float | None = None):
+        from hilmesh.configfile.check import quantity
         from hilmesh.rig import load_rig
-        from hilmesh.rig_entries import quantity
 
         self.rig = load_rig(rig_file)
         self.out = out
@@ -36,12 +36,12 @@ class LiveRig:
     # -- up and down ----------------------------------------------------------------------------
     def start(self) -> LiveRig:
         """Bring the rig up; return once its first step is seen."""
-        from hilmesh.launch import Launcher
+        from hilmesh.launch.children import Launcher
+        from hilmesh.launch.up import listening
         from hilmesh.mesh.config import resolve_port_zero, session_config
         from hilmesh.mesh.keys import Keys
         from hilmesh.mesh.session import open_session
         from hilmesh.scenario.runner import _Live
-        from hilmesh.up import listening
 
         endpoint = resolve_port_zero("tcp/127.0.0.1:0")
         self._stack = contextlib.ExitStack()

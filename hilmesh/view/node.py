@@ -29,7 +29,7 @@ import zenoh
 from hilmesh.components import registry
 from hilmesh.mesh.codec import CodecError, decode, decode_obj
 from hilmesh.mesh.keys import Keys
-from hilmesh.node import Node
+from hilmesh.mesh.node import Node
 from hilmesh.rig import Rig
 from hilmesh.view import schemas
 from hilmesh.view.ask import NoAnswer, ask, ask_many, elsewhere, rigs_seen

@@ -15,7 +15,7 @@ from hilmesh.characterize.measure import ModelUnit, run_profile
 from hilmesh.characterize.predict import predict
 from hilmesh.characterize.profile import FREEDOMCAR_50WH
 from hilmesh.components import registry
-from hilmesh.demo import PROTOTYPE
+from hilmesh.demo.chapter5 import PROTOTYPE
 from hilmesh.similitude.spec import Rating
 from tests.characterize.test_predict import setup_for
 

@@ -15,7 +15,7 @@ from hilmesh.characterize import formrun as fr
 from hilmesh.characterize.predict import predict
 from hilmesh.characterize.report import text_report
 from hilmesh.components import registry
-from hilmesh.demo import PROTOTYPE
+from hilmesh.demo.chapter5 import PROTOTYPE
 from hilmesh.plants import PlantTrip
 from tests.characterize.test_predict import setup_for
 

@@ -17,7 +17,7 @@ import pytest
 
 from hilmesh.characterize.predict import Setup, predict, sized_storage
 from hilmesh.components import registry
-from hilmesh.demo import INITIAL_OCV, PROTOTYPE, RunSpec, rig_text, soc_for_ocv
+from hilmesh.demo.chapter5 import INITIAL_OCV, PROTOTYPE, RunSpec, rig_text, soc_for_ocv
 from hilmesh.mesh.codec import decode
 from hilmesh.mesh.keys import Keys
 from hilmesh.record.analysis import compare

@@ -17,7 +17,7 @@ from hilmesh.characterize.predict import Prediction, Setup, predict, repeated, s
 from hilmesh.characterize.similar import blend, groups
 from hilmesh.cli import main
 from hilmesh.components import registry
-from hilmesh.demo import INITIAL_OCV, PROTOTYPE, soc_for_ocv
+from hilmesh.demo.chapter5 import INITIAL_OCV, PROTOTYPE, soc_for_ocv
 from hilmesh.rig import load_rig
 from hilmesh.simhost.host import sized_by_bindings
 from hilmesh.similitude.law import ScalingLaw

@@ -22,7 +22,7 @@ from hilmesh.characterize.measurement import Measurement
 from hilmesh.characterize.profile import FREEDOMCAR_50WH
 from hilmesh.characterize.simulate import Predictor, Setup, sized_storage
 from hilmesh.components import registry
-from hilmesh.demo import INITIAL_OCV, PROTOTYPE, soc_for_ocv
+from hilmesh.demo.chapter5 import INITIAL_OCV, PROTOTYPE, soc_for_ocv
 from hilmesh.plants import plant_model
 from hilmesh.similitude.load import envelope
 from hilmesh.vehicle.cycles import load_cycle

@@ -182,7 +182,7 @@ def test_predicted_steps_in_flight_are_answered_once_at_a_fall_back() -> None:
 
 def test_the_align_entry_is_read_and_checked() -> None:
     from hilmesh.errors import ConfigError
-    from hilmesh.rig_entries import binding_entry
+    from hilmesh.rig.entries import binding_entry
 
     base = {"component": "battery", "prototype": PROTO, "station": "cycler"}
     assert binding_entry("battery", base, "rig.toml").align == "rest"

@@ -25,7 +25,7 @@ from typing import Any
 
 import pytest
 
-from hilmesh import certs
+from hilmesh.mesh.security import certs
 from tests.conftest import READY_TIMEOUT, Proc, Spawner, wait_until
 from tests.coordinator.rigs import battery_rig
 

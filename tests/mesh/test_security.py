@@ -14,7 +14,6 @@ from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec, rsa
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from hilmesh import certs
 from hilmesh.cli import main
 from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.mesh.config import load_file, session_config
@@ -22,6 +21,7 @@ from hilmesh.mesh.security import (
     CLIENT_CONFIG_ENV,
     access_control,
     allowed,
+    certs,
     render,
     secure_router_settings,
     with_client_file,

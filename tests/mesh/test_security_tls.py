@@ -19,9 +19,9 @@ from typing import Any
 import pytest
 import zenoh
 
-from hilmesh import certs
 from hilmesh.mesh.config import session_config
 from hilmesh.mesh.keys import Keys
+from hilmesh.mesh.security import certs
 from hilmesh.mesh.session import MeshError, open_session
 from tests.conftest import READY_TIMEOUT, Inbox, Proc, Spawner, free_port, wait_until
 from tests.coordinator.rigs import battery_rig

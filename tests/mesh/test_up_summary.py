@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 
 from hilmesh.errors import ConfigError
+from hilmesh.launch.lines import Watch, format_event
+from hilmesh.launch.summary import summary_lines, unmet
 from hilmesh.rig import rig_from_dict
-from hilmesh.up_lines import Watch, format_event
-from hilmesh.up_summary import summary_lines, unmet
 from tests.mesh.test_up import COMPOSED, write_rig
 
 

@@ -119,7 +119,7 @@ def test_a_table_that_cannot_be_read_is_written_anew(memory: Path) -> None:
 def test_daemons_start_without_pint_once_the_conversions_are_known(memory: Path, rig: Path) -> None:
     code = (
         "import sys\n"
-        "from hilmesh.nodes import NodeOptions, make_node\n"
+        "from hilmesh.compose.nodes import NodeOptions, make_node\n"
         "from hilmesh.rig import load_rig\n"
         f"rig = load_rig({str(rig)!r})\n"
         "for spec in [*('station:' + s for s in rig.stations), 'coordinator', 'recorder']:\n"

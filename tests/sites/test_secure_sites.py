@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from hilmesh import certs
 from hilmesh.cli.up_site import identities
 from hilmesh.errors import ConfigError
 from hilmesh.mesh.keys import Keys
+from hilmesh.mesh.security import certs
 from hilmesh.mesh.session import open_session
 from hilmesh.rig import load_rig
 from tests.conftest import Spawner

@@ -12,15 +12,14 @@ from typing import Any
 import pytest
 import zenoh
 
-from hilmesh import certs
+from hilmesh.launch.site_router import site_router_config
 from hilmesh.mesh.config import session_config
 from hilmesh.mesh.keys import Keys
-from hilmesh.mesh.security import allowed
+from hilmesh.mesh.security import allowed, certs
 from hilmesh.mesh.security.site_acl import site_access_control
 from hilmesh.mesh.session import open_session
 from hilmesh.rig import load_rig
-from hilmesh.site_router import site_router_config
-from hilmesh.sites import site_zid
+from hilmesh.rig.sites import site_zid
 from tests.conftest import Inbox, wait_until
 from tests.sites.rigs import sites_rig
 

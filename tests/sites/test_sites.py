@@ -9,7 +9,7 @@ import pytest
 from hilmesh.cli.rig import check_file
 from hilmesh.errors import ConfigError
 from hilmesh.rig import load_rig
-from hilmesh.sites import links_of, node_name, site_layout, site_problems, site_zid
+from hilmesh.rig.sites import links_of, node_name, site_layout, site_problems, site_zid
 from tests.sites.rigs import sites_rig
 
 ROOT = Path(__file__).resolve().parents[2]

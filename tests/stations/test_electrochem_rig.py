@@ -20,8 +20,15 @@ import pytest
 pytest.importorskip("pybamm")
 
 from hilmesh.components import registry
-from hilmesh.demo import INITIAL_OCV, PROTOTYPE, RunSpec, _instrument, rig_text, soc_for_ocv
-from hilmesh.demo_compare import difference
+from hilmesh.demo.chapter5 import (
+    INITIAL_OCV,
+    PROTOTYPE,
+    RunSpec,
+    _instrument,
+    rig_text,
+    soc_for_ocv,
+)
+from hilmesh.demo.compare import difference
 from hilmesh.record.reader import iter_messages
 from hilmesh.rig import check, load_rig
 from hilmesh.stations.daemon.plan import plan

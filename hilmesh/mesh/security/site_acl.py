@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from hilmesh.mesh.keys import Keys
 from hilmesh.mesh.security.acl import BY, IN, OUT, Grant, principals, section
-from hilmesh.sites import links_of, node_name, site_zid
+from hilmesh.rig.sites import links_of, node_name, site_zid
 
 if TYPE_CHECKING:
     from hilmesh.rig import Rig

@@ -28,9 +28,9 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from hilmesh import steptrace
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, Message, decode, encode, make_event
+from hilmesh.realtime import steptrace
 from hilmesh.similitude.spec import Rating
 from hilmesh.stations.daemon import ctl, tunables
 from hilmesh.stations.daemon.events import EVENT_INTERVAL, EventGate

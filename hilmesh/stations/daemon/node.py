@@ -29,7 +29,7 @@ from hilmesh.errors import HilmeshError
 from hilmesh.mesh import presence
 from hilmesh.mesh.codec import encode_obj, make_event
 from hilmesh.mesh.keys import Keys
-from hilmesh.node import Node
+from hilmesh.mesh.node import Node
 from hilmesh.rig import Rig
 from hilmesh.stations.daemon.core import StationCore
 from hilmesh.stations.daemon.plan import Plan

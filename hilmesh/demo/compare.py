@@ -26,7 +26,7 @@ from hilmesh.characterize.runs import Request, prepare
 from hilmesh.errors import HilmeshError
 from hilmesh.record.analysis import align, analyze
 
-STATION_V = "7.2 V, 15 V"  # the demo bench's window (hilmesh.demo.rig_text)
+STATION_V = "7.2 V, 15 V"  # the demo bench's window (hilmesh.demo.chapter5.rig_text)
 
 
 def thirds(diff: np.ndarray) -> dict[str, list[float]]:

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from hilmesh.errors import HilmeshError
-from hilmesh.node import Node
+from hilmesh.mesh.node import Node
 from hilmesh.rig import Rig
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from hilmesh.components import registry
-from hilmesh.demo_compare import (
+from hilmesh.demo.compare import (
     difference,
     format_run_against_run,
     guess_text,
@@ -35,7 +35,7 @@ from hilmesh.demo_compare import (
     run_against_run,
 )
 from hilmesh.errors import HilmeshError
-from hilmesh.launch import Launcher
+from hilmesh.launch.children import Launcher
 from hilmesh.mesh.codec import CodecError, decode_obj
 from hilmesh.mesh.config import session_config
 from hilmesh.mesh.keys import Keys
@@ -215,8 +215,8 @@ def run_demo(
     """Run the four experiments, each brought up like `hilmesh up`, on one router; return
     {"runs": [...]} with the error statistics. `stop` (set by a signal) brings every rig down
     in order, instruments safe, and raises `Stopped`."""
+    from hilmesh.launch.up import Up
     from hilmesh.rig import check, load_rig
-    from hilmesh.up import Up
 
     out.mkdir(parents=True, exist_ok=True)
     runs: list[RunSpec] = []

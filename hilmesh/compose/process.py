@@ -31,8 +31,8 @@ from typing import Any
 
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh.config import session_config
+from hilmesh.mesh.node import Node
 from hilmesh.mesh.session import open_session
-from hilmesh.node import Node
 from hilmesh.realtime import grant
 from hilmesh.realtime.config import RealtimeConfig
 from hilmesh.realtime.watchdog import SpinWatchdog

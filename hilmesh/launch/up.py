@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from hilmesh.errors import HilmeshError
-from hilmesh.launch import Child, Launcher
+from hilmesh.launch.children import Child, Launcher
 from hilmesh.realtime import grant
 from hilmesh.rig import Rig
 

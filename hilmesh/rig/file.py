@@ -14,25 +14,19 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
+from hilmesh.configfile.check import flag, name_of, only, quantity, share, string, table
 from hilmesh.errors import ConfigError
 from hilmesh.mesh.vocab import MeshMode, one_of
 from hilmesh.realtime.config import RealtimeConfig, realtime_entry
-from hilmesh.rig_entries import (
+from hilmesh.rig.entries import (
     BindingConfig,
     StationConfig,
     TransferMethod,
     binding_entry,
-    flag,
-    name_of,
-    only,
     processes_entry,
-    quantity,
-    share,
     station_entry,
-    string,
-    table,
 )
-from hilmesh.sites import Site, sites_entry
+from hilmesh.rig.sites import Site, sites_entry
 
 __all__ = [
     "DEFAULT_CONNECT",

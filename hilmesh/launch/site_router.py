@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hilmesh.errors import ConfigError
-from hilmesh.sites import links_of, site_zid
+from hilmesh.rig.sites import links_of, site_zid
 
 if TYPE_CHECKING:
     import zenoh
@@ -127,7 +127,7 @@ class SiteWatch:
     could not hear it."""
 
     def __init__(self, rig: Rig, site: str, put: Any, log: Any) -> None:
-        from hilmesh.sites import node_name
+        from hilmesh.rig.sites import node_name
 
         self.rig, self.site, self._put, self._log = rig.name, site, put, log
         self.nodes: dict[str, str] = {}  # token name -> its site
@@ -183,7 +183,7 @@ class IdentityWatch:
 
     def __init__(self, rig: Rig, site: str, log: Any) -> None:
         from hilmesh.mesh.security.site_acl import site_principals
-        from hilmesh.sites import node_name
+        from hilmesh.rig.sites import node_name
 
         self.site, self._log = site, log
         self.known = {w for w in site_principals(rig, site) if not w.startswith("site-")}

@@ -16,8 +16,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from hilmesh.configfile.check import name_of, only
 from hilmesh.errors import ConfigError
-from hilmesh.rig_entries import name_of, only
 
 if TYPE_CHECKING:
     from hilmesh.rig import Rig

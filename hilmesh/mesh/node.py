@@ -7,7 +7,7 @@
       -> close()                    every declaration undeclared in reverse order
 
 like a ROS 2 managed node. Where nodes run is the rig's business (`[processes]`): a `Process`
-(hilmesh.process) activates several nodes on one shared session and hands each the others as
+(hilmesh.compose.process) activates several nodes on one shared session and hands each the others as
 `peers`, so that a sim host can call its coordinator directly instead of publishing to it.
 """
 
