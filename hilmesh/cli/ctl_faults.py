@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 from hilmesh.errors import HilmeshError
@@ -51,26 +51,6 @@ def add_verbs(sub: argparse._SubParsersAction, verb: Callable[..., Any]) -> None
     gt.add_argument("--json", action="store_true")
 
 
-def fault_request(verb: str, fault: str | None, words: Sequence[str], for_s: Any) -> dict:
-    """The station ctl request of `inject FAULT PARAM=VALUE ... [for]` or `clear [FAULT]`."""
-    req: dict[str, Any] = {"op": verb}
-    if fault is not None:
-        req["fault"] = fault
-    if verb == "inject":
-        params: dict[str, str] = {}
-        for word in words:
-            name, eq, value = word.partition("=")
-            if not eq or not name:
-                raise HilmeshError(f"a fault parameter is PARAM=VALUE, got {word!r}")
-            params[name] = value
-        req["params"] = params
-        if for_s is not None:
-            from hilmesh.configfile.check import quantity
-
-            req["for"] = quantity(for_s, "s", "--for", "for")
-    return req
-
-
 def _faults_text(faults: list[dict[str, Any]]) -> str:
     if not faults:
         return "none"
@@ -94,6 +74,8 @@ def run_verb(args: argparse.Namespace, rig: Any) -> int:
                 f"(stations: {', '.join(rig.stations) or 'none'})"
             )
         words = getattr(args, "params", ())
+        from hilmesh.stations.daemon.faults import fault_request
+
         req = fault_request(args.op, args.fault, words, getattr(args, "for_s", None))
         req["station"] = args.station
         with operator_session(rig.connect) as session:

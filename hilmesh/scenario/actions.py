@@ -50,7 +50,7 @@ def request(rig: Rig, do: tuple[str, ...]) -> tuple[str, dict[str, Any]]:
     keys = Keys(rig.name)
     verb, *rest = do
     if verb in STATION_VERBS:
-        from hilmesh.cli.ctl_faults import fault_request
+        from hilmesh.stations.daemon.faults import fault_request
 
         words = [w for w in rest[2:] if not w.startswith("for=")]
         for_s = next((w[4:] for w in rest[2:] if w.startswith("for=")), None)

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
+from hilmesh.characterize import calibrate as cal
 from hilmesh.characterize.fit import BatteryFit, Terms
 from hilmesh.components import registry
 from hilmesh.errors import ConfigError
-from hilmesh.plants import calibrate as cal
 from hilmesh.plants.standin import StandIn, shipped
 
 HARDWARE = ("odyssey-pc680", "deka-6tagm")
@@ -75,7 +75,7 @@ def test_each_hardware_battery_ships_a_stand_in_within_its_bounds() -> None:
     for name in HARDWARE:
         s = shipped(name)
         assert s is not None and s.rating == name
-        assert "python -m hilmesh.plants.calibrate" in s.made_by
+        assert "python -m hilmesh.characterize.calibrate" in s.made_by
         assert 0.0 < s.R_contact < 0.01 and 0.0 < s.j0_scale < 1.0
     assert shipped("maxwell-pc2500") is None
     assert shipped("odyssey-pc680-fitted") == shipped("odyssey-pc680")  # its characterisation

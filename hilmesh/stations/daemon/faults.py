@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import random
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -344,3 +344,23 @@ class FaultTable:
         except FaultError as exc:
             return {"ok": False, "error": str(exc), **self.summary()}
         return self.summary()
+
+
+def fault_request(verb: str, fault: str | None, words: Sequence[str], for_s: Any) -> dict:
+    """The station ctl request of `inject FAULT PARAM=VALUE ... [for]` or `clear [FAULT]`."""
+    req: dict[str, Any] = {"op": verb}
+    if fault is not None:
+        req["fault"] = fault
+    if verb == "inject":
+        params: dict[str, str] = {}
+        for word in words:
+            name, eq, value = word.partition("=")
+            if not eq or not name:
+                raise FaultError(f"a fault parameter is PARAM=VALUE, got {word!r}")
+            params[name] = value
+        req["params"] = params
+        if for_s is not None:
+            from hilmesh.configfile.check import quantity
+
+            req["for"] = quantity(for_s, "s", "--for", "for")
+    return req

@@ -12,7 +12,7 @@ handful of characterisations, each tens of seconds. A calibration that does not 
 needs a knob outside its physical bounds, says so in one line with its residual and writes
 nothing.
 
-    python -m hilmesh.plants.calibrate odyssey-pc680 [--write] [--maxiter 8]
+    python -m hilmesh.characterize.calibrate odyssey-pc680 [--write] [--maxiter 8]
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ PARAMS = ("V_OC", "R_c", "R_int", "tau")
 SOC = 0.5  # the characterisation point (see the ratings' V_OC tables)
 CYCLES = 10
 TOLERANCE = 0.02  # the calibration's own convergence (each parameter, relative); the check is 15 %
-HERE = Path(__file__).parent / "standins"
+HERE = Path(__file__).parent.parent / "plants" / "standins"
 RATINGS = Path(__file__).parent.parent / "components" / "ratings"
 
 
@@ -262,7 +262,9 @@ def rating_text(cal: Calibration, command: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hilmesh.plants.calibrate", description=__doc__)
+    ap = argparse.ArgumentParser(
+        prog="python -m hilmesh.characterize.calibrate", description=__doc__
+    )
     ap.add_argument("rating", choices=sorted(SCALE))
     ap.add_argument("--maxiter", type=int, default=8, help="root-finder iterations (default 8)")
     ap.add_argument("--cycles", type=int, default=CYCLES, help="FreedomCar cycles (default 10)")
@@ -287,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     except CalibrationFailed as exc:
         print(f"calibration failed, nothing written: {exc}", file=sys.stderr)
         return 1
-    command = f"python -m hilmesh.plants.calibrate {args.rating} --write"
+    command = f"python -m hilmesh.characterize.calibrate {args.rating} --write"
     text = render(cal, command)
     rating = rating_text(cal, command)
     if args.write:
