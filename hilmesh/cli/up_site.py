@@ -58,7 +58,7 @@ def identities(rig: Rig, site: str, folder: str | Path) -> dict[str, dict[str, s
     `hilmesh certs` file of its node (a process of several nodes: its first station's, else its
     first node's; the access control lets such a process act as any of its stations). A file
     that is missing is one ConfigError naming the command that makes it."""
-    from hilmesh.mesh.security.settings import CLIENT_CONFIG_ENV
+    from hilmesh.mesh.security.client import CLIENT_CONFIG_ENV
     from hilmesh.rig.sites import node_name, site_layout
 
     out: dict[str, dict[str, str]] = {}

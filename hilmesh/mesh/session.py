@@ -41,7 +41,9 @@ def _mode(conf: zenoh.Config) -> str:
 def _open_error(conf: zenoh.Config, exc: zenoh.ZError) -> MeshError:
     text = _zmsg(exc)
     if "Unable to connect" in text:
-        from hilmesh.mesh.security import explain_refusal  # probes the link to say which refusal
+        from hilmesh.mesh.security.refusal import (
+            explain_refusal,  # probes the link to say which refusal
+        )
 
         try:
             return MeshError(explain_refusal(conf))
@@ -68,7 +70,9 @@ def open_session(conf: zenoh.Config) -> Iterator[zenoh.Session]:
     reachable ("Unable to connect", probed to tell which refusal it is) or a listen port is taken.
     A client or peer takes TLS and user/password settings from `$HILMESH_ZENOH_CONFIG` if set.
     """
-    from hilmesh.mesh.security import with_client_file  # $HILMESH_ZENOH_CONFIG: TLS, password
+    from hilmesh.mesh.security.client import (
+        with_client_file,  # $HILMESH_ZENOH_CONFIG: TLS, password
+    )
 
     conf = with_client_file(conf)
     try:

@@ -7,6 +7,7 @@
 """
 
 from hilmesh.mesh.security.acl import BY, ROLES, Grant, access_control, allowed, principals, render
+from hilmesh.mesh.security.client import CLIENT_CONFIG_ENV, with_client_file
 from hilmesh.mesh.security.refusal import (
     PROBE_TIMEOUT,
     Diagnosis,
@@ -15,12 +16,7 @@ from hilmesh.mesh.security.refusal import (
     explain_refusal,
     speaks_tls,
 )
-from hilmesh.mesh.security.settings import (
-    CLIENT_CONFIG_ENV,
-    USERS_FILE,
-    secure_router_settings,
-    with_client_file,
-)
+from hilmesh.mesh.security.settings import USERS_FILE, secure_router_settings
 
 __all__ = [
     "BY",
