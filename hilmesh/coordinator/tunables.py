@@ -21,41 +21,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
-from hilmesh.errors import ConfigError, HilmeshError
+from hilmesh.errors import HilmeshError
+from hilmesh.rig.tunables import binding_catalogue as catalogue
 from hilmesh.similitude.tuning import TuneError, inward, quantity
 
 if TYPE_CHECKING:
     from hilmesh.coordinator.binding import Binding
     from hilmesh.coordinator.node import CoordinatorNode
-    from hilmesh.similitude.spec import Rating, Spec
 
-PLAIN = {"T_b": "s", "method": "", "compensate": "", "staleness": "s"}
-"""The tunables every binding has, with their units ("": not a quantity)."""
 METHODS = ("offset", "crossfade")
 MAX_STALENESS_S = 60.0
-
-
-def catalogue(spec: Spec, prototype: Rating) -> dict[str, str]:
-    """Every tunable name a binding of this kind and prototype may declare -> its unit."""
-    out = {f"limits.{n}": spec.variable(n).unit for n in spec.inputs}
-    out.update(PLAIN)
-    for name in spec.parameters:
-        if name in prototype.values and name not in prototype.tables and name != "n_cells":
-            out[f"model.{name}"] = spec.variable(name).unit
-    return out
-
-
-def check_declared(
-    names: Sequence[str], spec: Spec, prototype: Rating, where: str, at: str
-) -> None:
-    """A rig's `tunable` list: every name one the binding has (ConfigError, one line)."""
-    known = catalogue(spec, prototype)
-    for name in names:
-        if name not in known:
-            raise ConfigError(where, f"unknown tunable {name!r} (tunables: {', '.join(known)})", at)
 
 
 def _unit_of(b: Binding, name: str) -> str:

@@ -27,6 +27,7 @@ from hilmesh.rig.entries import (
     station_entry,
 )
 from hilmesh.rig.sites import Site, sites_entry
+from hilmesh.rig.tunables import binding_catalogue, check_declared, station_catalogue
 
 __all__ = [
     "DEFAULT_CONNECT",
@@ -310,11 +311,9 @@ def check(rig: Rig) -> None:
                     f"stations.{s.name}",
                 )
         _check_units(spec, s.units, where, f"stations.{s.name}")
-        from hilmesh.stations.daemon.tunables import catalogue
-        from hilmesh.stations.daemon.tunables import check_declared as check_own
-
         units = {v.name: v.unit for v in spec.variables if v.role in ("input", "output")}
-        check_own(s.tunable, catalogue(units, spec.inputs), where, f"stations.{s.name}.tunable")
+        known = station_catalogue(units, spec.inputs)
+        check_declared(s.tunable, known, where, f"stations.{s.name}.tunable")
         if s.rating is not None:
             rating(s.rating, s.component, f"stations.{s.name}.rating")
     for b in rig.bindings.values():
@@ -335,10 +334,9 @@ def check(rig: Rig) -> None:
                     f"not an output of a {b.component} (outputs: {', '.join(spec.outputs)})",
                     f"bindings.{b.name}.from_model",
                 )
-        from hilmesh.coordinator.tunables import check_declared
-
         proto = registry.rating(b.prototype, b.component)
-        check_declared(b.tunable, spec, proto, where, f"bindings.{b.name}.tunable")
+        known = binding_catalogue(spec, proto)
+        check_declared(b.tunable, known, where, f"bindings.{b.name}.tunable")
         states = set(spec.names("state"))
         for name in b.initial:
             if name not in states:

@@ -17,30 +17,18 @@ latches, as at any time). Pure functions of (spec, loaded envelope) plus `apply`
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
-from hilmesh.errors import ConfigError
+from hilmesh.rig.tunables import check_declared
+from hilmesh.rig.tunables import station_catalogue as catalogue
 from hilmesh.similitude.tuning import TuneError, inward, quantity
 
 if TYPE_CHECKING:
     from hilmesh.stations.daemon.core import StationCore
 
-
-def catalogue(units: Mapping[str, str], inputs: Sequence[str]) -> dict[str, str]:
-    """Every tunable a station of these signals (signal -> unit) may declare -> its unit."""
-    out = {f"limits.{s}": u for s, u in units.items()}
-    out.update({f"rate_limits.{s}": f"({units.get(s, '1')})/s" for s in inputs})
-    out["cmd_timeout"] = "s"
-    return out
-
-
-def check_declared(names: Sequence[str], known: Mapping[str, str], where: str, at: str) -> None:
-    """A rig's station `tunable` list: every name one the station has (ConfigError)."""
-    for name in names:
-        if name not in known:
-            raise ConfigError(where, f"unknown tunable {name!r} (tunables: {', '.join(known)})", at)
+__all__ = ["answer", "apply", "catalogue", "check_declared", "current", "parse"]
 
 
 def current(core: StationCore, name: str) -> Any:
