@@ -2,14 +2,14 @@
 
 A rating stores flat bounds (`V.lo`, `I_max`, pairs); `rating_windows` reads them as windows,
 `output_envelope` widens the prototype's output windows into the physical envelope a model leaves
-only when it has diverged, and `outside` is the one check of signals against windows that the
-sim host, the coordinator and the stations share. Pure: no I/O.
+only when it has diverged, and `violation` is the one check of signals against windows that the
+sim host, the coordinator and the stations share (`outside` names only the signal). Pure: no I/O.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 Window = tuple[float, float]
@@ -58,10 +58,34 @@ def output_envelope(prototype: Any, outputs: Sequence[str]) -> dict[str, Window]
     return physical_windows({n: w for n, w in windows.items() if n in outputs})
 
 
-def outside(signals: Mapping[str, float], windows: Mapping[str, Window]) -> str | None:
-    """The first signal outside its window (None when all are inside; NaN is outside)."""
-    for name, (lo, hi) in windows.items():
-        v = signals.get(name)
-        if v is not None and not lo <= v <= hi:
-            return name
+Violation = tuple[str, float, Window | None]
+"""A signal that failed its check: its name, its value, its window (None: no window, not finite)."""
+
+
+def violation(
+    values: Mapping[str, float],
+    windows: Mapping[str, Window],
+    names: Iterable[str] | None = None,
+) -> Violation | None:
+    """The first of `names` (default: every value given) that is not finite or lies outside its
+    window; a name without a value is skipped, a value without a window only has to be finite.
+
+    Every envelope check of the mesh is this one loop: the station's measurement, the
+    coordinator's shadow outputs, the sim host's answers. Each says the reason its own way."""
+    for name in values if names is None else names:
+        v = values.get(name)
+        if v is None:
+            continue
+        w = windows.get(name)
+        if not math.isfinite(v):
+            return name, v, w
+        if w is not None and not w[0] <= v <= w[1]:
+            return name, v, w
     return None
+
+
+def outside(signals: Mapping[str, float], windows: Mapping[str, Window]) -> str | None:
+    """The first windowed signal outside its window (None when all are inside; NaN is
+    outside)."""
+    bad = violation(signals, windows, windows)
+    return None if bad is None else bad[0]

@@ -14,8 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hilmesh.errors import ConfigError
-
-Window = tuple[float, float]
+from hilmesh.similitude.envelope import Violation, Window, violation
 
 
 @dataclass(frozen=True)
@@ -132,21 +131,13 @@ def outside(
     limits: Mapping[str, Window],
     signals: Iterable[str],
     also: Mapping[str, float] | None = None,
-) -> tuple[str, float, Window | None] | None:
+) -> Violation | None:
     """The first measured signal of `signals` outside its window or not finite, else None;
     then the same of `also` (what a station published under an inserted fault), if another."""
-    for sig in signals:
-        value = measured.get(sig)
-        if value is None:
-            continue
-        if not math.isfinite(value):
-            return sig, value, limits.get(sig)
-        window = limits.get(sig)
-        if window is not None and not window[0] <= value <= window[1]:
-            return sig, value, window
-    if also is not None and also is not measured:
-        return outside(also, limits, signals)
-    return None
+    bad = violation(measured, limits, signals)
+    if bad is None and also is not None and also is not measured:
+        return violation(also, limits, signals)
+    return bad
 
 
 def first_non_finite(values: Mapping[str, float]) -> tuple[str, float] | None:
