@@ -12,14 +12,14 @@ from typing import Any
 import pytest
 import zenoh
 
-from hilmesh.launch.site_router import site_router_config
+from hilmesh.launch.site_router import RETRY, site_router_config
 from hilmesh.mesh.config import session_config
 from hilmesh.mesh.keys import Keys
 from hilmesh.mesh.security import allowed, certs
 from hilmesh.mesh.security.site_acl import site_access_control
 from hilmesh.mesh.session import open_session
 from hilmesh.rig import load_rig
-from hilmesh.rig.sites import site_zid
+from hilmesh.rig.sites import links_of, site_zid
 from tests.conftest import Inbox, wait_until
 from tests.sites.rigs import sites_rig
 
@@ -141,3 +141,7 @@ def test_the_shipped_site_router_configs_are_the_generated_ones(site: str) -> No
     assert _set(json.loads(conf.get_json("access_control"))) == site_access_control(rig, site)
     assert json.loads(conf.get_json("id")) == site_zid(rig.name, site)
     assert json.loads(conf.get_json("listen/endpoints")) == [rig.sites[site].router]
+    assert json.loads(conf.get_json("connect/endpoints")) == list(links_of(rig.sites, site))
+    # A lost link is retried as `up --site` retries it: every 0.1 s, doubling to 1 s.
+    assert json.loads(conf.get_json("connect/retry")) == RETRY
+    assert json.loads(conf.get_json("connect/exit_on_failure")) is False
