@@ -78,16 +78,20 @@ nodes = [{bench_nodes}]
 links = []
 """
 
+# A station silent for 250 ms (miss_limit x step) takes its binding to the model, and back when
+# it answers again (auto_return): a busy shared host stalls a process for 100 ms now and then,
+# which is late steps, not a lost station for the rest of the run.
 STATION = """
 [stations.{station}]
 component = "{component}"
 driver = "sim://{component}?rating={rating}{extra}"
-miss_limit = 10
+miss_limit = 25
 
 [bindings.{component}]
 component = "{component}"
 prototype = "{prototype}"
 station = "{station}"
+auto_return = true
 """
 
 # (station, component, hardware rating, driver extra, prototype): the series vehicle's parts.
