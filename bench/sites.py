@@ -78,9 +78,9 @@ nodes = [{bench_nodes}]
 links = []
 """
 
-# A station silent for 250 ms (miss_limit x step) takes its binding to the model, and back when
-# it answers again (auto_return): a busy shared host stalls a process for 100 ms now and then,
-# which is late steps, not a lost station for the rest of the run.
+# A station silent for 250 ms (miss_limit x step) takes its binding to the model for the rest of
+# the run (a stale fault latches; auto_return acts on a station that comes back, not on one that
+# was only slow): 250 ms, as a busy shared host stalls a process for 100 ms now and then.
 STATION = """
 [stations.{station}]
 component = "{component}"
@@ -91,7 +91,6 @@ miss_limit = 25
 component = "{component}"
 prototype = "{prototype}"
 station = "{station}"
-auto_return = true
 """
 
 # (station, component, hardware rating, driver extra, prototype): the series vehicle's parts.
