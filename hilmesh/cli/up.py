@@ -122,21 +122,26 @@ def _alive_log(rig_name: str) -> Callable[[Any], None]:
 
 
 @contextlib.contextmanager
-def _router(endpoint: str, start: bool, rig_name: str) -> Iterator[tuple[str, Any]]:
-    """A router at `endpoint` (started here if asked), and a session to watch the rig with."""
+def _router(endpoint: str, start: bool, rig: Rig) -> Iterator[tuple[str, Any]]:
+    """A router at `endpoint` (started here if asked, its threads at the rig's real-time
+    priority), and a session to watch the rig with."""
     from hilmesh.mesh.config import resolve_port_zero, session_config
     from hilmesh.mesh.session import open_session
+    from hilmesh.realtime import grant
 
     if start:
         endpoint = resolve_port_zero(endpoint)
         conf = session_config("router", listen=[endpoint])
+        for line in grant.for_router(rig.realtime).lines:
+            _say(line)
     else:
         conf = session_config("client", connect=[endpoint])
     with open_session(conf) as session:
+        grant.background()
         if start:
             _say(f"hilmesh up: router listening on {endpoint}")
 
-            log = _alive_log(rig_name)
+            log = _alive_log(rig.name)
             session.liveliness().declare_subscriber("hil/*/alive/*", log, history=True)
         yield endpoint, session
 
@@ -191,7 +196,7 @@ def _run(args: argparse.Namespace, rig: Rig, out: Path) -> int:
     start_router = bool(args.router) or (not args.no_router and not listening(endpoint))
     t0 = time.monotonic()
     watch = Watch(rig.name, _say)
-    with stop_on_signals() as stop, _router(endpoint, start_router, rig.name) as (ep, session):
+    with stop_on_signals() as stop, _router(endpoint, start_router, rig) as (ep, session):
         if not start_router:
             serving = _serving(session)
             if rig.name in serving:

@@ -143,6 +143,7 @@ def run_site(args: argparse.Namespace, rig: Rig, out: Path) -> int:
     from hilmesh.launch.up import Up, listening
     from hilmesh.mesh.config import session_config
     from hilmesh.mesh.session import MeshError, open_session, stop_on_signals
+    from hilmesh.realtime import grant
     from hilmesh.rig.sites import site_layout
 
     site = args.site
@@ -156,6 +157,8 @@ def run_site(args: argparse.Namespace, rig: Rig, out: Path) -> int:
         conf = session_config("client", connect=[endpoint])
     else:
         conf = site_router_config(rig, site, listen=args.router, secure=args.secure)
+        for line in grant.for_router(rig.realtime).lines:
+            _say(line)
     envs = identities(rig, site, args.secure) if args.secure else {}
     t0 = time.monotonic()
     watch = Watch(rig.name, _say)
@@ -163,6 +166,7 @@ def run_site(args: argparse.Namespace, rig: Rig, out: Path) -> int:
     with contextlib.ExitStack() as opened:
         try:
             session = opened.enter_context(open_session(conf))
+            grant.background()  # Zenoh's threads keep the priority; this one needs none
         except MeshError as exc:
             _say(f"hilmesh up: site {site}: its router {endpoint} is unreachable: {exc}")
             return 2

@@ -244,6 +244,14 @@ def freeze_gc(rt: RealtimeConfig, g: Granted | None) -> None:
     g.gc_frozen = True
 
 
+def for_router(rt: RealtimeConfig, sys_: Syscalls = SYSCALLS) -> Granted:
+    """Ask for `rt` before a router's session opens, so the Zenoh threads it starts carry every
+    station's step at the rig's priority (a router at normal priority behind a rig at FIFO
+    delays each hop by what the machine's other work takes); `background()` after the open
+    puts the calling thread back. Memory is not locked: the router's process also launches."""
+    return apply(replace(rt, lock_memory=False), "router", sys_)
+
+
 def background(sys_: Syscalls = SYSCALLS) -> None:
     """Run the calling thread at normal priority: it is not on the step path."""
     try:

@@ -184,5 +184,9 @@ def test_step_path_units_may_run_at_real_time_priority_and_the_others_may_not(un
     ):
         assert service["RestrictRealtime"] == ["no"], unit.name
         assert int(service["LimitRTPRIO"][0]) >= 50 and service["LimitMEMLOCK"] == ["infinity"]
+    elif unit.name == "hilmesh-router.service":  # every step of a client-mode rig passes it
+        assert service["RestrictRealtime"] == ["no"], unit.name
+        assert service["CPUSchedulingPolicy"] == ["fifo"], unit.name
+        assert int(service["CPUSchedulingPriority"][0]) >= 50, unit.name
     else:
         assert service["RestrictRealtime"] == ["yes"], unit.name

@@ -191,3 +191,36 @@ def test_a_real_time_thread_that_never_yields_is_demoted_and_the_rig_stopped(spa
     assert "tripped True" in out, out
     took = float(out.split("stopped after ")[1].split()[0])
     assert took < 5.0, out  # stopped by the watchdog, not by the spinner's own bound
+
+
+def _policies(pid: int) -> dict[int, int]:
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out[int(task.name)] = os.sched_getscheduler(int(task.name))
+        except OSError:
+            continue
+    return out
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.skipif(not FIFO_OK, reason="SCHED_FIFO needs root or CAP_SYS_NICE here")
+def test_the_router_up_starts_carries_the_steps_at_the_rigs_priority(spawn, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """In client mode every step passes the router twice: its Zenoh threads run at the rig's
+    priority, the launching thread of `hilmesh up` at normal priority."""
+    text = RIG.format(name="routed", step="10 ms", realtime="enabled = true").replace(
+        'mode = "peer"\n', ""
+    )
+    rig = tmp_path / "routed.toml"
+    rig.write_text(text)
+    proc = spawn.hilmesh(
+        "up", str(rig), "--router", "tcp/127.0.0.1:0", "--out", str(tmp_path / "o"),
+        "--steps", "100000",
+    )  # fmt: skip
+    line = proc.wait_line(r"hilmesh router: real time", timeout=60, stream="stderr")
+    assert "SCHED_FIFO 10" in line, line  # the suite's cap (HILMESH_RT_PRIORITY_MAX)
+    proc.wait_line(r"router listening", timeout=60, stream="stderr")
+    policies = _policies(proc.pid)
+    assert policies[proc.pid] == os.SCHED_OTHER, policies
+    assert sum(p == os.SCHED_FIFO for p in policies.values()) >= 1, policies
+    proc.stop()
