@@ -6,17 +6,25 @@ and the values they hold (names, flags, quantities with units).
 
 from __future__ import annotations
 
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
-from hilmesh.configfile.check import flag, name_of, only, quantity, string
+from hilmesh.configfile.check import (
+    choice,
+    flag,
+    integer,
+    name_of,
+    only,
+    quantity,
+    string,
+    strings,
+    table,
+)
 from hilmesh.errors import ConfigError
 
 TransferMethod = Literal["offset", "crossfade"]
 Align = Literal["rest", "none"]
-_NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
 @dataclass(frozen=True)
@@ -117,14 +125,10 @@ def station_entry(name: str, data: Any, where: str) -> StationConfig:
         if r <= 0:
             raise ConfigError(where, "must be positive", f"{at}.rate_limits.{sig}")
         rate_limits[sig] = r
-    miss_limit = data.get("miss_limit", 5)
-    if not isinstance(miss_limit, int) or isinstance(miss_limit, bool) or miss_limit < 1:
-        raise ConfigError(where, "must be a whole number >= 1", f"{at}.miss_limit")
+    miss_limit = integer(data.get("miss_limit", 5), where, f"{at}.miss_limit", lo=1)
     cmd_timeout = quantity(data.get("cmd_timeout", 2.0), "s", where, f"{at}.cmd_timeout")
     simulators = _simulators(data.get("simulator"), where, f"{at}.simulator")
-    tunable = data.get("tunable", [])
-    if not isinstance(tunable, list) or not all(isinstance(n, str) for n in tunable):
-        raise ConfigError(where, "must be a list of tunable names", f"{at}.tunable")
+    tunable = strings(data.get("tunable", []), where, f"{at}.tunable", "tunable names")
     return StationConfig(
         name=name,
         component=component,
@@ -209,7 +213,7 @@ def processes_entry(
     for name, group in raw.items():
         at = f"processes.{name}"
         name_of(name, where, at)
-        if not isinstance(group, list) or not group or not all(isinstance(n, str) for n in group):
+        if not strings(group, where, at, "node names"):
             raise ConfigError(where, "must be a non-empty list of node names", at)
         for node in group:
             if node not in known:
@@ -252,38 +256,25 @@ def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
     if station is not None:
         station = name_of(station, where, f"{at}.station")
     initial: dict[str, float] = {}
-    raw_init = data.get("initial", {})
-    if not isinstance(raw_init, Mapping):
-        raise ConfigError(where, "must be a table", f"{at}.initial")
-    for key, val in raw_init.items():
+    for key, val in table(data, "initial", where, at=at).items():
         initial[key] = quantity(val, None, where, f"{at}.initial.{key}")
-    transfer = data.get("transfer", {})
-    if not isinstance(transfer, Mapping):
-        raise ConfigError(where, "must be a table", f"{at}.transfer")
+    transfer = table(data, "transfer", where, at=at)
     only(transfer, {"method", "T_b"}, where, f"{at}.transfer")
-    method = transfer.get("method", "offset")
-    if method not in ("offset", "crossfade"):
-        raise ConfigError(
-            where, f"must be 'offset' or 'crossfade', got {method!r}", f"{at}.transfer.method"
-        )
+    method = choice(
+        transfer.get("method", "offset"), ("offset", "crossfade"), where, f"{at}.transfer.method"
+    )
     t_b = quantity(transfer.get("T_b", 0.5), "s", where, f"{at}.transfer.T_b")
     if t_b < 0:
         raise ConfigError(where, "must not be negative", f"{at}.transfer.T_b")
     units: dict[str, str] = {}
     limits = _windows(data.get("limits", {}), where, f"{at}.limits", units)
-    from_model = data.get("from_model", [])
-    if not isinstance(from_model, list) or not all(isinstance(n, str) for n in from_model):
-        raise ConfigError(where, "must be a list of output names", f"{at}.from_model")
-    tunable = data.get("tunable", [])
-    if not isinstance(tunable, list) or not all(isinstance(n, str) for n in tunable):
-        raise ConfigError(where, "must be a list of tunable names", f"{at}.tunable")
-    align = data.get("align", "rest")
-    if align not in ("rest", "none"):
-        raise ConfigError(where, f"must be 'rest' or 'none', got {align!r}", f"{at}.align")
+    from_model = strings(data.get("from_model", []), where, f"{at}.from_model", "output names")
+    tunable = strings(data.get("tunable", []), where, f"{at}.tunable", "tunable names")
+    align = choice(data.get("align", "rest"), ("rest", "none"), where, f"{at}.align")
     return BindingConfig(
         name=name,
         component=component,
-        align=align,
+        align=cast(Align, align),
         prototype=prototype,
         limits=limits,
         units=units,
@@ -291,7 +282,7 @@ def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
         tunable=tuple(dict.fromkeys(tunable)),
         station=station,
         initial=initial,
-        transfer_method=method,
+        transfer_method=cast(TransferMethod, method),
         T_b=t_b,
         auto_return=flag(data.get("auto_return", False), where, f"{at}.auto_return"),
         compensate=flag(data.get("compensate", False), where, f"{at}.compensate"),

@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from hilmesh.configfile.check import name_of, only
+from hilmesh.configfile.check import only, strings, tables
 from hilmesh.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -36,28 +36,17 @@ class Site:
     links: tuple[str, ...] | None = None  # None: every other site's router
 
 
-def _strings(value: Any, where: str, at: str) -> tuple[str, ...]:
-    if isinstance(value, str):
-        value = [value]
-    if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
-        raise ConfigError(where, "must be a list of strings", at)
-    return tuple(value)
-
-
 def sites_entry(raw: Mapping[str, Any], where: str) -> dict[str, Site]:
     """`[sites.NAME]` tables, their shape checked (what they place is `site_problems`' job)."""
     out: dict[str, Site] = {}
-    for name, data in raw.items():
-        at = f"sites.{name}"
-        name_of(name, where, at)
-        if not isinstance(data, Mapping):
-            raise ConfigError(where, "must be a table", at)
+    for name, data, at in tables({"sites": raw}, "sites", where):
         only(data, {"router", "nodes", "links"}, where, at)
         router = data.get("router")
         if router is not None and not isinstance(router, str):
             raise ConfigError(where, "must be an endpoint string", f"{at}.router")
-        links = _strings(data["links"], where, f"{at}.links") if "links" in data else None
-        out[name] = Site(name, router or None, _strings(data.get("nodes", []), where, at), links)
+        links = strings(data["links"], where, f"{at}.links", one=True) if "links" in data else None
+        nodes = strings(data.get("nodes", []), where, at, one=True)
+        out[name] = Site(name, router or None, nodes, links)
     return out
 
 
