@@ -21,13 +21,15 @@ the packaged `-loqs` readings; the fitted stand-ins' own files (`plants/standins
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from fractions import Fraction
 from importlib import resources
 
 import numpy as np
 
+from hilmesh.configfile.check import number
+from hilmesh.configfile.check import table as check_table
+from hilmesh.configfile.read import read_toml
 from hilmesh.errors import ConfigError
 from hilmesh.similitude.spec import Rating
 
@@ -82,30 +84,33 @@ def characterisation(rating: Rating) -> Characterisation | None:
     """The recorded characterisation of `rating` (by name), or None."""
     if rating.component != "battery":
         return None
-    table = tomllib.loads(resources.files("hilmesh.characterize").joinpath(DATA).read_text())
+    table = read_toml(resources.files("hilmesh.characterize").joinpath(DATA), "characterisations")
     entry = table.get(rating.name)
     if entry is not None:
         return _entry(rating.name, entry)
     if rating.name.endswith("-fitted"):
+        from hilmesh.plants.standin import STANDINS
+
         base = rating.name.removesuffix("-fitted")
-        path = resources.files("hilmesh.plants.standins").joinpath(f"{base}.toml")
-        if path.is_file():
-            data = tomllib.loads(path.read_text())
-            r2 = float(data["characterised"]["r2"])
+        found = STANDINS.packaged(base)
+        if found is not None:
+            fitted = check_table(read_toml(found.source, "stand-in"), "characterised", found.where)
+            r2 = number(fitted.get("r2"), found.where, "characterised.r2", 0, 1, open_lo=True)
             scale = float(Fraction(str(table.get(base, {}).get("scale", "1/30"))))
             return Characterisation(rating.name, r2, scale, f"plants/standins/{base}.toml")
     return None
 
 
-def _entry(name: str, entry: dict[str, object]) -> Characterisation:
+def _entry(name: str, entry: object) -> Characterisation:
+    values = check_table({name: entry}, name, DATA)
+    r2 = number(values.get("r2"), DATA, f"{name}.r2", 0, 1, open_lo=True)
     try:
-        r2 = float(entry["r2"])  # type: ignore[arg-type]
-        scale = float(Fraction(str(entry["scale"])))
+        scale = float(Fraction(str(values["scale"])))
     except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
-        raise ConfigError(DATA, f"{name}: needs r2 and scale ({exc})") from None
-    if not (0.0 < r2 <= 1.0 and scale > 0):
-        raise ConfigError(DATA, f"{name}: r2 must be in (0, 1] and scale > 0")
-    return Characterisation(name, r2, scale, str(entry.get("source", "")))
+        raise ConfigError(DATA, f'needs a scale such as "1/30" ({exc})', f"{name}.scale") from None
+    if not scale > 0:
+        raise ConfigError(DATA, f"must be > 0, got {scale:g}", f"{name}.scale")
+    return Characterisation(name, r2, scale, str(values.get("source", "")))
 
 
 def residual(rating: Rating, c: Characterisation) -> tuple[float, float]:

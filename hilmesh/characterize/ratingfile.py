@@ -14,9 +14,9 @@ The text is checked by loading it back before it is returned.
 from __future__ import annotations
 
 import json
-import tomllib
 from collections.abc import Mapping
 
+from hilmesh.configfile.read import parse_toml
 from hilmesh.errors import ConfigError
 from hilmesh.similitude.load import rating_from_dict
 from hilmesh.similitude.spec import Rating, Spec
@@ -89,8 +89,5 @@ def rating_toml(
         lines += ["", "[limits]", *limit_lines]
     text = "\n".join(lines) + "\n"
     where = f"rating {name}"
-    try:
-        rating = rating_from_dict(tomllib.loads(text), spec, where)
-    except tomllib.TOMLDecodeError as exc:  # a bug here, not the user's input
-        raise ConfigError(where, f"generated TOML does not parse: {exc}") from None
+    rating = rating_from_dict(parse_toml(text, where), spec, where)  # read back, as a user would
     return text, rating

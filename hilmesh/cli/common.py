@@ -98,36 +98,23 @@ class RigRef(NamedTuple):
 
 def peek_rig(path: str, connect: tuple[str, ...] | None = None) -> RigRef:
     """A RigRef of the rig file `path`; `connect` overrides its router endpoints."""
-    import tomllib
-    from pathlib import Path
-
+    from hilmesh.configfile.check import string, strings, table
+    from hilmesh.configfile.read import read_toml
     from hilmesh.errors import ConfigError
     from hilmesh.mesh.keys import InvalidKey, check_name
 
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(path, f"cannot read rig file ({exc.strerror or exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, f"not valid TOML ({exc})") from None
+    data = read_toml(path, "rig file")
 
     def section(key: str) -> dict[str, Any]:
-        value = data.get(key, {})
-        if not isinstance(value, dict):
-            raise ConfigError(path, "must be a table", key)
-        return value
+        return dict(table(data, key, path))
 
     try:
         name = check_name(section("rig").get("name"), "rig name")
     except InvalidKey as exc:
         raise ConfigError(path, str(exc), "rig.name") from None
     raw = section("mesh").get("connect", ["tcp/127.0.0.1:7447"])
-    raw = [raw] if isinstance(raw, str) else raw
-    if not isinstance(raw, list) or not all(isinstance(c, str) for c in raw):
-        raise ConfigError(path, "must be a list of endpoint strings", "mesh.connect")
-    out_dir = section("record").get("out_dir", "hilmesh-out")
-    if not isinstance(out_dir, str) or not out_dir:
-        raise ConfigError(path, "missing or not a string", "record.out_dir")
+    raw = strings(raw, path, "mesh.connect", "endpoint strings", one=True)
+    out_dir = string(section("record").get("out_dir", "hilmesh-out"), path, "record.out_dir")
     return RigRef(
         name=name,
         path=path,

@@ -15,7 +15,6 @@ import dataclasses
 import json
 import re
 import sys
-import tomllib
 from collections.abc import Callable, MutableMapping
 from functools import partial
 from pathlib import Path
@@ -75,14 +74,17 @@ def run_check(args: argparse.Namespace) -> int:
 def check_file(path: str | Path) -> list[str]:
     """Every problem of one rig file, as lines `FILE: ENTRY: problem`."""
     where = str(path)
+    from hilmesh.configfile.read import parse_toml
+
     try:
         text = Path(path).read_text(encoding="utf-8")
+        data = parse_toml(text, where)
     except OSError as exc:
         return [f"{where}: cannot read rig file ({exc.strerror or exc})"]
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        return [f"{where}: not valid TOML ({exc})"]
+    except UnicodeDecodeError:
+        return [f"{where}: not valid TOML (not UTF-8 text)"]
+    except ConfigError as exc:
+        return [str(exc)]
     problems: list[str] = []
     rig = _load_collecting(data, where, text, problems)
     if rig is None:

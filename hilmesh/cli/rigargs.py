@@ -6,7 +6,6 @@ step, vehicle, cycle, start, duration, limits, initial state), so the prediction
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -23,9 +22,11 @@ def is_rig_file(text: str) -> bool:
     p = Path(text)
     if p.suffix.lower() != ".toml" or not p.is_file():
         return False
+    from hilmesh.configfile.read import read_toml
+
     try:
-        return isinstance(tomllib.loads(p.read_text(encoding="utf-8")).get("rig"), dict)
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return isinstance(read_toml(p).get("rig"), dict)
+    except ConfigError:
         return False
 
 

@@ -10,7 +10,6 @@ when its modification time changes).
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Callable
 from functools import cache
 from importlib import resources
@@ -22,6 +21,8 @@ from hilmesh.components.engine import EngineModel
 from hilmesh.components.fuelcell import FuelCellModel
 from hilmesh.components.motor import MotorModel
 from hilmesh.components.ultracap import UltracapModel
+from hilmesh.configfile.packaged import Found, Shelf
+from hilmesh.configfile.read import read_toml
 from hilmesh.errors import ConfigError
 from hilmesh.similitude.spec import Rating, Spec
 
@@ -39,31 +40,30 @@ def kinds() -> tuple[str, ...]:
     return tuple(_MODELS)
 
 
+SPECS = Shelf("spec", "hilmesh.components", "specs")
+RATINGS = Shelf("rating", "hilmesh.components", "ratings")
+
+
 def _data_dir(name: str) -> Path:
     return Path(str(resources.files("hilmesh.components").joinpath(name)))
 
 
-def _is_path(s: str | Path) -> bool:
-    return isinstance(s, Path) or s.endswith(".toml") or "/" in s or "\\" in s
-
-
-def _mtime(path: Path, what: str) -> int:
+def _file(found: Found) -> tuple[Path, int]:
+    """The file's resolved path and modification time: the key of the parse caches."""
+    path = Path(str(found.source)).resolve()
     try:
-        return path.stat().st_mtime_ns
+        return path, path.stat().st_mtime_ns
     except OSError as e:
-        raise ConfigError(str(path), f"cannot read {what} file: {e.strerror}") from None
+        raise ConfigError(str(path), f"cannot read file: {e.strerror}") from None
 
 
 def spec(kind_or_path: str | Path) -> Spec:
     """The Spec of a built-in kind (`"battery"`) or of a spec TOML file."""
-    if _is_path(kind_or_path):
-        path = Path(kind_or_path).resolve()
-        return _spec_file(path, _mtime(path, "spec"))
-    kind = str(kind_or_path)
-    if kind not in _MODELS:
-        raise ConfigError("spec", f"unknown component kind (known: {', '.join(kinds())})", kind)
-    path = _data_dir("specs") / f"{kind}.toml"
-    return _spec_file(path, _mtime(path, "spec"))
+    if not SPECS.is_path(kind_or_path) and str(kind_or_path) not in _MODELS:
+        raise ConfigError(
+            "spec", f"unknown component kind (known: {', '.join(kinds())})", str(kind_or_path)
+        )
+    return _spec_file(*_file(SPECS.find(kind_or_path)))
 
 
 @cache
@@ -77,11 +77,10 @@ def ratings(kind: str | None = None) -> tuple[str, ...]:
     """Names of the built-in ratings, all or of one kind, sorted."""
     if kind is not None and kind not in _MODELS:
         raise ConfigError("ratings", f"unknown component kind (known: {', '.join(kinds())})", kind)
-    names = []
-    for path in sorted(_data_dir("ratings").glob("*.toml")):
-        if kind is None or _component_of(path, _mtime(path, "rating")) == kind:
-            names.append(path.stem)
-    return tuple(names)
+    names = RATINGS.names()
+    if kind is None:
+        return names
+    return tuple(n for n in names if _component_of(*_file(RATINGS.find(n))) == kind)
 
 
 def rating(name_or_path: str | Path, kind: str | None = None) -> Rating:
@@ -90,16 +89,8 @@ def rating(name_or_path: str | Path, kind: str | None = None) -> Rating:
     With `kind`, the rating must be of that kind: a battery station given a motor rating is a
     configuration error, not something to discover mid-run.
     """
-    if _is_path(name_or_path):
-        path = Path(name_or_path).resolve()
-    else:
-        path = _data_dir("ratings") / f"{name_or_path}.toml"
-        if not path.is_file():
-            known = ", ".join(ratings(kind)) or "none"
-            raise ConfigError(
-                "rating", f"no built-in rating of that name (known: {known})", str(name_or_path)
-            )
-    mtime = _mtime(path, "rating")
+    listed = ratings(kind) if kind is not None else None
+    path, mtime = _file(RATINGS.find(name_or_path, listed))
     component = _component_of(path, mtime)
     if kind is not None and component != kind:
         raise ConfigError(
@@ -111,12 +102,7 @@ def rating(name_or_path: str | Path, kind: str | None = None) -> Rating:
 @cache
 def _component_of(path: Path, mtime: int) -> str:
     """The `[rating] component` of a rating file, read before its spec is known."""
-    try:
-        with path.open("rb") as f:
-            data = tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(str(path), f"not valid TOML: {e}") from None
-    head = data.get("rating")
+    head = read_toml(path, "rating file").get("rating")
     component = head.get("component") if isinstance(head, dict) else None
     if not isinstance(component, str):
         raise ConfigError(str(path), 'missing [rating] component = "<kind>"', "rating.component")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Collection, Iterable, Iterator, Mapping
 from typing import Any
 
 from hilmesh.errors import ConfigError
@@ -18,7 +18,8 @@ from hilmesh.errors import ConfigError
 _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
-def only(data: Mapping[str, Any], allowed: set[str], where: str, at: str) -> None:
+def only(data: Mapping[str, Any], allowed: Collection[str], where: str, at: str = "") -> None:
+    """Every key of `data` is one of `allowed` (`at`: where `data` stands, for the message)."""
     for key in data:
         if key not in allowed:
             prefix = f"{at}." if at else ""
@@ -85,10 +86,13 @@ def strings(
     return tuple(value)
 
 
-def choice(value: Any, choices: Iterable[str], where: str, at: str) -> str:
-    """One of a closed set of words."""
+def choice(value: Any, choices: Iterable[str], where: str, at: str, what: str | None = None) -> str:
+    """One of a closed set of words (`what` names the word: "unknown role 'x' (one of ...)")."""
     options = tuple(choices)
     if not isinstance(value, str) or value not in options:
+        if what is not None:
+            known = ", ".join(str(c) for c in options)
+            raise ConfigError(where, f"unknown {what} {value!r} (one of {known})", at)
         words = [repr(str(c)) for c in options]
         listed = f"{', '.join(words[:-1])} or {words[-1]}" if len(words) > 1 else words[0]
         raise ConfigError(where, f"must be {listed}, got {value!r}", at)

@@ -87,11 +87,17 @@ class Shelf:
         path = Path(name_or_path)
         if path.is_file():
             return Found(path)
-        raise self.unknown(str(name_or_path), listed)
+        raise self.unknown(str(name_or_path), listed, as_path=self.is_path(name_or_path))
 
-    def unknown(self, text: str, listed: Iterable[str] | None = None) -> ConfigError:
-        """The error for a name that is neither packaged nor a file."""
+    def unknown(
+        self, text: str, listed: Iterable[str] | None = None, as_path: bool = False
+    ) -> ConfigError:
+        """The error for what is neither a packaged name nor a file: it lists the names."""
         names = ", ".join(self.names() if listed is None else listed) or "none"
+        if as_path:
+            return ConfigError(
+                text, f"cannot read {self.what} file (no such file; packaged: {names})"
+            )
         return ConfigError(
             f"{self.what} {text!r}",
             f"no packaged {self.what} of that name and no such file "

@@ -22,12 +22,13 @@ Capacity is untouched: it stays the rating's Q (the plate count still scales Sul
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib import resources
 from typing import Any
 
+from hilmesh.configfile.check import number, only, table, text
+from hilmesh.configfile.packaged import Shelf
+from hilmesh.configfile.read import read_toml
 from hilmesh.errors import ConfigError
 
 OPTIONS = {"surface form": "differential"}
@@ -41,6 +42,7 @@ BOUNDS = {
 }
 UNITS = {"R_contact": "ohm", "j0_scale": "", "C_dl": "F/m^2", "ocp_shift": "V"}
 PACKAGE = "hilmesh.plants.standins"
+STANDINS = Shelf("stand-in", PACKAGE)
 FITTED = "-fitted"  # the suffix of a stand-in's characterised rating
 
 
@@ -102,14 +104,20 @@ def shipped(name: str) -> StandIn | None:
     characterising NAME's stand-in gives) stands for the same battery: a station scaling with it
     and building its plant from it gets the stand-in it was measured on."""
     base = name.removesuffix(FITTED)
-    path = resources.files(PACKAGE).joinpath(f"{base}.toml")
-    if not path.is_file():
+    found = STANDINS.packaged(base)
+    if found is None:
         return None
-    data = tomllib.loads(path.read_text())
-    knobs = data.get("knobs", {})
-    try:
-        values = {k: float(knobs[k]["value"]) for k in KNOBS}
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ConfigError(str(path), f"a stand-in needs knobs {', '.join(KNOBS)}: {exc}") from None
-    made = str(data.get("standin", {}).get("made_by", ""))
+    where = found.where
+    data = read_toml(found.source, "stand-in")
+    knobs = table(data, "knobs", where, required=True)
+    only(knobs, KNOBS, where, "knobs")
+    values = {}
+    for k in KNOBS:
+        if k not in knobs:
+            raise ConfigError(
+                where, f"missing (a stand-in needs knobs {', '.join(KNOBS)})", f"knobs.{k}"
+            )
+        entry = table(knobs, k, where, at="knobs")
+        values[k] = number(entry.get("value"), where, f"knobs.{k}.value")
+    made = text(table(data, "standin", where).get("made_by", ""), where, "standin.made_by")
     return StandIn.of(base, values, made)

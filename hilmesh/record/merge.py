@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import heapq
 import json
-import tomllib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,13 +55,14 @@ def _received(log: Log) -> dict[_Id, int]:
 
 def _rig(log: Log) -> Rig | None:
     """The rig a recording attached (its TOML), if it reads."""
+    from hilmesh.configfile.read import parse_toml
     from hilmesh.rig import rig_from_dict
 
     for a in log.attachments():
         if a.media_type == "application/toml":
             try:
-                return rig_from_dict(tomllib.loads(a.data.decode()), a.name)
-            except (HilmeshError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+                return rig_from_dict(parse_toml(a.data.decode(), a.name), a.name)
+            except (HilmeshError, UnicodeDecodeError):
                 return None
     return None
 

@@ -6,11 +6,11 @@ the hardware does not measure (`from_model`: the shadow model's values are publi
 from __future__ import annotations
 
 import json
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
+from hilmesh.configfile.read import parse_toml
 from hilmesh.errors import HilmeshError
 
 
@@ -68,7 +68,8 @@ def from_model_outputs(file: str | Path | None, binding: str) -> frozenset[str]:
             return frozenset(n for n in names if isinstance(n, str))
         for att in log.attachments():
             if att.name.endswith(".toml"):
-                entry = tomllib.loads(att.data.decode("utf-8")).get("bindings", {}).get(binding)
+                data = parse_toml(att.data.decode("utf-8"), att.name)
+                entry = data.get("bindings", {}).get(binding)
                 if isinstance(entry, dict) and isinstance(entry.get("from_model"), list):
                     return frozenset(n for n in entry["from_model"] if isinstance(n, str))
     except (HilmeshError, ValueError, UnicodeDecodeError, AttributeError):

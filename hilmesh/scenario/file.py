@@ -53,13 +53,13 @@ first; an unknown one is one line listing the known ones.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hilmesh.configfile.check import quantity
-from hilmesh.errors import HilmeshError
+from hilmesh.configfile.check import choice, flag, only, quantity, string, strings, text
+from hilmesh.configfile.read import read_toml
+from hilmesh.errors import ConfigError, HilmeshError
 from hilmesh.scenario.expr import ExprError, Node, is_condition, parse
 
 VERBS = ("switch", "online", "offline", "reset", "inject", "clear", "set", "kill", "start")
@@ -104,27 +104,15 @@ class Scenario:
     fresh: bool = True  # False: on the rig the scenario before it left up (same rig file)
 
 
-def _strings(value: Any, where: str) -> tuple[str, ...]:
-    if isinstance(value, str):
-        return (value,)
-    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise ScenarioError(f"{where}: must be a string or a list of strings")
-    return tuple(value)
-
-
-def _only(data: dict[str, Any], allowed: set[str], where: str) -> None:
-    extra = sorted(set(data) - allowed)
-    if extra:
-        raise ScenarioError(
-            f"{where}: unknown entry {extra[0]!r} (entries: {', '.join(sorted(allowed))})"
-        )
+def _strings(value: Any, where: str, at: str) -> tuple[str, ...]:
+    return strings(value, where, at, "strings (a string or a list of them)", one=True)
 
 
 def _step(i: int, data: Any, where: str) -> Step:
     at = f"{where}: step {i}"
     if not isinstance(data, dict):
         raise ScenarioError(f"{at}: must be a table ([[step]])")
-    _only(data, {"at", "when", "timeout", "do", "mark", "check"}, at)
+    only(data, {"at", "when", "timeout", "do", "mark", "check"}, where, f"step {i}")
     if ("at" in data) == ("when" in data):
         raise ScenarioError(f"{at}: needs exactly one of at (a sim time) or when (a condition)")
     try:
@@ -135,10 +123,8 @@ def _step(i: int, data: Any, where: str) -> Step:
         raise ScenarioError(f"{at}: {exc}") from None
     if "when" in data and (when is None or not is_condition(when)):
         raise ScenarioError(f"{at}: when must be a condition, e.g. 'sim/B/state.SOC < 0.4'")
-    do = data.get("do", "")
-    mark = data.get("mark", "")
-    if not isinstance(do, str) or not isinstance(mark, str):
-        raise ScenarioError(f"{at}: do and mark are strings")
+    do = text(data.get("do", ""), where, f"step {i}.do")
+    mark = text(data.get("mark", ""), where, f"step {i}.mark")
     return Step(
         index=i,
         at=t,
@@ -147,7 +133,7 @@ def _step(i: int, data: Any, where: str) -> Step:
         timeout=timeout,
         do=tuple(_words(do, at)),
         mark=mark,
-        checks=_strings(data.get("check", []), f"{at}: check"),
+        checks=_strings(data.get("check", []), where, f"step {i}.check"),
     )
 
 
@@ -164,10 +150,7 @@ def _words(do: str, at: str) -> list[str]:
 def _duration(data: dict[str, Any], where: str) -> float | None:
     if "duration" not in data:
         return None
-    try:
-        d = quantity(data["duration"], "s", where, "duration")
-    except HilmeshError as exc:
-        raise ScenarioError(f"{where}: {exc}") from None
+    d = quantity(data["duration"], "s", where, "duration")
     if d <= 0:
         raise ScenarioError(f"{where}: duration must be > 0 s")
     return d
@@ -175,34 +158,31 @@ def _duration(data: dict[str, Any], where: str) -> float | None:
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read a scenario file (not yet checked against a rig: see `hilmesh.scenario.names`)."""
-    p = Path(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ScenarioError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{p}: not TOML ({exc})") from None
+        return _scenario(Path(path))
+    except ConfigError as exc:  # the shared checks' one line, as the scenario's own error
+        raise ScenarioError(str(exc)) from None
+
+
+def _scenario(p: Path) -> Scenario:
     where = str(p)
-    _only(data, {"name", "rig", "expect", "check", "step", "duration", "fresh"}, where)
-    expect = data.get("expect", "pass")
-    if expect not in ("pass", "fail"):
-        raise ScenarioError(f"{where}: expect must be 'pass' or 'fail', got {expect!r}")
+    data = read_toml(p, "scenario")
+    only(data, {"name", "rig", "expect", "check", "step", "duration", "fresh"}, where)
+    expect = choice(data.get("expect", "pass"), ("pass", "fail"), where, "expect")
     rig = data.get("rig")
-    if rig is not None and not isinstance(rig, str):
-        raise ScenarioError(f"{where}: rig must be a path (relative to the scenario file)")
-    fresh = data.get("fresh", True)
-    if not isinstance(fresh, bool):
-        raise ScenarioError(f"{where}: fresh must be true or false, got {fresh!r}")
+    if rig is not None:
+        rig = string(rig, where, "rig (a path relative to the scenario file)")
+    fresh = flag(data.get("fresh", True), where, "fresh")
     duration = _duration(data, where)
     steps = data.get("step", [])
     if not isinstance(steps, list):
         raise ScenarioError(f"{where}: step must be an array of tables ([[step]])")
     return Scenario(
-        name=str(data.get("name", p.stem)),
+        name=string(data.get("name", p.stem), where, "name"),
         path=p,
         rig=(p.parent / rig) if rig else None,
         expect_fail=expect == "fail",
-        checks=_strings(data.get("check", []), f"{where}: check"),
+        checks=_strings(data.get("check", []), where, "check"),
         steps=tuple(_step(i + 1, s, where) for i, s in enumerate(steps)),
         duration=duration,
         fresh=fresh,

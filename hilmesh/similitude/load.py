@@ -20,78 +20,19 @@ from __future__ import annotations
 import itertools
 import math
 import re
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, cast
 
+from hilmesh.configfile.check import choice, flag, only, string, strings, table, text
+from hilmesh.configfile.read import read_toml
 from hilmesh.errors import ConfigError
 from hilmesh.similitude.matrix import dimensional_set
 from hilmesh.similitude.spec import ROLES, Rating, Role, Spec, Table, Variable
 from hilmesh.similitude.units import UnitError, dimension_of, parse_quantity, to_si
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-_LINE = re.compile(r"\(at line (\d+), column \d+\)")
-_KEY = re.compile(r"^\s*\[*\s*([^=\]]+?)\s*(?:\]|=)")
 _VARIABLE_KEYS = {"unit", "role", "per", "constant", "description"}
-
-
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; a duplicate key names the key, any other error the TOML problem."""
-    where = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(where, f"cannot read file ({exc.strerror or exc})") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        message = str(exc)
-        if "overwrite" in message or "twice" in message:
-            key = _key_at(text, message)
-            raise ConfigError(where, "declared twice (duplicate key)", key) from None
-        raise ConfigError(where, f"malformed TOML: {message}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(where, "malformed TOML: not UTF-8 text") from None
-
-
-def _key_at(text: str, message: str) -> str | None:
-    found = _LINE.search(message)
-    if not found:
-        return None
-    lines = text.splitlines()
-    n = int(found.group(1))
-    if not 1 <= n <= len(lines):
-        return None
-    key = _KEY.match(lines[n - 1])
-    if not key:
-        return None
-    return key.group(1).split(".")[-1].strip().strip('"')
-
-
-def _table(data: object, where: str, variable: str) -> Mapping[str, Any]:
-    if not isinstance(data, Mapping):
-        raise ConfigError(where, "must be a table", variable)
-    return cast(Mapping[str, Any], data)
-
-
-def _string(data: Mapping[str, Any], key: str, where: str, variable: str, required: bool) -> str:
-    value = data.get(key)
-    if value is None:
-        if required:
-            raise ConfigError(where, f"missing {key!r}", variable)
-        return ""
-    if not isinstance(value, str) or (required and not value.strip()):
-        raise ConfigError(where, f"{key!r} must be a non-empty string", variable)
-    return value
-
-
-def _unknown(data: Mapping[str, Any], allowed: set[str], where: str, variable: str) -> None:
-    extra = sorted(set(data) - allowed)
-    if extra:
-        raise ConfigError(
-            where, f"unknown key {extra[0]!r} (allowed: {', '.join(sorted(allowed))})", variable
-        )
 
 
 # ---------------------------------------------------------------- specs
@@ -99,17 +40,17 @@ def _unknown(data: Mapping[str, Any], allowed: set[str], where: str, variable: s
 
 def load_spec(path: str | Path) -> Spec:
     """Read and check a spec TOML file."""
-    return spec_from_dict(read_toml(path), str(path))
+    return spec_from_dict(read_toml(path, "spec file"), str(path))
 
 
 def spec_from_dict(data: Mapping[str, Any], where: str) -> Spec:
     """Check a parsed spec and build it; also solves its dimensional set, so a spec whose
     repeating parameters are wrong or cannot be chosen fails here, at load."""
-    _unknown(data, {"component", "variables"}, where, "spec")
-    component = _table(data.get("component"), where, "component")
-    _unknown(component, {"name", "repeating", "description"}, where, "component")
-    name = _string(component, "name", where, "component", True)
-    raw_vars = _table(data.get("variables"), where, "variables")
+    only(data, {"component", "variables"}, where, "")
+    component = table(data, "component", where, required=True)
+    only(component, {"name", "repeating", "description"}, where, "component")
+    name = string(component.get("name"), where, "component.name")
+    raw_vars = table(data, "variables", where, required=True)
     if not raw_vars:
         raise ConfigError(where, "no variables declared", "variables")
     variables = [_variable(n, raw, where) for n, raw in raw_vars.items()]
@@ -129,16 +70,13 @@ def spec_from_dict(data: Mapping[str, Any], where: str) -> Spec:
             raise ConfigError(where, "the time variable must have a dimension", v.name)
     repeating: tuple[str, ...] | None = None
     if "repeating" in component:
-        raw_rep = component["repeating"]
-        if not isinstance(raw_rep, list) or not all(isinstance(r, str) for r in raw_rep):
-            raise ConfigError(where, "must be a list of parameter names", "repeating")
-        repeating = tuple(raw_rep)
+        repeating = strings(component["repeating"], where, "repeating", "parameter names")
     spec = Spec(
         name=name,
         variables=tuple(variables),
         repeating=repeating,
         origin=where,
-        description=_string(component, "description", where, "component", False),
+        description=text(component.get("description", ""), where, "component.description"),
     )
     dimensional_set(spec)
     return spec
@@ -147,8 +85,8 @@ def spec_from_dict(data: Mapping[str, Any], where: str) -> Spec:
 def _variable(name: str, raw: object, where: str) -> Variable:
     if not _NAME.match(name):
         raise ConfigError(where, "variable names must be letters, digits and _", name)
-    entry = _table(raw, where, name)
-    _unknown(entry, _VARIABLE_KEYS, where, name)
+    entry = table({name: raw}, name, where)
+    only(entry, _VARIABLE_KEYS, where, name)
     unit = entry.get("unit")
     if not isinstance(unit, str):
         raise ConfigError(where, 'missing \'unit\' (a string such as "ohm" or "1")', name)
@@ -156,24 +94,17 @@ def _variable(name: str, raw: object, where: str) -> Variable:
         dimension = dimension_of(unit)
     except UnitError as exc:
         raise ConfigError(where, str(exc), name) from None
-    role = entry.get("role")
-    if role not in ROLES:
-        raise ConfigError(where, f"unknown role {role!r} (one of {', '.join(ROLES)})", name)
-    per_raw = entry.get("per", [])
-    per = [per_raw] if isinstance(per_raw, str) else per_raw
-    if not isinstance(per, list) or not all(isinstance(p, str) for p in per):
-        raise ConfigError(where, "'per' must be a name or a list of names", name)
-    constant = entry.get("constant", True)
-    if not isinstance(constant, bool):
-        raise ConfigError(where, "'constant' must be true or false", name)
+    role = choice(entry.get("role"), ROLES, where, name, what="role")
+    per = strings(entry.get("per", []), where, f"{name}.per", "names", one=True)
+    constant = flag(entry.get("constant", True), where, f"{name}.constant")
     return Variable(
         name=name,
         unit=unit,
         role=cast(Role, role),
         dimension=dimension,
-        per=tuple(per),
+        per=per,
         constant=constant,
-        description=_string(entry, "description", where, name, False),
+        description=text(entry.get("description", ""), where, f"{name}.description"),
     )
 
 
@@ -182,22 +113,22 @@ def _variable(name: str, raw: object, where: str) -> Variable:
 
 def load_rating(path: str | Path, spec: Spec) -> Rating:
     """Read and check a rating TOML file against `spec`."""
-    return rating_from_dict(read_toml(path), spec, str(path))
+    return rating_from_dict(read_toml(path, "rating file"), spec, str(path))
 
 
 def rating_from_dict(data: Mapping[str, Any], spec: Spec, where: str) -> Rating:
     """Check a parsed rating against `spec` and build it in SI base units."""
-    _unknown(data, {"rating", "values", "tables", "limits", "maps"}, where, "rating")
-    head = _table(data.get("rating"), where, "rating")
-    _unknown(head, {"component", "name", "source", "description"}, where, "rating")
-    component = _string(head, "component", where, "rating", True)
+    only(data, {"rating", "values", "tables", "limits", "maps"}, where, "")
+    head = table(data, "rating", where, required=True)
+    only(head, {"component", "name", "source", "description"}, where, "rating")
+    component = string(head.get("component"), where, "rating.component")
     if component != spec.name:
         raise ConfigError(
             where, f"rating is for component {component!r}, not {spec.name!r}", "component"
         )
-    name = _string(head, "name", where, "rating", True)
-    source = _string(head, "source", where, "rating", True)
-    raw_values = _table(data.get("values", {}), where, "values")
+    name = string(head.get("name"), where, "rating.name")
+    source = string(head.get("source"), where, "rating.source")
+    raw_values = table(data, "values", where)
     parameters = spec.parameters
     values: dict[str, float] = {}
     for key, raw in raw_values.items():
@@ -211,21 +142,21 @@ def rating_from_dict(data: Mapping[str, Any], spec: Spec, where: str) -> Rating:
                 where, f'{raw!r} needs a unit (e.g. "{raw} {var.unit}"), it is in {var.unit}', key
             )
         values[key] = _si(raw, var.unit, where, key)
-    tables = {
+    curves = {
         key: _rating_table(key, raw, spec, where)
-        for key, raw in _table(data.get("tables", {}), where, "tables").items()
+        for key, raw in table(data, "tables", where).items()
     }
-    limits = _limits(_table(data.get("limits", {}), where, "limits"), spec, where)
-    maps = _maps(_table(data.get("maps", {}), where, "maps"), spec, where)
+    limits = _limits(table(data, "limits", where), spec, where)
+    maps = _maps(table(data, "maps", where), spec, where)
     rating = Rating(
         component=component,
         name=name,
         source=source,
         values=values,
-        tables=tables,
+        tables=curves,
         limits=limits,
         origin=where,
-        description=_string(head, "description", where, "rating", False),
+        description=text(head.get("description", ""), where, "rating.description"),
         maps=maps,
     )
     check_rating(spec, rating)
@@ -268,8 +199,8 @@ def _rating_table(key: str, raw: object, spec: Spec, where: str) -> Table:
     names = {v.name for v in spec.variables}
     if key not in names:
         raise ConfigError(where, f"table for unknown variable (not in spec {spec.name})", key)
-    entry = _table(raw, where, key)
-    _unknown(entry, {"of", "x", "y"}, where, key)
+    entry = table({key: raw}, key, where)
+    only(entry, {"of", "x", "y"}, where, key)
     of = entry.get("of")
     if not isinstance(of, str) or of not in names or of == key:
         raise ConfigError(where, f"table 'of' must name another variable of {spec.name}", key)

@@ -11,11 +11,11 @@ from __future__ import annotations
 import csv
 import math
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from hilmesh.configfile.packaged import Shelf
 from hilmesh.errors import ConfigError
 
 MILE = 1609.344  # m
@@ -98,6 +98,9 @@ class Cycle:
         return v, a, grade
 
 
+CYCLES = Shelf("cycle", "hilmesh.vehicle", "data/cycles", suffix=".csv", fold_case=True)
+
+
 def cycle_names() -> tuple[str, ...]:
     """Names of the packaged cycles."""
     return tuple(sorted(PACKAGED))
@@ -105,23 +108,17 @@ def cycle_names() -> tuple[str, ...]:
 
 def load_cycle(name_or_path: str | Path) -> Cycle:
     """A packaged cycle by name (case-insensitive) or a user CSV by path; ConfigError if bad."""
-    key = str(name_or_path).strip().lower()
-    if isinstance(name_or_path, str) and key in PACKAGED:
-        ref = resources.files("hilmesh.vehicle").joinpath("data", "cycles", f"{key}.csv")
-        cycle = _parse(ref.read_text(encoding="utf-8"), key, f"packaged cycle {key}")
+    found = CYCLES.find(name_or_path, cycle_names())
+    if found.name is not None and found.name in PACKAGED:
+        text = found.source.read_text(encoding="utf-8")
+        cycle = _parse(text, found.name, f"packaged cycle {found.name}")
         verify_published(cycle)
         return cycle
-    path = Path(name_or_path)
-    if not path.is_file():
-        raise ConfigError(
-            str(name_or_path),
-            f"no such cycle (packaged: {', '.join(cycle_names())}; or a path to a CSV file)",
-        )
     try:
-        text = path.read_text(encoding="utf-8")
+        text = found.source.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), f"cannot read cycle file: {exc}") from None
-    return _parse(text, path.stem, str(path))
+        raise ConfigError(found.where, f"cannot read cycle file: {exc}") from None
+    return _parse(text, Path(found.where).stem, found.where)
 
 
 def _parse(text: str, name: str, where: str) -> Cycle:

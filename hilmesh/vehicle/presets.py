@@ -9,14 +9,15 @@ a silent guess.
 from __future__ import annotations
 
 import dataclasses
-import math
-import tomllib
 from collections.abc import Mapping
 from functools import cache
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from hilmesh.configfile.check import choice, only, quantity, string
+from hilmesh.configfile.check import table as check_table
+from hilmesh.configfile.packaged import Shelf
+from hilmesh.configfile.read import parse_toml, read_toml
 from hilmesh.errors import ConfigError
 from hilmesh.vehicle.params import (
     ARCHITECTURES,
@@ -125,29 +126,20 @@ _FRACTIONS = ("soc_initial", "soc_target", "soc_min", "soc_max", "efficiency")
 _FRACTIONS_EXTRA = ("converter_efficiency", "regen_fraction", "assist_fraction", "rotating_inertia")
 
 
+PRESETS = Shelf("vehicle", "hilmesh.vehicle", "presets", fold_case=True)
+
+
 def vehicle_names() -> tuple[str, ...]:
     """Names of the packaged presets."""
-    folder = resources.files("hilmesh.vehicle").joinpath("presets")
-    return tuple(sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml")))
+    return PRESETS.names()
 
 
 def load_vehicle(name_or_path: str | Path) -> VehicleParams:
     """A packaged preset by name or a user TOML file by path; ConfigError if anything is wrong."""
-    key = str(name_or_path).strip().lower()
-    if isinstance(name_or_path, str) and key in vehicle_names():
-        ref = resources.files("hilmesh.vehicle").joinpath("presets", f"{key}.toml")
-        return _load_packaged(key, ref.read_text(encoding="utf-8"))
-    path = Path(name_or_path)
-    if not path.is_file():
-        raise ConfigError(
-            str(name_or_path),
-            f"no such vehicle (packaged: {', '.join(vehicle_names())}; or a path to a TOML file)",
-        )
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), f"cannot read vehicle file: {exc}") from None
-    return parse_vehicle(text, str(path))
+    found = PRESETS.find(name_or_path)
+    if found.name is not None:
+        return _load_packaged(found.name, found.source.read_text(encoding="utf-8"))
+    return vehicle_from_dict(read_toml(found.source, "vehicle file"), found.where)
 
 
 @cache
@@ -157,29 +149,22 @@ def _load_packaged(key: str, text: str) -> VehicleParams:
 
 def parse_vehicle(text: str, where: str) -> VehicleParams:
     """VehicleParams from the text of a preset file; `where` names it in errors."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(where, f"not valid TOML: {exc}") from None
-    return vehicle_from_dict(data, where)
+    return vehicle_from_dict(parse_toml(text, where), where)
 
 
 def vehicle_from_dict(data: Mapping[str, Any], where: str) -> VehicleParams:
-    unknown = set(data) - {"vehicle", *UNITS}
-    if unknown:
-        raise ConfigError(where, f"unknown table(s): {', '.join(sorted(unknown))}")
-    head = _table(data, "vehicle", where)
+    only(data, {"vehicle", *UNITS}, where, "")
+    head = check_table(data, "vehicle", where, required=True)
+    only(
+        head,
+        {"name", "description", "architecture", "strategy", "accessory_power"},
+        where,
+        "vehicle",
+    )
     sources: dict[str, str] = {}
-    name = _text(head, "name", where)
-    arch = _text(head, "architecture", where)
-    if arch not in ARCHITECTURES:
-        raise ConfigError(where, f"must be one of {', '.join(ARCHITECTURES)}", "architecture")
-    strategy = _text(head, "strategy", where)
-    if strategy not in STRATEGIES:
-        raise ConfigError(where, f"must be one of {', '.join(STRATEGIES)}", "strategy")
-    extra = set(head) - {"name", "description", "architecture", "strategy", "accessory_power"}
-    if extra:
-        raise ConfigError(where, f"unknown key(s) in [vehicle]: {', '.join(sorted(extra))}")
+    name = string(head.get("name"), where, "vehicle.name").strip()
+    arch = choice(head.get("architecture"), ARCHITECTURES, where, "vehicle.architecture")
+    strategy = choice(head.get("strategy"), STRATEGIES, where, "vehicle.strategy")
     accessory = _figure(head, "accessory_power", "W", "vehicle", where, sources)
 
     tables = {t: _figures(data, t, where, sources) for t in UNITS if t in data}
@@ -229,32 +214,12 @@ def vehicle_from_dict(data: Mapping[str, Any], where: str) -> VehicleParams:
     return params
 
 
-def _table(data: Mapping[str, Any], name: str, where: str) -> Mapping[str, Any]:
-    t = data.get(name)
-    if not isinstance(t, Mapping):
-        raise ConfigError(where, "missing table", f"[{name}]")
-    return t
-
-
-def _text(t: Mapping[str, Any], key: str, where: str) -> str:
-    v = t.get(key)
-    if not isinstance(v, str) or not v.strip():
-        raise ConfigError(where, "missing or not a string", key)
-    return v.strip()
-
-
 def _figures(
     data: Mapping[str, Any], table: str, where: str, sources: dict[str, str]
 ) -> dict[str, Any]:
-    t = _table(data, table, where)
+    t = check_table(data, table, where, required=True)
     units = UNITS[table]
-    unknown = set(t) - set(units)
-    if unknown:
-        raise ConfigError(
-            where,
-            f"unknown figure(s) {', '.join(sorted(unknown))} (known: {', '.join(units)})",
-            f"[{table}]",
-        )
+    only(t, set(units), where, table)
     return {k: _figure(t, k, units[k], table, where, sources) for k in t}
 
 
@@ -266,13 +231,13 @@ def _figure(
     if raw is None:
         raise ConfigError(where, "missing", var)
     if isinstance(raw, Mapping):
-        extra = set(raw) - {"value", "source"}
-        if "value" not in raw or extra:
+        only(raw, {"value", "source"}, where, var)
+        if "value" not in raw:
             raise ConfigError(where, "a figure table needs exactly 'value' and 'source'", var)
-        src = raw.get("source")
-        if not isinstance(src, str) or not src.strip():
-            raise ConfigError(where, "source must be a non-empty string", var)
-        sources[var] = src.strip()
+        src = string(raw.get("source"), where, f"{var}.source").strip()
+        if not src:
+            raise ConfigError(where, "missing or not a string", f"{var}.source")
+        sources[var] = src
         raw = raw["value"]
     if isinstance(raw, list):
         return [_quantity(x, unit, var, where) for x in raw]
@@ -280,37 +245,8 @@ def _figure(
 
 
 def _quantity(raw: Any, unit: str, var: str, where: str) -> float:
-    if isinstance(raw, bool):
-        raise ConfigError(where, f"expected a number, got {raw!r}", var)
-    if isinstance(raw, int | float):
-        if unit:
-            raise ConfigError(where, f"{raw!r} has no unit (expected one in {unit})", var)
-        x = float(raw)
-    elif isinstance(raw, str):
-        x = _to_si(raw, unit, var, where)
-    else:
-        raise ConfigError(where, f"expected a number or a quantity string, got {raw!r}", var)
-    if not math.isfinite(x):
-        raise ConfigError(where, f"not finite: {raw!r}", var)
-    return x
-
-
-def _to_si(text: str, unit: str, var: str, where: str) -> float:
-    from hilmesh.similitude.units import known_quantity, registry
-
-    known = known_quantity(text, unit or "dimensionless", base=False)
-    if known is not None:
-        return known
-    import pint  # imported here: only preset files need it, and it is slow to load
-
-    ureg: Any = registry()
-    try:
-        q = ureg.Quantity(text)
-        return float(q.to(unit or "dimensionless").magnitude)
-    except pint.DimensionalityError:
-        raise ConfigError(where, f"{text!r} is not in units of {unit or '1'}", var) from None
-    except Exception as exc:  # pint raises several unrelated types for unparsable text
-        raise ConfigError(where, f"cannot read quantity {text!r}: {exc}", var) from None
+    """A figure in SI: a figure with a dimension never as a bare number."""
+    return quantity(raw, unit or "dimensionless", where, var, bare=False)
 
 
 def _need(t: Mapping[str, Any], key: str, table: str, where: str) -> float:

@@ -66,7 +66,7 @@ def test_rating_kind_mismatch_and_unknown_name_are_config_errors():
     assert registry.rating("odyssey-pc680", kind="battery").component == "battery"
     with pytest.raises(ConfigError, match="expected a 'motor'"):
         registry.rating("odyssey-pc680", kind="motor")
-    with pytest.raises(ConfigError, match=r"no built-in rating.*odyssey-pc680"):
+    with pytest.raises(ConfigError, match=r"no packaged rating of that name.*odyssey-pc680"):
         registry.rating("odyssey-pc68", kind="battery")
 
 

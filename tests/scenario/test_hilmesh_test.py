@@ -76,7 +76,7 @@ def _write(tmp_path: Path, body: str) -> Path:
         ("check = ['sim/battery/state.SOC < \"2 V\"']\n", "different units"),
         ('[[step]]\nat = "1 kg"\n', "step 1"),
         ('[[step]]\nat = "1 s"\nwhen = "sim/battery/state.SOC < 1"\n', "exactly one of at"),
-        ('colour = "red"\n', "unknown entry 'colour'"),
+        ('colour = "red"\n', "colour: unknown entry (allowed:"),
         ('check = ["the moon is blue"]\n', "the moon is blue"),
         (
             '[[step]]\nat = "1 s"\ndo = "kill nobody"\n',
@@ -86,7 +86,7 @@ def _write(tmp_path: Path, body: str) -> Path:
             '[[step]]\nat = "1 s"\ndo = "start nobody"\n',
             "start needs one station of the rig (stations: cycler)",
         ),
-        ('fresh = "no"\n', "fresh must be true or false"),
+        ('fresh = "no"\n', "fresh: must be true or false"),
         ('duration = "0 s"\n', "duration must be > 0 s"),
         ("check = ['rms nobody V <= \"1 V\"']\n", "unknown binding 'nobody'"),
     ],

@@ -188,14 +188,14 @@ SPEC_MISTAKES = [
     ),
     ('per = "n_cells"', 'per = "n_cell"', "V", "per 'n_cell' is not a variable"),
     ('per = "n_cells"', 'per = "SOC"', "V", "must be a dimensionless parameter"),
-    ('I = { unit = "A"', 'I = { unti = "A", unit = "A"', "I", "unknown key 'unti'"),
+    ('I = { unit = "A"', 'I = { unti = "A", unit = "A"', "I.unti", "unknown entry (allowed:"),
     (
         't = { unit = "s", role = "time" }',
         't = { unit = "s", role = "time" }\nt2 = { unit = "s", role = "time" }',
         "t2",
         "only one time variable",
     ),
-    ('name = "battery"', 'name = "battery', None, "malformed TOML"),
+    ('name = "battery"', 'name = "battery', "line 6, column 16", "not valid TOML"),
 ]
 
 
@@ -231,7 +231,7 @@ RATING_MISTAKES = [
     ('tau = "17.2 s"', 'tau = "17.2 s"\nVx = 3', "Vx", "not a parameter of battery"),
     ('tau = "17.2 s"', 'tau = "17.2 s"\ntau = 3', "tau", "declared twice"),
     ('component = "battery"', 'component = "motor"', "component", "rating is for component"),
-    ('name = "deka-test"', 'name = "deka-test', None, "malformed TOML"),
+    ('name = "deka-test"', 'name = "deka-test', None, "not valid TOML"),
     ("[values]", '[limits]\nI = ["10 A", "-10 A"]\n[values]', "I", "lo < hi"),
     ("[values]", '[limits]\nI = ["10 V", "20 V"]\n[values]', "I", "expected A"),
     ("[values]", '[limits]\nI_rate = "5 A"\n[values]', "I_rate", "rate limit must be in"),
@@ -250,7 +250,7 @@ RATING_MISTAKES = [
     ),
     ("[values]", '[tables.tau]\nof = "SOX"\nx = [0.1]\ny = [1]\n[values]', "tau", "'of' must"),
     ("[values]", '[tables.tau]\nof = "SOC"\nx = [0.1]\ny = [-1]\n[values]', "tau", "must be > 0"),
-    ("[values]", "[extra]\n[values]", "rating", "unknown key 'extra'"),
+    ("[values]", "[extra]\n[values]", "extra", "unknown entry (allowed: limits, maps"),
 ]
 
 

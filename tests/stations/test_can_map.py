@@ -91,7 +91,7 @@ def test_dbc_problems(tmp_path: Path) -> None:
     lacking.write_text(DBC.read_text().replace("INV_Speed", "INV_Rpm"))
     with pytest.raises(ConfigError, match="no signal 'INV_Speed' in INV_Status"):
         driver_for_url(f"can+virtual://x?map=motor-inverter&dbc={lacking}")
-    with pytest.raises(ConfigError, match="no built-in CAN map"):
+    with pytest.raises(ConfigError, match="no packaged CAN map"):
         load_map("nosuch")
 
 

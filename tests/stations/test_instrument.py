@@ -309,4 +309,4 @@ def test_bad_arguments_give_one_line(spawn: Spawner) -> None:
         "instrument-sim", "--model", "battery", "--rating", RATING, "--pty", "--profile", "nosuch"
     )
     assert proc.wait(timeout=20) == 2
-    assert "no built-in profile" in proc.stderr_text()
+    assert "no packaged profile" in proc.stderr_text()

@@ -412,7 +412,7 @@ def test_bad_settings_are_config_errors() -> None:
         ("scpi+serial:///dev/null?timeouts=0", "timeouts"),
         ("scpi+serial:///dev/null?clock=sundial", "wall or command"),
         ("scpi+serial:///dev/null?measure=T", "cannot measure"),
-        ("scpi+serial:///dev/null?profile=nosuch", "no built-in profile"),
+        ("scpi+serial:///dev/null?profile=nosuch", "no packaged profile"),
         ("scpi+tcp://127.0.0.1?profile=ea", "host:port"),
     ):
         with pytest.raises(ConfigError, match=what):

@@ -60,11 +60,11 @@ def test_builtins_load_and_format() -> None:
             "setpoints.sink_current",
             "no {value}",
         ),
-        ("[setpoints]\ncharge = ['X {value}', 'X?']", "setpoints.charge", "unknown key"),
+        ("[setpoints]\ncharge = ['X {value}', 'X?']", "setpoints.charge", "unknown entry"),
         ("[replies]\nnumber = '([0-9'", "replies.number", "not a regular expression"),
         ("[replies]\nnumber = '[0-9]+'", "replies.number", "capture group"),
         ("[replies]\nabs_tolerance = -1", "replies.abs_tolerance", ">= 0"),
-        ("[instrument]\nmax_current = 0", "instrument.max_current", "positive"),
+        ("[instrument]\nmax_current = 0", "instrument.max_current", "must be > 0"),
         ("[settings]\nbaudrate = 9600", "settings.baudrate", "unknown setting"),
     ],
 )

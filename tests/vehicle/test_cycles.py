@@ -113,5 +113,5 @@ def test_bad_user_csv_is_one_clear_config_error(tmp_path: Path, text: str, needl
 
 
 def test_unknown_cycle_name() -> None:
-    with pytest.raises(ConfigError, match="no such cycle"):
+    with pytest.raises(ConfigError, match="no packaged cycle of that name"):
         load_cycle("nedc")

@@ -73,16 +73,16 @@ _GOOD = _text("ev1")
     [
         (
             lambda s: s.replace('"1.8 m^2"', '"1.8 m"'),
-            "body.frontal_area: '1.8 m' is not in units of m^2",
+            "body.frontal_area: cannot read '1.8 m' as a quantity in m^2",
         ),
-        (lambda s: s.replace('"2970 lb"', "1347"), "body.curb_mass: 1347 has no unit"),
-        (lambda s: s.replace('"102 kW"', '"lots"'), "motor.power_max: cannot read quantity"),
+        (lambda s: s.replace('"2970 lb"', "1347"), 'body.curb_mass: 1347 needs a unit (e.g. "1347 kg")'),
+        (lambda s: s.replace('"102 kW"', '"lots"'), "motor.power_max: cannot read 'lots' as a quantity in W"),
         (
             lambda s: s.replace('architecture = "ev"', 'architecture = "hover"'),
-            "architecture: must be one of",
+            "vehicle.architecture: must be 'ev', ",
         ),
-        (lambda s: s.replace("[motor]", "[motr]"), "unknown table(s): motr"),
-        (lambda s: s.replace("drag_coefficient", "drag"), "unknown figure(s) drag"),
+        (lambda s: s.replace("[motor]", "[motr]"), "motr: unknown entry (allowed: "),
+        (lambda s: s.replace("drag_coefficient", "drag"), "body.drag: unknown entry (allowed: "),
         (
             lambda s: s.replace("efficiency = { value = 0.9,", "efficiency = { value = 1.9,"),
             "motor.efficiency: must be in [0, 1]",
@@ -98,9 +98,9 @@ _GOOD = _text("ev1")
         (lambda s: s + '\n[engine]\npower_max = "1 kW"\n', "architecture ev has no engine"),
         (
             lambda s: s.replace('value = "53 A*h", source', 'value = "53 A*h", sauce'),
-            "exactly 'value' and 'source'",
+            ".capacity.sauce: unknown entry (allowed: source, value)",
         ),
-        (lambda s: s.replace("[vehicle]", "[vehicle"), "not valid TOML"),
+        (lambda s: s.replace("[vehicle]", "[vehicle"), ": line 4, column 9: not valid TOML"),
         (lambda s: s.replace('"0.291 m"', '"-0.291 m"'), "body.wheel_radius: must be > 0"),
     ],
 )
@@ -138,5 +138,5 @@ def test_plain_figures_without_source_are_accepted_in_user_files() -> None:
 
 
 def test_unknown_name() -> None:
-    with pytest.raises(ConfigError, match="no such vehicle"):
+    with pytest.raises(ConfigError, match="no packaged vehicle of that name"):
         load_vehicle("tesla")

@@ -24,15 +24,17 @@ from __future__ import annotations
 
 import re
 import string
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hilmesh.configfile.check import choice, flag, number, only, table, text
+from hilmesh.configfile.packaged import Shelf
+from hilmesh.configfile.read import read_toml
 from hilmesh.errors import ConfigError
 
-PROFILE_DIR = Path(__file__).with_name("profiles")
+PROFILES = Shelf("profile", "hilmesh.stations.links", "profiles")
 
 # A plain decimal or exponent number, nothing around it: "nan", "inf", "0x10", "1,5" never pass.
 DEFAULT_NUMBER = r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*$"
@@ -139,37 +141,21 @@ class Profile:
 
 
 def builtin_profiles() -> tuple[str, ...]:
-    return tuple(sorted(p.stem for p in PROFILE_DIR.glob("*.toml")))
+    return PROFILES.names()
 
 
 def load_profile(name_or_path: str) -> Profile:
     """A built-in profile by name, or a profile file by path; ConfigError names what is wrong."""
-    path = Path(name_or_path)
-    if path.suffix != ".toml" and "/" not in name_or_path:
-        path = PROFILE_DIR / f"{name_or_path}.toml"
-        if not path.is_file():
-            known = ", ".join(builtin_profiles())
-            raise ConfigError(
-                f"profile {name_or_path!r}", f"no built-in profile of that name (known: {known})"
-            )
-    where = str(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(where, f"cannot read profile: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(where, f"not valid TOML: {exc}") from None
-    return profile_from_dict(data, where)
+    found = PROFILES.find(name_or_path)
+    return profile_from_dict(read_toml(found.source, "profile"), found.where)
 
 
 def profile_from_dict(data: Mapping[str, Any], where: str) -> Profile:
-    _only(
-        data, ("profile", "commands", "setpoints", "replies", "settings", "instrument"), where, ""
-    )
-    head = _table(data, "profile", where)
-    _only(
+    only(data, {"profile", "commands", "setpoints", "replies", "settings", "instrument"}, where, "")
+    head = table(data, "profile", where)
+    only(
         head,
-        (
+        {
             "name",
             "description",
             "identity",
@@ -177,43 +163,42 @@ def profile_from_dict(data: Mapping[str, Any], where: str) -> Profile:
             "value_format",
             "measured_current",
             "compound",
-        ),
+        },
         where,
         "profile",
     )
-    commands = _commands(_table(data, "commands", where), where)
-    setpoints = _setpoints(_table(data, "setpoints", where), where)
-    replies = _table(data, "replies", where)
-    _only(
+    commands = _commands(table(data, "commands", where), where)
+    setpoints = _setpoints(table(data, "setpoints", where), where)
+    replies = table(data, "replies", where)
+    only(
         replies,
-        ("number", "error", "on", "off", "abs_tolerance", "rel_tolerance"),
+        {"number", "error", "on", "off", "abs_tolerance", "rel_tolerance"},
         where,
         "replies",
     )
-    value_format = _str(head, "value_format", where, "profile", ".9g")
+    value_format = text(head.get("value_format", ".9g"), where, "profile.value_format")
     try:
         format(1.5, value_format)
     except ValueError:
         raise ConfigError(
             where, f"not a number format: {value_format!r}", "profile.value_format"
         ) from None
-    convention = _str(head, "measured_current", where, "profile", "source_positive")
-    if convention not in CONVENTIONS:
-        raise ConfigError(
-            where, f"must be one of {', '.join(CONVENTIONS)}", "profile.measured_current"
-        )
+    convention = choice(
+        head.get("measured_current", "source_positive"),
+        CONVENTIONS,
+        where,
+        "profile.measured_current",
+    )
     identity = head.get("identity")
-    terminator = _str(head, "terminator", where, "profile", "\n")
-    if terminator not in ("\n", "\r\n", "\r"):
-        raise ConfigError(where, "must be \\n, \\r\\n or \\r", "profile.terminator")
-    settings = _table(data, "settings", where)
-    compound = head.get("compound", True)
-    if not isinstance(compound, bool):
-        raise ConfigError(where, "must be true or false", "profile.compound")
+    terminator = choice(
+        head.get("terminator", "\n"), ("\n", "\r\n", "\r"), where, "profile.terminator"
+    )
+    settings = table(data, "settings", where)
+    compound = flag(head.get("compound", True), where, "profile.compound")
     return Profile(
-        name=_str(head, "name", where, "profile", Path(where).stem),
+        name=text(head.get("name", Path(where).stem), where, "profile.name"),
         origin=where,
-        description=_str(head, "description", where, "profile", ""),
+        description=text(head.get("description", ""), where, "profile.description"),
         commands=commands,
         setpoints=setpoints,
         number=_regex(replies, "number", DEFAULT_NUMBER, where, groups=1),
@@ -223,20 +208,24 @@ def profile_from_dict(data: Mapping[str, Any], where: str) -> Profile:
         identity=None if identity is None else _regex(head, "identity", "", where, groups=0),
         terminator=terminator,
         value_format=value_format,
-        abs_tolerance=_nonneg(replies, "abs_tolerance", 1e-6, where),
-        rel_tolerance=_nonneg(replies, "rel_tolerance", 1e-6, where),
+        abs_tolerance=number(
+            replies.get("abs_tolerance", 1e-6), where, "replies.abs_tolerance", lo=0
+        ),
+        rel_tolerance=number(
+            replies.get("rel_tolerance", 1e-6), where, "replies.rel_tolerance", lo=0
+        ),
         measured_current=convention,
         compound=compound,
         settings=dict(settings),
-        emulation=_emulation(_table(data, "instrument", where), where),
+        emulation=_emulation(table(data, "instrument", where), where),
     )
 
 
-def _commands(table: Mapping[str, Any], where: str) -> dict[str, str]:
-    _only(table, COMMANDS, where, "commands")
+def _commands(entries: Mapping[str, Any], where: str) -> dict[str, str]:
+    only(entries, set(COMMANDS), where, "commands")
     out: dict[str, str] = {}
-    for name, text in table.items():
-        line = _line(text, where, f"commands.{name}")
+    for name, value in entries.items():
+        line = _line(value, where, f"commands.{name}")
         if name == "step":
             _template(line, where, "commands.step")
         elif "{" in line:
@@ -248,10 +237,10 @@ def _commands(table: Mapping[str, Any], where: str) -> dict[str, str]:
     return out
 
 
-def _setpoints(table: Mapping[str, Any], where: str) -> dict[str, Setpoint]:
-    _only(table, SETPOINTS, where, "setpoints")
+def _setpoints(entries: Mapping[str, Any], where: str) -> dict[str, Setpoint]:
+    only(entries, set(SETPOINTS), where, "setpoints")
     out: dict[str, Setpoint] = {}
-    for name, pair in table.items():
+    for name, pair in entries.items():
         var = f"setpoints.{name}"
         if not (isinstance(pair, list) and len(pair) == 2):
             raise ConfigError(where, "must be [set template, read-back query]", var)
@@ -263,27 +252,33 @@ def _setpoints(table: Mapping[str, Any], where: str) -> dict[str, Setpoint]:
     return out
 
 
-def _emulation(table: Mapping[str, Any], where: str) -> Emulation:
-    fields = ("idn", "reply_format", "require_lock", "max_voltage", "max_current", "max_power")
-    _only(table, fields, where, "instrument")
+def _emulation(entries: Mapping[str, Any], where: str) -> Emulation:
+    fields = {"idn", "reply_format", "require_lock", "max_voltage", "max_current", "max_power"}
+    only(entries, fields, where, "instrument")
     base = Emulation()
-    reply_format = _str(table, "reply_format", where, "instrument", base.reply_format)
+
+    def positive(key: str) -> float:
+        value = entries.get(key, getattr(base, key))
+        return number(value, where, f"instrument.{key}", lo=0, hi=1e12, open_lo=True)
+
+    reply_format = text(
+        entries.get("reply_format", base.reply_format), where, "instrument.reply_format"
+    )
     try:
         reply_format.format(value=1.5, unit="V")
     except (KeyError, ValueError, IndexError):
         raise ConfigError(
             where, f"not a reply format: {reply_format!r}", "instrument.reply_format"
         ) from None
-    lock = table.get("require_lock", base.require_lock)
-    if not isinstance(lock, bool):
-        raise ConfigError(where, "must be true or false", "instrument.require_lock")
     return Emulation(
-        idn=_str(table, "idn", where, "instrument", base.idn),
+        idn=text(entries.get("idn", base.idn), where, "instrument.idn"),
         reply_format=reply_format,
-        require_lock=lock,
-        max_voltage=_positive(table, "max_voltage", base.max_voltage, where),
-        max_current=_positive(table, "max_current", base.max_current, where),
-        max_power=_positive(table, "max_power", base.max_power, where),
+        require_lock=flag(
+            entries.get("require_lock", base.require_lock), where, "instrument.require_lock"
+        ),
+        max_voltage=positive("max_voltage"),
+        max_current=positive("max_current"),
+        max_power=positive("max_power"),
     )
 
 
@@ -293,60 +288,26 @@ def _template(line: str, where: str, var: str) -> None:
         raise ConfigError(where, f"template must contain {{value}} exactly once: {line!r}", var)
 
 
-def _line(text: object, where: str, var: str) -> str:
-    if not isinstance(text, str) or not text.strip():
+def _line(value: object, where: str, var: str) -> str:
+    line = text(value, where, var)
+    if not line.strip():
         raise ConfigError(where, "must be a non-empty string", var)
-    if any(c in text for c in "\r\n") or not text.isascii() or not text.isprintable():
+    if any(c in line for c in "\r\n") or not line.isascii() or not line.isprintable():
         raise ConfigError(where, "must be one line of printable ASCII", var)
-    return text
+    return line
 
 
 def _regex(
-    table: Mapping[str, Any], key: str, default: str, where: str, groups: int
+    entries: Mapping[str, Any], key: str, default: str, where: str, groups: int
 ) -> re.Pattern[str]:
-    text = table.get(key, default)
+    source = entries.get(key, default)
     var = f"replies.{key}" if key != "identity" else "profile.identity"
-    if not isinstance(text, str):
+    if not isinstance(source, str):
         raise ConfigError(where, "must be a regular expression string", var)
     try:
-        pattern = re.compile(text)
+        pattern = re.compile(source)
     except re.error as exc:
         raise ConfigError(where, f"not a regular expression: {exc}", var) from None
     if pattern.groups != groups:
         raise ConfigError(where, f"needs exactly {groups} capture group(s)", var)
     return pattern
-
-
-def _table(data: Mapping[str, Any], key: str, where: str) -> Mapping[str, Any]:
-    table = data.get(key, {})
-    if not isinstance(table, dict):
-        raise ConfigError(where, "must be a table", key)
-    return table
-
-
-def _only(table: Mapping[str, Any], allowed: tuple[str, ...], where: str, prefix: str) -> None:
-    for key in table:
-        if key not in allowed:
-            var = f"{prefix}.{key}" if prefix else key
-            raise ConfigError(where, f"unknown key (allowed: {', '.join(allowed)})", var)
-
-
-def _str(table: Mapping[str, Any], key: str, where: str, prefix: str, default: str) -> str:
-    value = table.get(key, default)
-    if not isinstance(value, str):
-        raise ConfigError(where, "must be a string", f"{prefix}.{key}")
-    return value
-
-
-def _nonneg(table: Mapping[str, Any], key: str, default: float, where: str) -> float:
-    value = table.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
-        raise ConfigError(where, "must be a number >= 0", f"replies.{key}")
-    return float(value)
-
-
-def _positive(table: Mapping[str, Any], key: str, default: float, where: str) -> float:
-    value = table.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < 1e12:
-        raise ConfigError(where, "must be a positive number", f"instrument.{key}")
-    return float(value)

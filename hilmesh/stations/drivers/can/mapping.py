@@ -26,7 +26,6 @@ with one line.
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,9 +33,12 @@ from typing import Any
 
 import cantools
 
+from hilmesh.configfile.packaged import Shelf
+from hilmesh.configfile.read import read_toml
 from hilmesh.errors import ConfigError
 
 MAP_DIR = Path(__file__).with_name("maps")
+MAPS = Shelf("CAN map", "hilmesh.stations.drivers.can", "maps")
 SETTINGS = ("wait", "bad_limit", "timeout", "max_step", "handshake_timeout")
 
 
@@ -143,25 +145,13 @@ def bare_message(message: Any) -> MessageMap:
 
 
 def builtin_maps() -> tuple[str, ...]:
-    return tuple(sorted(p.stem for p in MAP_DIR.glob("*.toml")))
+    return MAPS.names()
 
 
 def load_map(name_or_path: str, dbc: str | None = None) -> CanMap:
     """A built-in map by name or a map file by path, with its DBC (or `dbc`), checked."""
-    path = Path(name_or_path)
-    if path.suffix != ".toml" and "/" not in name_or_path:
-        path = MAP_DIR / f"{name_or_path}.toml"
-        if not path.is_file():
-            known = ", ".join(builtin_maps())
-            raise ConfigError(f"map {name_or_path!r}", f"no built-in CAN map (known: {known})")
-    where = str(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(where, f"cannot read map: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(where, f"not valid TOML: {exc}") from None
-    return map_from_dict(data, where, dbc)
+    found = MAPS.find(name_or_path)
+    return map_from_dict(read_toml(found.source, "map"), found.where, dbc)
 
 
 def map_from_dict(data: Mapping[str, Any], where: str, dbc: str | None = None) -> CanMap:

@@ -3,10 +3,10 @@ against the signal it carries, so a map fails at start with one line naming file
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
+from hilmesh.configfile.check import integer, only, quantity, table
 from hilmesh.errors import ConfigError
 from hilmesh.stations.drivers.can.checksum import METHODS
 from hilmesh.stations.drivers.can.mapping import (
@@ -49,7 +49,7 @@ class Checker:
 
     def message(self, name: str, table: Any, kind: str) -> MessageMap:
         var = f"{kind}.{name}"
-        if not isinstance(table, dict):
+        if not isinstance(table, Mapping):
             raise ConfigError(self.where, "must be a table", var)
         allowed = ("signals", "cycle", "counter", "checksum", "timeout", "echo")
         only(table, allowed if kind == "measurements" else allowed[:4], self.where, var)
@@ -146,8 +146,8 @@ class Checker:
         if sig.length != 8 or sig.start % 8 or sig.byte_order != "little_endian" or sig.is_signed:
             raise ConfigError(self.where, "a checksum is one unsigned, byte-aligned byte", cvar)
         data_id = checksum.get("data_id")
-        if data_id is not None and not (isinstance(data_id, int) and 0 <= data_id < 65536):
-            raise ConfigError(self.where, "data_id must be 0..65535", cvar)
+        if data_id is not None:
+            data_id = integer(data_id, self.where, f"{cvar}.data_id", lo=0, hi=65535)
         return Protection(
             None if counter is None else str(counter),
             bits,
@@ -265,29 +265,18 @@ class Checker:
 def seconds(raw: Any, where: str, var: str) -> float | None:
     if raw is None:
         return None
-    from hilmesh.similitude.units import UnitError, to_si
-
-    try:
-        value = to_si(raw, "s")
-    except UnitError as exc:
-        raise ConfigError(where, str(exc), var) from None
-    if not (math.isfinite(value) and value >= 0):
+    value = quantity(raw, "s", where, var)
+    if value < 0:
         raise ConfigError(where, "must be a duration >= 0", var)
     return value
 
 
 def table_of(data: Mapping[str, Any], key: str, where: str) -> Mapping[str, Any]:
-    table = data.get(key, {})
-    if not isinstance(table, dict):
-        raise ConfigError(where, "must be a table", key)
-    return table
+    return table(data, key, where)
 
 
-def sub_table(table: Mapping[str, Any], key: str, where: str, var: str) -> Mapping[str, Any]:
-    sub = table.get(key, {})
-    if not isinstance(sub, dict):
-        raise ConfigError(where, "must be a table", f"{var}.{key}")
-    return sub
+def sub_table(entries: Mapping[str, Any], key: str, where: str, var: str) -> Mapping[str, Any]:
+    return table(entries, key, where, at=var)
 
 
 def safe_steps(data: Mapping[str, Any], where: str) -> list[Any]:
@@ -295,10 +284,3 @@ def safe_steps(data: Mapping[str, Any], where: str) -> list[Any]:
     if not isinstance(steps, list):
         raise ConfigError(where, "must be an array of tables ([[safe]])", "safe")
     return steps
-
-
-def only(table: Mapping[str, Any], allowed: tuple[str, ...], where: str, prefix: str = "") -> None:
-    for key in table:
-        if key not in allowed:
-            var = f"{prefix}.{key}" if prefix else key
-            raise ConfigError(where, f"unknown key (allowed: {', '.join(allowed)})", var)
