@@ -75,8 +75,14 @@ _GOOD = _text("ev1")
             lambda s: s.replace('"1.8 m^2"', '"1.8 m"'),
             "body.frontal_area: cannot read '1.8 m' as a quantity in m^2",
         ),
-        (lambda s: s.replace('"2970 lb"', "1347"), 'body.curb_mass: 1347 needs a unit (e.g. "1347 kg")'),
-        (lambda s: s.replace('"102 kW"', '"lots"'), "motor.power_max: cannot read 'lots' as a quantity in W"),
+        (
+            lambda s: s.replace('"2970 lb"', "1347"),
+            'body.curb_mass: 1347 needs a unit (e.g. "1347 kg")',
+        ),
+        (
+            lambda s: s.replace('"102 kW"', '"lots"'),
+            "motor.power_max: cannot read 'lots' as a quantity in W",
+        ),
         (
             lambda s: s.replace('architecture = "ev"', 'architecture = "hover"'),
             "vehicle.architecture: must be 'ev', ",
