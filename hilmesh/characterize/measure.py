@@ -174,44 +174,11 @@ def run_profile(
     while True:
         times, power = current.schedule(dt, cycles, rest)
         first_end = round(rest / dt) + round(current.period / dt)
-        n = len(times)
-        rec = np.empty((4, n))  # t, I, V, commanded I
-        v_last, i_last = math.nan, 0.0
-        stopped = ""
-        extreme = math.nan  # a predicted voltage that stopped the attempt
-        i = 0
-        for i in range(n):
-            amps = 0.0
-            if i > 0 and power[i] != 0.0:
-                if not v_last > 0:
-                    raise WindowError(f"cannot run a power profile at {v_last:.4g} V")
-                amps = float(power[i]) / v_last
-                v_pred = guard.predict(v_last, i_last, amps)
-                if guard.outside(v_pred):
-                    extreme = v_pred
-                    stopped = (
-                        f"{amps:.4g} A at t = {times[i]:.1f} s would take V to about "
-                        f"{v_pred:.4g} V, outside the band {guard.text()}"
-                    )
-                    break
-            t = t_now + float(times[i])
-            i_meas, v_meas = unit.apply(k, t, amps)
-            k += 1
-            rec[:, i] = (t, i_meas, v_meas, amps)
-            if i > 0:
-                guard.learn(v_last, i_last, v_meas, i_meas)
-            v_last, i_last = v_meas, i_meas
-            if on_sample is not None:
-                on_sample(i, n)
-            if guard.outside(v_meas):
-                stopped = f"V = {v_meas:.4g} V at t = {times[i]:.1f} s left the band {guard.text()}"
-                i += 1
-                break
-        else:
-            i = n
+        run = _Pass.run(unit, guard, times, power, k, t_now, on_sample)
+        k, rec, i, stopped = run.k, run.rec, run.taken, run.stopped
         seen = rec[2, :i]
-        if not math.isnan(extreme):
-            seen = np.append(seen, extreme)
+        if not math.isnan(run.extreme):
+            seen = np.append(seen, run.extreme)
         v_rest = float(rec[2, 0])
         v_lo, v_hi = float(seen.min()), float(seen.max())
         attempts.append(Attempt(current.scale, not stopped, v_lo, v_hi, v_rest, stopped))
@@ -241,3 +208,60 @@ def run_profile(
                 "check the unit and its window"
             )
         current = current.scaled(0.5**more)
+
+
+@dataclass(frozen=True)
+class _Pass:
+    """One attempt's samples: what was recorded (t, I, V, commanded I), how many samples were
+    taken, why it stopped ("" when it ran to the end), the predicted voltage that stopped it
+    (nan if none) and the next sample number k."""
+
+    rec: np.ndarray
+    taken: int
+    stopped: str
+    extreme: float
+    k: int
+
+    @classmethod
+    def run(
+        cls,
+        unit: Unit,
+        guard: _Guard,
+        times: np.ndarray,
+        power: np.ndarray,
+        k: int,
+        t_now: float,
+        on_sample: Callable[[int, int], None] | None,
+    ) -> _Pass:
+        """Command each sample's power at the last voltage until the schedule ends or the guard
+        stops it: a command predicted to leave the band is not sent, a measurement outside it is
+        the last one taken."""
+        n = len(times)
+        rec = np.empty((4, n))  # t, I, V, commanded I
+        v_last, i_last = math.nan, 0.0
+        for i in range(n):
+            amps = 0.0
+            if i > 0 and power[i] != 0.0:
+                if not v_last > 0:
+                    raise WindowError(f"cannot run a power profile at {v_last:.4g} V")
+                amps = float(power[i]) / v_last
+                v_pred = guard.predict(v_last, i_last, amps)
+                if guard.outside(v_pred):
+                    stopped = (
+                        f"{amps:.4g} A at t = {times[i]:.1f} s would take V to about "
+                        f"{v_pred:.4g} V, outside the band {guard.text()}"
+                    )
+                    return cls(rec, i, stopped, v_pred, k)
+            t = t_now + float(times[i])
+            i_meas, v_meas = unit.apply(k, t, amps)
+            k += 1
+            rec[:, i] = (t, i_meas, v_meas, amps)
+            if i > 0:
+                guard.learn(v_last, i_last, v_meas, i_meas)
+            v_last, i_last = v_meas, i_meas
+            if on_sample is not None:
+                on_sample(i, n)
+            if guard.outside(v_meas):
+                stopped = f"V = {v_meas:.4g} V at t = {times[i]:.1f} s left the band {guard.text()}"
+                return cls(rec, i + 1, stopped, math.nan, k)
+        return cls(rec, n, "", math.nan, k)

@@ -52,7 +52,7 @@ from hilmesh.characterize.simulate import (
 from hilmesh.characterize.window import Trip, windows
 from hilmesh.record.analysis import Comparison
 from hilmesh.similitude.law import ScalingLaw
-from hilmesh.similitude.spec import Rating
+from hilmesh.similitude.spec import Rating, Spec
 
 __all__ = [
     "LOOPS",
@@ -232,31 +232,13 @@ def predict(
     full = pred.simulate(hardware)
     all_p: dict[str, Side] = dict.fromkeys((g.name for g in refs), "P")
     base = pred.simulate(blend(law, all_p), window=False)
-
-    def effect(tr: Trace, name: tuple[str, ...], half: float = math.nan) -> Effect:
-        sig = tr.signal_errors(spec, scales)
-        lead = sig[tr.primary]
-        return Effect(name, lead.rms, lead.bias, lead.drift, half=half, signals=sig)
-
-    window: Effect | None = None
-    if full.clamped:
-        free = pred.simulate(hardware, window=False)
-        sig = {}
-        for s in full.signal_errors(spec, scales):
-            unit = spec.variable(s).unit
-            sig[s] = signal_error(s, unit, full.t, full.hardware[s], free.hardware[s], scales[s])
-        lead = sig[full.primary]
-        window = Effect((WINDOW,), lead.rms, lead.bias, lead.drift, signals=sig)
+    window = _window(pred, hardware, full, scales) if full.clamped else None
     form_part, floor, form_run = _form(full, law, scales, setup, form, plant)
     effects: list[Effect] = []
     pair_effects: list[Effect] = []
     if sensitivity:
-        single: dict[str, dict[str, np.ndarray]] = {}
-        for name in names:
-            tr = pred.simulate(blend(law, {**all_p, name: "H"}), window=False)
-            single[name] = {s: tr.errors(s) - base.errors(s) for s in spec.outputs}
-            half = pred.simulate(blend(law, {**all_p, name: 0.5}), window=False)
-            effects.append(effect(tr, (name,), half.stats().rms_unbiased))
+        runs = _Groups(pred, law, all_p, base, scales)
+        effects = [runs.alone(name) for name in names]
         causes = [*effects, *(e for e in (window, form_part) if e is not None)]
         total = sum(e.weight for e in causes)
         tiny = 1e-18  # in pi-group units: below this the shares say nothing (rounding)
@@ -268,11 +250,7 @@ def predict(
         window = share(window) if window is not None else None
         form_part = share(form_part) if form_part is not None else None
         if pairs:
-            for a, b in combinations(names, 2):
-                tr = pred.simulate(blend(law, {**all_p, a: "H", b: "H"}), window=False)
-                inter = tr.error - base.error - single[a][tr.primary] - single[b][tr.primary]
-                e = effect(tr, (a, b))
-                pair_effects.append(replace(e, interaction=centred_rms(inter)))
+            pair_effects = [runs.pair(a, b) for a, b in combinations(names, 2)]
     return Prediction(
         prototype=prototype.name,
         hardware=hardware.name,
@@ -294,6 +272,61 @@ def predict(
         floor=floor,
         form_run=form_run,
     )
+
+
+def _effect(
+    tr: Trace,
+    name: tuple[str, ...],
+    spec: Spec,
+    scales: Mapping[str, float],
+    half: float = math.nan,
+) -> Effect:
+    """A run's error, signal by signal, as the Effect of the groups it takes from the hardware."""
+    sig = tr.signal_errors(spec, scales)
+    lead = sig[tr.primary]
+    return Effect(name, lead.rms, lead.bias, lead.drift, half=half, signals=sig)
+
+
+def _window(pred: Predictor, hardware: Rating, full: Trace, scales: Mapping[str, float]) -> Effect:
+    """The window's part: the run as it was (clamped) against the same run without the window."""
+    spec = pred.spec
+    free = pred.simulate(hardware, window=False)
+    sig = {}
+    for s in full.signal_errors(spec, scales):
+        unit = spec.variable(s).unit
+        sig[s] = signal_error(s, unit, full.t, full.hardware[s], free.hardware[s], scales[s])
+    lead = sig[full.primary]
+    return Effect((WINDOW,), lead.rms, lead.bias, lead.drift, signals=sig)
+
+
+class _Groups:
+    """The sensitivity runs: every group from the prototype but one (or two) from the hardware,
+    without the window; a single run's error traces are kept for the pairs' interaction."""
+
+    def __init__(
+        self,
+        pred: Predictor,
+        law: ScalingLaw,
+        all_p: dict[str, Side],
+        base: Trace,
+        scales: Mapping[str, float],
+    ) -> None:
+        self.pred, self.law, self.all_p, self.base, self.scales = pred, law, all_p, base, scales
+        self.single: dict[str, dict[str, np.ndarray]] = {}
+
+    def alone(self, name: str) -> Effect:
+        pred, law, base = self.pred, self.law, self.base
+        tr = pred.simulate(blend(law, {**self.all_p, name: "H"}), window=False)
+        self.single[name] = {s: tr.errors(s) - base.errors(s) for s in pred.spec.outputs}
+        half = pred.simulate(blend(law, {**self.all_p, name: 0.5}), window=False)
+        return _effect(tr, (name,), pred.spec, self.scales, half.stats().rms_unbiased)
+
+    def pair(self, a: str, b: str) -> Effect:
+        tr = self.pred.simulate(blend(self.law, {**self.all_p, a: "H", b: "H"}), window=False)
+        single = self.single
+        inter = tr.error - self.base.error - single[a][tr.primary] - single[b][tr.primary]
+        e = _effect(tr, (a, b), self.pred.spec, self.scales)
+        return replace(e, interaction=centred_rms(inter))
 
 
 def _form(

@@ -49,43 +49,8 @@ def prediction_dict(p: Prediction) -> dict[str, Any]:
     s = p.setup
     storage = p.storage
     lead = p.signals[p.primary]
-    by_group = {e.groups[0]: e for e in p.effects}
-    group_rows = []
-    sensitivity = []
-    for g in p.groups:
-        row: dict[str, Any] = {
-            "group": g.name,
-            "formula": g.formula,
-            "prototype": g.prototype,
-            "hardware": g.hardware,
-            "ratio": g.ratio,
-            "time": g.time,
-            "ratio_range": list(g.spread),
-            "matched": g.mismatch < 1e-6,
-        }
-        e = by_group.get(g.name)
-        if e is not None:
-            growth = _finite(math.log2(e.rms / e.half)) if e.half > 0 and e.rms > 0 else None
-            extra = {
-                **_effect(e, storage),
-                "half_rms": e.half,
-                "growth": growth,
-                "allowed_ratio": p.allowed(e),
-            }
-            if storage:
-                extra["half_rms_v"] = e.half
-            row.update(extra)
-            sensitivity.append({"group": g.name, **extra})
-        group_rows.append(row)
-    window = None
-    if p.window is not None:
-        window = {"held": p.clamped, "clamps": dict(p.trace.clamps), **_effect(p.window, storage)}
-    form = None
-    linear = None if p.floor is None else {"method": "r2", **p.floor.to_dict()}
-    if p.form is not None and p.form_run is not None:
-        form = {**_effect(p.form, storage), **p.form_run.to_dict(), "linear": linear}
-    elif p.form is not None and linear is not None:
-        form = {**_effect(p.form, storage), **linear}
+    group_rows, sensitivity = _group_rows(p, storage)
+    window, form = _window_and_form(p, storage)
     out: dict[str, Any] = {
         "component": p.component,
         "prototype": p.prototype,
@@ -136,6 +101,56 @@ def prediction_dict(p: Prediction) -> dict[str, Any]:
             drift_v=p.trace.drift(),
         )
     return out
+
+
+def _group_rows(p: Prediction, storage: bool) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """A row per group (its values, and its error alone where it was run), and the sensitivity
+    list: the same errors with the group's name only."""
+    by_group = {e.groups[0]: e for e in p.effects}
+    group_rows = []
+    sensitivity = []
+    for g in p.groups:
+        row: dict[str, Any] = {
+            "group": g.name,
+            "formula": g.formula,
+            "prototype": g.prototype,
+            "hardware": g.hardware,
+            "ratio": g.ratio,
+            "time": g.time,
+            "ratio_range": list(g.spread),
+            "matched": g.mismatch < 1e-6,
+        }
+        e = by_group.get(g.name)
+        if e is not None:
+            growth = _finite(math.log2(e.rms / e.half)) if e.half > 0 and e.rms > 0 else None
+            extra = {
+                **_effect(e, storage),
+                "half_rms": e.half,
+                "growth": growth,
+                "allowed_ratio": p.allowed(e),
+            }
+            if storage:
+                extra["half_rms_v"] = e.half
+            row.update(extra)
+            sensitivity.append({"group": g.name, **extra})
+        group_rows.append(row)
+    return group_rows, sensitivity
+
+
+def _window_and_form(
+    p: Prediction, storage: bool
+) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+    """The window's line and the model form's (a run on the plant, else the r^2 reading)."""
+    window = None
+    if p.window is not None:
+        window = {"held": p.clamped, "clamps": dict(p.trace.clamps), **_effect(p.window, storage)}
+    form = None
+    linear = None if p.floor is None else {"method": "r2", **p.floor.to_dict()}
+    if p.form is not None and p.form_run is not None:
+        form = {**_effect(p.form, storage), **p.form_run.to_dict(), "linear": linear}
+    elif p.form is not None and linear is not None:
+        form = {**_effect(p.form, storage), **linear}
+    return window, form
 
 
 def display(unit: str) -> tuple[str, float]:

@@ -39,6 +39,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="the component behind the instrument (engine, motor: an AK dyno; others: SCPI)",
     )
     parser.add_argument("--rating", required=True, metavar="NAME", help="rating name or TOML path")
+    _add_transport(parser)
+    _add_wire(parser)
+    _add_plant(parser)
+    for name, unit in (("voltage", "V"), ("current", "A"), ("power", "W")):
+        parser.add_argument(
+            f"--max-{name}",
+            type=float,
+            metavar=unit,
+            help=f"the instrument's {name} range (default: the profile's [instrument])",
+        )
+    parser.add_argument(
+        "--trace",
+        action="store_true",
+        help="print every line received (`> `) and sent (`< `) on stderr",
+    )
+    parser.set_defaults(func=run)
+
+
+def _add_transport(parser: argparse.ArgumentParser) -> None:
+    """Where the instrument is served: a pty, a TCP port or a CAN interface (and its bus)."""
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal")
     where.add_argument("--tcp", type=int, metavar="PORT", help="serve on 127.0.0.1:PORT (0: any)")
@@ -70,6 +90,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="S",
         help="fault COMMAND_TIMEOUT after S seconds without a command while enabled",
     )
+
+
+def _add_wire(parser: argparse.ArgumentParser) -> None:
+    """How the instrument talks and keeps time: baud, watchdog, command profile, clock."""
     parser.add_argument(
         "--baud",
         type=float,
@@ -96,6 +120,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="wall",
         help="wall: the model follows real time; command: only SIM:STEP <dt>",
     )
+
+
+def _add_plant(parser: argparse.ArgumentParser) -> None:
+    """What is behind the terminals and how it starts."""
     parser.add_argument("--soc", type=float, metavar="X", help="initial SOC of a battery (0..1)")
     parser.add_argument(
         "--plant",
@@ -117,19 +145,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="NAME=VALUE",
         help="initial condition of the model (SI), repeatable, e.g. V_OC=2.0",
     )
-    for name, unit in (("voltage", "V"), ("current", "A"), ("power", "W")):
-        parser.add_argument(
-            f"--max-{name}",
-            type=float,
-            metavar=unit,
-            help=f"the instrument's {name} range (default: the profile's [instrument])",
-        )
-    parser.add_argument(
-        "--trace",
-        action="store_true",
-        help="print every line received (`> `) and sent (`< `) on stderr",
-    )
-    parser.set_defaults(func=run)
 
 
 def _conditions(args: argparse.Namespace) -> dict[str, float]:

@@ -52,7 +52,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mer.add_argument("files", nargs="+", metavar="FILE")
     mer.add_argument("-o", "--out", required=True, metavar="OUT", help="the merged MCAP")
     mer.set_defaults(func=run_merge)
+    _add_export(sub)
 
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
     exp = sub.add_parser(
         "export",
         help="export to CSV, MATLAB or a Foxglove-readable MCAP",

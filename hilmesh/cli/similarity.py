@@ -75,6 +75,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="simulate only the first S s (default: the rig's duration, else the whole cycle)",
     )
     p.add_argument("--repeat", type=int, default=1, metavar="N", help="drive the cycle N times")
+    _add_model(p)
+    p.add_argument("--no-sensitivity", action="store_true", help="the total error only")
+    p.add_argument("--no-pairs", action="store_true", help="no pairwise runs")
+    p.add_argument("--csv", metavar="FILE", help="write the trace (t, inputs, X_P, X_H, error)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def _add_model(p: argparse.ArgumentParser) -> None:
+    """What the prediction asks: its error budget, the start, the loop, the window, the form."""
     p.add_argument(
         "--target",
         type=float,
@@ -124,11 +134,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(the r^2 reading where no plant ships; default); r2, the characterisation's residual "
         "carried in proportion to the current; none",
     )
-    p.add_argument("--no-sensitivity", action="store_true", help="the total error only")
-    p.add_argument("--no-pairs", action="store_true", help="no pairwise runs")
-    p.add_argument("--csv", metavar="FILE", help="write the trace (t, inputs, X_P, X_H, error)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=run)
 
 
 def _pairs(items: list[str], option: str) -> dict[str, str]:

@@ -11,6 +11,7 @@ import queue
 import sys
 import time
 from collections import deque
+from dataclasses import dataclass, field
 from typing import Any
 
 EPILOG_LIST = """\
@@ -88,37 +89,62 @@ def _positive(value: float | int | None, option: str) -> None:
 
 # -- list ------------------------------------------------------------------------------------------
 def run_list(args: argparse.Namespace) -> int:
-    from hilmesh.view.ask import elsewhere, rigs_seen
+    from hilmesh.view.ask import elsewhere
     from hilmesh.view.catalog import rig_keys
 
     _positive(args.wait, "--wait")
     rig = _rig(args)
-    entries = rig_keys(rig)
     prefix = f"hil/{rig.name}/"
-    live: dict[str, int] = {}
-    alive: set[str] = set()
-    seen: dict[str, list[str]] = {}
-    waited = 0.0
-    if not args.static:
-        from hilmesh.cli.common import client_session
+    heard = _Heard() if args.static else _listen(rig, prefix, args.wait)
+    rows = _list_rows(rig_keys(rig), heard, prefix, live=not args.static)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    if not args.static and not any(k.startswith(f"{prefix}alive/") for k in heard.alive):
+        print(f"note: {elsewhere(rig.name, heard.seen)}", file=sys.stderr)
+    _print_list(rig.name, prefix, rows, live=not args.static)
+    return 0
 
-        with client_session(rig) as session:
-            counts: dict[str, int] = {}
 
-            def on_sample(sample: Any) -> None:
-                key = str(sample.key_expr)
-                counts[key] = counts.get(key, 0) + 1
+@dataclass
+class _Heard:
+    """What listening to a rig for a while found: samples per key, who is alive, other rigs."""
 
-            sub = session.declare_subscriber(f"{prefix}**", on_sample)
-            for reply in session.liveliness().get(f"{prefix}alive/*", timeout=args.wait):
-                if reply.ok is not None:
-                    alive.add(str(reply.ok.key_expr))
-            t0 = time.monotonic()
-            time.sleep(max(0.0, args.wait - (time.monotonic() - t0)))
-            waited = args.wait
-            sub.undeclare()
-            live = dict(counts)
-            seen = rigs_seen(session, timeout=args.wait)
+    counts: dict[str, int] = field(default_factory=dict)
+    alive: set[str] = field(default_factory=set)
+    seen: dict[str, list[str]] = field(default_factory=dict)
+    waited: float = 0.0
+
+
+def _listen(rig: Any, prefix: str, wait: float) -> _Heard:
+    from hilmesh.cli.common import client_session
+    from hilmesh.view.ask import rigs_seen
+
+    heard = _Heard()
+    with client_session(rig) as session:
+        counts: dict[str, int] = {}
+
+        def on_sample(sample: Any) -> None:
+            key = str(sample.key_expr)
+            counts[key] = counts.get(key, 0) + 1
+
+        sub = session.declare_subscriber(f"{prefix}**", on_sample)
+        for reply in session.liveliness().get(f"{prefix}alive/*", timeout=wait):
+            if reply.ok is not None:
+                heard.alive.add(str(reply.ok.key_expr))
+        t0 = time.monotonic()
+        time.sleep(max(0.0, wait - (time.monotonic() - t0)))
+        heard.waited = wait
+        sub.undeclare()
+        heard.counts = dict(counts)
+        heard.seen = rigs_seen(session, timeout=wait)
+    return heard
+
+
+def _list_rows(entries: Any, heard: _Heard, prefix: str, live: bool) -> list[dict[str, Any]]:
+    """A row per key of the rig file (with its rate or owner's state when `live`), then the
+    keys heard that the rig file does not name."""
+    counts, waited = heard.counts, heard.waited
     rows = []
     known = {e.key for e in entries}
     for e in entries:
@@ -129,19 +155,19 @@ def run_list(args: argparse.Namespace) -> int:
             "what": e.what,
             "signals": e.signal_text(),
         }
-        if not args.static:
+        if live:
             if e.kind == "publication":
-                n = live.get(e.key, 0)
+                n = counts.get(e.key, 0)
                 row["rate_hz"] = round(n / waited, 1) if waited else None
                 row["live"] = f"{n / waited:.1f} Hz" if n else "silent"
             elif e.kind == "liveliness":
-                row["live"] = "up" if e.key in alive else "down"
+                row["live"] = "up" if e.key in heard.alive else "down"
             else:
                 owner = f"{prefix}alive/{e.who}"
-                row["live"] = "owner up" if owner in alive else "owner down"
+                row["live"] = "owner up" if owner in heard.alive else "owner down"
         rows.append(row)
-    for key in sorted(set(live) - known):
-        n = live[key]
+    for key in sorted(set(counts) - known):
+        n = counts[key]
         rows.append(
             {
                 "key": key,
@@ -153,23 +179,21 @@ def run_list(args: argparse.Namespace) -> int:
                 "live": f"{n / waited:.1f} Hz",
             }
         )
-    if args.json:
-        print(json.dumps(rows, indent=2))
-        return 0
-    if not args.static and not any(k.startswith(f"{prefix}alive/") for k in alive):
-        print(f"note: {elsewhere(rig.name, seen)}", file=sys.stderr)
-    cols = ["key", "kind", "who"] + ([] if args.static else ["live"]) + ["carries"]
+    return rows
+
+
+def _print_list(name: str, prefix: str, rows: list[dict[str, Any]], live: bool) -> None:
+    cols = ["key", "kind", "who"] + (["live"] if live else []) + ["carries"]
     for r in rows:
         r["carries"] = r["signals"] or r["what"]
     table = [
         [r["key"].removeprefix(prefix) if c == "key" else str(r[c]) for c in cols] for r in rows
     ]
     widths = [max(len(c), *(len(t[i]) for t in table)) for i, c in enumerate(cols)]
-    print(f"rig {rig.name} (keys under {prefix})")
+    print(f"rig {name} (keys under {prefix})")
     print("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True)).rstrip())
     for t in table:
         print("  ".join(v.ljust(w) for v, w in zip(t, widths, strict=True)).rstrip())
-    return 0
 
 
 # -- echo ------------------------------------------------------------------------------------------

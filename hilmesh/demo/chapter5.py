@@ -215,9 +215,6 @@ def run_demo(
     """Run the four experiments, each brought up like `hilmesh up`, on one router; return
     {"runs": [...]} with the error statistics. `stop` (set by a signal) brings every rig down
     in order, instruments safe, and raises `Stopped`."""
-    from hilmesh.launch.up import Up
-    from hilmesh.rig import check, load_rig
-
     out.mkdir(parents=True, exist_ok=True)
     runs: list[RunSpec] = []
     for config in ("PAR", "EV"):
@@ -237,7 +234,6 @@ def run_demo(
             log(f"\r{line}" if sys.stderr.isatty() else line)
 
     t0 = time.monotonic()
-    quiet: Callable[[str], None] = lambda line: None  # noqa: E731 - the demo shows progress only
     stop = stop if stop is not None else threading.Event()
 
     def stopped() -> str | None:
@@ -250,43 +246,60 @@ def run_demo(
         with open_session(conf) as session:
             for i in range(0, len(runs), parallel):
                 batch = runs[i : i + parallel]
-                done: dict[str, dict[str, Any]] = {}
-                ups: dict[RunSpec, Up] = {}
-                with contextlib.ExitStack() as stack:
-                    for r in batch:
-                        stack.enter_context(_watch(session, r.rig_name, done, progress))
-                    for r in batch:
-                        url, simulator = _instrument(r)
-                        rig_path = out / f"{r.rig_name}.toml"
-                        text = rig_text(r, endpoint, url, simulator, str(out / r.rig_name))
-                        rig_path.write_text(text, "utf-8")
-                        rig = load_rig(rig_path)
-                        check(rig)
-                        ups[r] = Up(rig, endpoint, launcher, out / r.rig_name, quiet, stop=stop)
-                        try:
-                            ups[r].start()
-                        except HilmeshError:
-                            _stop_all(ups.values(), stop)
-                            if stop.is_set():
-                                raise Stopped(out) from None
-                            raise
-                    for r in batch:
-                        ups[r].wait(stop)
-                    _stop_all(ups.values(), stop)
-                    if stop.is_set():
-                        raise Stopped(out)
-                    for r in batch:
-                        result = ups[r].result()
-                        if not ups[r].clean or result.get("steps") is None:
-                            bad = {n: v for n, v in result["nodes"].items() if v["status"]}
-                            raise HilmeshError(f"{r.rig_name}: the run did not end cleanly: {bad}")
-                for r in batch:
-                    results.append(_result(r, ups[r].result(), done.get(r.rig_name, {}), out))
+                results += _batch(batch, session, endpoint, launcher, out, progress, stop)
     if sys.stderr.isatty():
         log("")
     wall = round(time.monotonic() - t0, 1)
     against = run_against_run(results, HARDWARE[0], HARDWARE[1])
     return {"runs": results, "against": against, "wall_s": wall, "out": str(out), "plant": plant}
+
+
+def _batch(
+    batch: list[RunSpec],
+    session: Any,
+    endpoint: str,
+    launcher: Launcher,
+    out: Path,
+    progress: Callable[[str, int, int], None],
+    stop: threading.Event,
+) -> list[dict[str, Any]]:
+    """Bring up the rigs of one batch at once, wait for their runs, bring them down; their
+    results, or HilmeshError for a run that did not end cleanly (`Stopped` on a signal)."""
+    from hilmesh.launch.up import Up
+    from hilmesh.rig import check, load_rig
+
+    quiet: Callable[[str], None] = lambda line: None  # noqa: E731 - the demo shows progress only
+    done: dict[str, dict[str, Any]] = {}
+    ups: dict[RunSpec, Up] = {}
+    with contextlib.ExitStack() as stack:
+        for r in batch:
+            stack.enter_context(_watch(session, r.rig_name, done, progress))
+        for r in batch:
+            url, simulator = _instrument(r)
+            rig_path = out / f"{r.rig_name}.toml"
+            text = rig_text(r, endpoint, url, simulator, str(out / r.rig_name))
+            rig_path.write_text(text, "utf-8")
+            rig = load_rig(rig_path)
+            check(rig)
+            ups[r] = Up(rig, endpoint, launcher, out / r.rig_name, quiet, stop=stop)
+            try:
+                ups[r].start()
+            except HilmeshError:
+                _stop_all(ups.values(), stop)
+                if stop.is_set():
+                    raise Stopped(out) from None
+                raise
+        for r in batch:
+            ups[r].wait(stop)
+        _stop_all(ups.values(), stop)
+        if stop.is_set():
+            raise Stopped(out)
+        for r in batch:
+            result = ups[r].result()
+            if not ups[r].clean or result.get("steps") is None:
+                bad = {n: v for n, v in result["nodes"].items() if v["status"]}
+                raise HilmeshError(f"{r.rig_name}: the run did not end cleanly: {bad}")
+    return [_result(r, ups[r].result(), done.get(r.rig_name, {}), out) for r in batch]
 
 
 class Stopped(HilmeshError):
