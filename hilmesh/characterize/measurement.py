@@ -1,15 +1,15 @@
-"""A characterisation log: time, current and voltage of one unit, read from and written to CSV.
+"""A characterisation log: time, current and voltage of one unit, written to CSV.
 
 The CSV has a header naming at least the columns `t,I,V` (s, A, V; positive I discharges); other
-columns are ignored. Anything that would make the regression meaningless (non-numbers, NaN, time
-not increasing, too few rows, a current that never changes) is a one-line ConfigError naming the
-file and the row, before any arithmetic.
+columns are ignored (`hilmesh.cli.csv_units` reads it back, and headers in other units).
+Anything that would make the regression meaningless (non-numbers, NaN, time not increasing, too
+few rows, a current that never changes) is a one-line ConfigError naming the file and the row,
+before any arithmetic.
 """
 
 from __future__ import annotations
 
 import csv
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,46 +59,6 @@ def check(t: np.ndarray, current: np.ndarray, v: np.ndarray, where: str) -> None
         raise ConfigError(
             where, "the current never changes: the resistances cannot be told from V_OC", "I"
         )
-
-
-def read_csv(path: str | Path) -> Measurement:
-    """A measurement from a CSV file with columns t, I, V."""
-    where = str(path)
-    try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except OSError as exc:
-        raise ConfigError(where, f"cannot read: {exc.strerror or exc}") from None
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise ConfigError(where, f"not a CSV text file ({exc})") from None
-    if not rows:
-        raise ConfigError(where, "empty file (expected a header t,I,V)")
-    header = [h.strip() for h in rows[0]]
-    missing = [c for c in COLUMNS if c not in header]
-    if missing:
-        raise ConfigError(
-            where, f"header must name columns t,I,V (s, A, V); missing {', '.join(missing)}"
-        )
-    idx = [header.index(c) for c in COLUMNS]
-    cols: list[list[float]] = [[], [], []]
-    for line, row in enumerate(rows[1:], start=2):
-        if not row or all(not cell.strip() for cell in row):
-            continue
-        if len(row) < len(header):
-            raise ConfigError(where, f"{len(row)} fields, header has {len(header)}", f"line {line}")
-        for j, i in enumerate(idx):
-            text = row[i].strip()
-            try:
-                value = float(text)
-            except ValueError:
-                raise ConfigError(
-                    where, f"{COLUMNS[j]} is not a number: {text!r}", f"line {line}"
-                ) from None
-            if not math.isfinite(value):
-                raise ConfigError(where, f"{COLUMNS[j]} is not finite: {text!r}", f"line {line}")
-            cols[j].append(value)
-    t, current, v = (np.asarray(c, dtype=float) for c in cols)
-    return Measurement(t, current, v, origin=where)
 
 
 def write_csv(path: str | Path, m: Measurement, extra: dict[str, np.ndarray] | None = None) -> None:

@@ -150,14 +150,6 @@ class Trace:
         return self.inputs["I"]
 
     @property
-    def v_prototype(self) -> np.ndarray:
-        return self.prototype["V"]
-
-    @property
-    def v_hardware(self) -> np.ndarray:
-        return self.hardware["V"]
-
-    @property
     def error(self) -> np.ndarray:
         """The leading output's error, rescaled hardware minus prototype."""
         return self.errors(self.primary)

@@ -75,15 +75,6 @@ class EngineModel(ModelBase):
         x = (w - self.w_peak) / (1.0 - self.w_peak)
         return self.d_peak - (self.d_peak - 1.0) * x * x
 
-    def max_torque(self, omega: float) -> float:
-        """T_max(omega), the full-load curve (full throttle torque is 1.0 times this)."""
-        w = omega / self.omega_Pmax
-        if w > _W_GUARD:
-            w = _W_GUARD
-        elif w < -_W_GUARD:
-            w = -_W_GUARD
-        return self._T_base * self.full_load(w)
-
     def observe(self, state: None) -> dict[str, float]:
         return {}
 

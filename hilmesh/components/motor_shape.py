@@ -71,17 +71,3 @@ def efficiency(tau: float, w: float, k_cu: float, k_fe: float) -> float:
     if p <= 0.0:
         return 0.0
     return p / (p + loss(tau, w, k_cu, k_fe))
-
-
-def constant_power_end(chi: float, k_bd: float, w_hi: float = 50.0) -> float:
-    """The highest w up to which the envelope still gives rated power (1/w), by bisection."""
-    if envelope(w_hi, chi, k_bd) * w_hi >= 1.0 - 1e-9:
-        return w_hi
-    lo, hi = 1.0, w_hi
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if envelope(mid, chi, k_bd) * mid >= 1.0 - 1e-9:
-            lo = mid
-        else:
-            hi = mid
-    return lo

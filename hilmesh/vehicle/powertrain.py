@@ -64,7 +64,6 @@ class VehicleSim:
         store = params.storage
         self._q = store.capacity
         self._r = store.resistance
-        self._v_nom = store.voltage
         self._v_floor = 0.25 * store.voltage  # a returned voltage below this is not believed
         self.soc = store.soc_initial if soc_initial is None else float(soc_initial)
         if not 0.0 <= self.soc <= 1.0:

@@ -61,7 +61,6 @@ class _Base:
         self.dt = dt
         self.eta_m = p.motor.efficiency
         self.eta_d = p.driveline.efficiency
-        self.i_max = p.motor.current_max
         s = p.storage
         self.p_store_max = s.power_max
         self.soc_min, self.soc_max, self.soc_target = s.soc_min, s.soc_max, s.soc_target

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from hilmesh.characterize.measurement import read_csv, write_csv
+from hilmesh.characterize.measurement import write_csv
 from hilmesh.cli import main
 from hilmesh.cli.csv_units import parse_columns, read_measurement, split_header
 from hilmesh.errors import ConfigError
@@ -43,7 +43,7 @@ def _rewrite(src: Path, dst: Path, header: list[str], scale: tuple[float, float,
 
 
 def test_headers_with_units_are_converted(si_csv: Path, tmp_path: Path) -> None:
-    ref = read_csv(si_csv)
+    ref = read_measurement(si_csv)  # the SI file as written
     path = _rewrite(
         si_csv, tmp_path / "u.csv", ["V [mV]", "note", "t (ms)", "I (mA)"], (1e3, 1e3, 1e3)
     )

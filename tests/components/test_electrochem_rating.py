@@ -114,9 +114,9 @@ def hil_errors(config: str, hardware: str, seconds: float) -> dict[str, float]:
         return float(np.sqrt(np.mean((d - d.mean()) ** 2)))
 
     return {
-        "measured": rms(v - trace.v_prototype),
+        "measured": rms(v - trace.prototype["V"]),
         "predicted": rms(trace.error),
-        "form": rms(v - trace.v_hardware),  # the plant against its own 1-RC reading
+        "form": rms(v - trace.hardware["V"]),  # the plant against its own 1-RC reading
     }
 
 

@@ -20,8 +20,22 @@ def shape(v):
     return v["chi"], v["k_bd"]
 
 
+def constant_power_end(chi: float, k_bd: float, w_hi: float = 50.0) -> float:
+    """The highest w up to which the envelope still gives rated power (1/w), by bisection."""
+    if ms.envelope(w_hi, chi, k_bd) * w_hi >= 1.0 - 1e-9:
+        return w_hi
+    lo, hi = 1.0, w_hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if ms.envelope(mid, chi, k_bd) * mid >= 1.0 - 1e-9:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def test_pm_keeps_constant_power_over_a_wider_speed_range_than_induction() -> None:
-    pm, im = ms.constant_power_end(*shape(PM)), ms.constant_power_end(*shape(IM))
+    pm, im = constant_power_end(*shape(PM)), constant_power_end(*shape(IM))
     assert pm == pytest.approx(4.556, abs=1e-3) and im == pytest.approx(IM["k_bd"])
     assert pm > 2 * im
     # Beyond the induction machine's constant-power end its torque falls as 1/w^2 ...
@@ -98,12 +112,12 @@ def test_engine_curves_peak_where_their_engine_does(name, peak_rpm, peak_nm, rat
     e = engine(name)
     rpm = math.pi / 30
     speeds = [r * rpm for r in range(600, rated_rpm + 601, 10)]
-    torques = [e.max_torque(w) for w in speeds]
+    torques = [e.torque(w, 1.0) for w in speeds]  # full throttle: the full-load curve
     best = max(range(len(speeds)), key=lambda i: torques[i])
     assert speeds[best] / rpm == pytest.approx(peak_rpm, abs=10)
     assert torques[best] == pytest.approx(peak_nm, rel=2e-3)
     rated = rated_rpm * rpm
-    assert e.max_torque(rated) * rated == pytest.approx(e.P_max, rel=1e-12)  # P_max at omega_Pmax
+    assert e.torque(rated, 1.0) * rated == pytest.approx(e.P_max, rel=1e-12)  # P_max at omega_Pmax
 
 
 def test_engine_curves_differ_in_normalised_form() -> None:

@@ -13,7 +13,6 @@ from hilmesh.similitude.envelope import rating_windows
 from hilmesh.stations.daemon.limits import (
     CommandLimiter,
     Envelope,
-    clamp_value,
     first_non_finite,
     merge,
     outside,
@@ -112,12 +111,6 @@ def test_untouched_signals_pass_and_reasons() -> None:
     assert clamps[0].reason == "not finite"
     out, clamps = limiter({"I": -math.inf}, 2.0)
     assert out == {"I": -1.0} and clamps[0].reason == "not finite"
-
-
-@given(any_float, windows(), any_float)
-def test_clamp_value(value: float, window: tuple[float, float], fallback: float) -> None:
-    out = clamp_value(value, *window, fallback)
-    assert window[0] <= out <= window[1]
 
 
 def test_envelope_rejects_bad_windows() -> None:

@@ -144,10 +144,6 @@ class Server:
         self._listeners.append(sock)
         return int(sock.getsockname()[1])
 
-    def wake_fd(self) -> int:
-        """Write end of the wake pipe (for signal.set_wakeup_fd)."""
-        return self._wake_w
-
     def stop(self) -> None:
         """Make run() return; safe from another thread or a signal handler."""
         with contextlib.suppress(OSError):

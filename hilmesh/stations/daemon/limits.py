@@ -55,17 +55,6 @@ def merge(rig: Mapping[str, Window], rating: Mapping[str, Window]) -> dict[str, 
     return {**rating, **rig}
 
 
-def clamp_value(value: float, lo: float, hi: float, fallback: float) -> float:
-    """`value` inside [lo, hi]; a NaN becomes `fallback` (itself forced inside the window)."""
-    if value != value:  # NaN: no order, so min/max would let it through
-        value = fallback if fallback == fallback else 0.0
-    if value < lo:
-        return lo
-    if value > hi:
-        return hi
-    return value
-
-
 class CommandLimiter:
     """Clamps commands against an Envelope, rate-limited relative to the last applied setpoint.
 

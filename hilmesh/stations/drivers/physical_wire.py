@@ -30,7 +30,6 @@ ORDER = tuple(physical.KINDS)
 
 # -- SCPI -----------------------------------------------------------------------------------------
 SCPI_CATALOG = "SIM:FAUL:CAT?"
-SCPI_ACTIVE = "SIM:FAUL?"
 NONE = "NONE"
 
 
