@@ -16,31 +16,40 @@ sequence is over (what `hilmesh ctl` does).
 from __future__ import annotations
 
 from collections.abc import Callable
+from enum import StrEnum
 from typing import TYPE_CHECKING, Any
 
 from hilmesh.coordinator import tunables
 from hilmesh.coordinator.states import State
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, decode_obj
+from hilmesh.mesh.vocab import Source
 
 if TYPE_CHECKING:
     from hilmesh.coordinator.binding import Binding
     from hilmesh.coordinator.node import CoordinatorNode
 
-VERBS = (
-    "status",
-    "switch",
-    "online",
-    "offline",
-    "arm",
-    "reset",
-    "stop",
-    "mark",
-    "inject",
-    "clear",
-    "set",
-    "get",
-)
+
+class Verb(StrEnum):
+    """The coordinator's control verbs: a request's `op` (a member equals its word)."""
+
+    STATUS = "status"
+    SWITCH = "switch"
+    ONLINE = "online"
+    OFFLINE = "offline"
+    ARM = "arm"
+    RESET = "reset"
+    STOP = "stop"
+    MARK = "mark"
+    INJECT = "inject"
+    CLEAR = "clear"
+    SET = "set"
+    GET = "get"
+
+
+VERBS: tuple[str, ...] = tuple(Verb)
+SWITCH_TO = (Source.HARDWARE, Source.MODEL)
+"""Where `switch` may send a binding."""
 MARK_CHARS = 200
 """The longest marker text taken."""
 ARM_WAIT_S = 2.0
@@ -106,9 +115,11 @@ def stop(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
 
 def switch(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
     to = req.get("to")
-    if to not in ("hardware", "model"):
+    if to not in SWITCH_TO:
         raise ControlError("switch needs to = 'hardware' or 'model'")
-    return online(node, req) if to == "hardware" else offline(node, req, why="operator switch")
+    if to == Source.HARDWARE:
+        return online(node, req)
+    return offline(node, req, why="operator switch")
 
 
 def online(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
@@ -131,9 +142,9 @@ def online(node: CoordinatorNode, req: dict[str, Any]) -> dict[str, Any]:
             why = (reply or {}).get("error") or "no answer"
             raise ControlError(f"station {b.hardware.station!r} did not arm: {why}")
         with node._lock:
-            b.switch("hardware", b.last_t)
+            b.switch(Source.HARDWARE, b.last_t)
             node.events.emit(
-                "transfer", binding=b.name, to="hardware", reason="operator", k=b.last_k
+                "transfer", binding=b.name, to=Source.HARDWARE, reason="operator", k=b.last_k
             )
             return _reply(node, b, note="on the hardware from the next step, without a rest step")
     why = node._arm_and_join(b, _deadline())
@@ -155,7 +166,7 @@ def offline(
             node.events.emit(
                 "transfer",
                 binding=b.name,
-                to="model",
+                to=Source.MODEL,
                 reason=why,
                 k=b.last_k,
                 offset=dict(b.transfer.offset) if b.transfer else {},
@@ -267,16 +278,16 @@ def _deadline() -> float:
 
 
 _VERBS: dict[str, Callable[[CoordinatorNode, dict[str, Any]], dict[str, Any]]] = {
-    "status": status,
-    "switch": switch,
-    "online": online,
-    "offline": offline,
-    "arm": arm,
-    "reset": reset,
-    "stop": stop,
-    "mark": mark,
-    "inject": station_fault,
-    "clear": station_fault,
-    "set": set_tunable,
-    "get": get_tunables,
+    Verb.STATUS: status,
+    Verb.SWITCH: switch,
+    Verb.ONLINE: online,
+    Verb.OFFLINE: offline,
+    Verb.ARM: arm,
+    Verb.RESET: reset,
+    Verb.STOP: stop,
+    Verb.MARK: mark,
+    Verb.INJECT: station_fault,
+    Verb.CLEAR: station_fault,
+    Verb.SET: set_tunable,
+    Verb.GET: get_tunables,
 }

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
 
 from hilmesh.configfile.check import quantity
+from hilmesh.mesh.vocab import Source
 from hilmesh.scenario.expr import COMPARE, ExprError, Node, is_condition, parse, quantity_si
 from hilmesh.scenario.recording import Missing, Recording, Window
 
@@ -34,10 +36,23 @@ class CheckError(ExprError):
     """A check that is not one of the forms."""
 
 
+class Form(StrEnum):
+    """The forms a check takes (its judge), beside a plain condition (`expr`)."""
+
+    EXPR = "expr"  # a condition over the recorded signals
+    EVENT = "event"  # an event of a kind was put
+    NONE = "none"  # no event of a kind was put
+    SHARE = "share"  # the share of steps on the hardware (or every step on one side)
+    LATE = "late"  # the share of late steps
+    BUMPLESS = "bumpless"  # a transfer's step against the steady change around it
+    RMS = "rms"  # the error's RMS, bias removed
+    BIAS = "bias"  # the error's mean
+
+
 @dataclass(frozen=True)
 class Check:
     text: str
-    kind: str  # expr, event, none, share, late, bumpless, rms, bias
+    kind: Form
     expr: Node | None = None
     span: float | None = None  # s: the window's first `span` only
     name: str = ""  # event kind
@@ -68,20 +83,22 @@ def parse_check(text: str) -> Check:
     """One check from its text; CheckError (one line) when it is not one of the forms."""
     t = text.strip()
     if m := _EVENT.match(t):
-        return Check(t, "event", name=m[1], binding=m[2] or "", span=_dur(m, 3, t))
+        return Check(t, Form.EVENT, name=m[1], binding=m[2] or "", span=_dur(m, 3, t))
     if m := _EVERY.match(t):
-        return Check(t, "share", binding=m[2] or "", bound=1.0, signal=m[1])
+        return Check(t, Form.SHARE, binding=m[2] or "", bound=1.0, signal=Source(m[1]))
     if m := _SHARE.match(t):
-        return Check(t, "share", binding=m[1], bound=float(m[2]) / 100)
+        return Check(t, Form.SHARE, binding=m[1], bound=float(m[2]) / 100)
     if m := _LATE.match(t):
-        return Check(t, "late", bound=float(m[1]) / 100)
+        return Check(t, Form.LATE, bound=float(m[1]) / 100)
     if m := _BUMP.match(t):
-        return Check(t, "bumpless", binding=m[1], signal=m[2] or "", bound=float(m[3]))
+        return Check(t, Form.BUMPLESS, binding=m[1], signal=m[2] or "", bound=float(m[3]))
     if m := _ERR.match(t):
         bound, unit, per = _bound(m.group(4) or m.group(5))
-        return Check(t, m[1], binding=m[2], signal=m[3] or "", bound=bound, unit=unit, per=per)
+        return Check(
+            t, Form(m[1]), binding=m[2], signal=m[3] or "", bound=bound, unit=unit, per=per
+        )
     if m := _NO.match(t):
-        return Check(t, "none", name=m[1], binding=m[2] or "")
+        return Check(t, Form.NONE, name=m[1], binding=m[2] or "")
     span = None
     if m := _FOR.match(t):
         t, span = m[1], _dur(m, 2, text)
@@ -91,7 +108,7 @@ def parse_check(text: str) -> Check:
         raise CheckError(f"check {text!r}: {exc}") from None
     if not is_condition(node):
         raise CheckError(f"check {text!r}: not a condition nor one of the check forms")
-    return Check(text.strip(), "expr", expr=node, span=span)
+    return Check(text.strip(), Form.EXPR, expr=node, span=span)
 
 
 def judge(check: Check, rec: Recording, win: Window, bindings: list[str]) -> Verdict:
@@ -157,8 +174,9 @@ def _share(c: Check, rec: Recording, win: Window, bindings: list[str]) -> Verdic
     worst: tuple[float, str] | None = None
     for b in [c.binding] if c.binding else bindings:
         k, hw = rec.sources(b)
-        hw = ~hw if c.signal == "model" else hw  # every step on the model: none on the hardware
-        where = " off the hardware" if c.signal == "model" else ""
+        on_model = c.signal == Source.MODEL  # every step on the model: none on the hardware
+        hw = ~hw if on_model else hw
+        where = " off the hardware" if on_model else ""
         inside = (k >= win.k0) & (k <= win.k1)
         if not inside.any():
             return Verdict(c.text, False, f"no steps of {b} in the window", f">= {c.bound:.1%}")
@@ -237,8 +255,8 @@ def _error(c: Check, rec: Recording, win: Window, _: list[str]) -> Verdict:
     if not on_hw.any():
         return Verdict(c.text, False, f"no hardware steps of {c.binding} in the window", bound)
     e = d[on_hw]
-    value = float(np.std(e)) if c.kind == "rms" else abs(float(np.mean(e)))
-    what = "RMS, bias removed," if c.kind == "rms" else "|bias|"
+    value = float(np.std(e)) if c.kind is Form.RMS else abs(float(np.mean(e)))
+    what = "RMS, bias removed," if c.kind is Form.RMS else "|bias|"
     measured = f"{what} {value / c.per:.4g}{u} over {len(e)} hardware steps"
     return Verdict(c.text, value <= c.bound, measured, bound)
 
@@ -248,12 +266,12 @@ def _p95(d: np.ndarray) -> float:
 
 
 _JUDGES = {
-    "expr": _expr,
-    "event": _event,
-    "none": _none,
-    "share": _share,
-    "late": _late,
-    "bumpless": _bumpless,
-    "rms": _error,
-    "bias": _error,
+    Form.EXPR: _expr,
+    Form.EVENT: _event,
+    Form.NONE: _none,
+    Form.SHARE: _share,
+    Form.LATE: _late,
+    Form.BUMPLESS: _bumpless,
+    Form.RMS: _error,
+    Form.BIAS: _error,
 }

@@ -6,6 +6,7 @@ units do not fit its signals (`SOC < "2 V"`) is refused the same way.
 
 from __future__ import annotations
 
+from hilmesh.mesh.vocab import Source
 from hilmesh.rig import Rig
 from hilmesh.scenario import actions
 from hilmesh.scenario.checks import Check, CheckError, parse_check
@@ -70,7 +71,7 @@ def _verb(rig: Rig, step: Step, where: str) -> None:
     if not rest:
         raise ScenarioError(f"{where}: {verb} needs a binding")
     _binding(rig, rest[0], where)
-    if verb == "switch" and (len(rest) != 2 or rest[1] not in ("hardware", "model")):
+    if verb == "switch" and (len(rest) != 2 or rest[1] not in (Source.HARDWARE, Source.MODEL)):
         raise ScenarioError(f"{where}: switch needs a binding and 'hardware' or 'model'")
     if verb != "switch" and len(rest) != 1:
         raise ScenarioError(f"{where}: {verb} takes one binding")

@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hilmesh.mesh.vocab import Source
 from hilmesh.record.columns import Column
-from hilmesh.scenario.checks import CheckError, judge, parse_check
+from hilmesh.scenario.checks import CheckError, Form, judge, parse_check
 from hilmesh.scenario.expr import ExprError, check_units, parse
 from hilmesh.scenario.recording import Recording, Window
 
@@ -98,6 +99,24 @@ def test_bad_checks_are_refused() -> None:
     for bad in ("sim/b/out.V", "late <= lots", "sim/b/out.V < 1 for ever"):
         with pytest.raises((CheckError, ExprError)):
             parse_check(bad)
+
+
+def test_each_check_text_is_one_form_of_a_closed_set() -> None:
+    forms = {
+        "sim/b/out.V < 15": Form.EXPR,
+        "event transfer b within 2 s": Form.EVENT,
+        "no fault b": Form.NONE,
+        "hardware b >= 90 %": Form.SHARE,
+        "every step on the model b": Form.SHARE,
+        "late <= 5 %": Form.LATE,
+        "bumpless b V <= 3 x": Form.BUMPLESS,
+        "rms b V <= '50 mV'": Form.RMS,
+        "bias b <= '0.1 V'": Form.BIAS,
+    }
+    for text, form in forms.items():
+        assert parse_check(text).kind is form, text
+    assert parse_check("every step on the model b").signal is Source.MODEL
+    assert parse_check("every step on the hardware").signal == "hardware"
 
 
 def test_rms_and_bias_of_the_error_over_the_hardware_steps_only() -> None:

@@ -16,6 +16,7 @@ import pytest
 from hilmesh.components import registry
 from hilmesh.emulators.instrument import Instrument, plant_for
 from hilmesh.emulators.instrument import scpi as scpi_parse
+from hilmesh.stations.drivers import scpi_settings
 from hilmesh.stations.links.scpi_profile import load_profile
 from tests.conftest import Proc, Spawner
 
@@ -163,6 +164,20 @@ def test_wall_clock_advances_the_model_between_commands() -> None:
     assert soc1 == pytest.approx(soc0 - 10.0 * 2.0 / q, rel=1e-9)
     assert inst.handle("SIM:STEP 0.01") is None  # only in command-clock mode
     assert drain(inst) == ['-221,"Settings conflict"']
+
+
+def test_the_clock_is_one_closed_set_for_the_driver_and_the_instrument() -> None:
+    """Parsed at each edge (the driver's URL, the instrument's argument) into a Clock, one line
+    naming the two words otherwise; a member equals its word, so the URL stays the same."""
+    wall, command = scpi_settings.Clock
+    assert (wall, command) == ("wall", "command")
+    assert make(clock="command")[0].clock is command
+    assert make()[0].clock is wall
+    with pytest.raises(ValueError, match="clock must be 'wall' or 'command', not 'sundial'"):
+        make(clock="sundial")
+    url = "scpi+serial:///dev/null"
+    assert scpi_settings.resolve(url, {"clock": "command"})[1].clock is command
+    assert scpi_settings.resolve(url, {})[1].clock is wall
 
 
 def test_command_clock_steps_exactly_like_the_model() -> None:

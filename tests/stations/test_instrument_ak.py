@@ -18,6 +18,7 @@ from hilmesh.stations.daemon.core import FAULT, STANDBY, StationCore
 from hilmesh.stations.daemon.limits import Envelope
 from hilmesh.stations.drivers import DriverError, driver_for_url
 from hilmesh.stations.drivers.ak import RPM, AkDriver
+from hilmesh.stations.drivers.ak_wire import AkCode, AkMode
 from tests.conftest import Proc, Spawner
 
 ENGINE = "toyota-1p8l-90kw"
@@ -43,6 +44,18 @@ def test_frames_parse_strictly() -> None:
     assert parse(" ASTZ") == ("ASTZ", "", "")
     for bad in ("", " AST", " astz K0", " ASTZK0", " A1TZ K0"):
         assert parse(bad) is None, bad
+
+
+def test_the_modes_are_one_closed_set_both_ends_share() -> None:
+    """The emulator keeps its mode as an AkMode, the wire word of which the driver compares."""
+    assert [m.value for m in AkMode] == ["SREM", "STBY", "SMAN"]
+    assert f" {AkCode.STATUS} K0" == " ASTZ K0" and AkCode("EWDG") is AkCode.WATCHDOG
+    d, _ = dyno()
+    assert d.mode is AkMode.MANUAL
+    for code, mode in (("SREM", AkMode.REMOTE), ("STBY", AkMode.STANDBY), ("SMAN", AkMode.MANUAL)):
+        assert d.handle(f" {code} K0") == f" {code} 0"
+        assert d.mode is mode
+        assert d.handle(" ASTZ K0") == f" ASTZ 0 {mode.value} OK"
 
 
 def test_modes_refusals_and_ranges() -> None:

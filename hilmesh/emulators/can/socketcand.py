@@ -27,6 +27,7 @@ import queue
 import socket
 import threading
 import time
+from enum import StrEnum
 from typing import Any
 
 import can
@@ -91,13 +92,22 @@ def split_messages(buffer: str) -> tuple[list[str], str, int]:
 
 
 # -- the server -----------------------------------------------------------------------------------
+class Mode(StrEnum):
+    """A socketcand client's place in the handshake: greeted, a bus opened, raw frames flowing
+    (the words socketcand's own messages use)."""
+
+    HELLO = "hello"
+    OPEN = "open"
+    RAW = "raw"
+
+
 class _Client:
     """One connected client: its socket, where it is in the exchange, its bad lines."""
 
     def __init__(self, sock: socket.socket, peer: str) -> None:
         self.sock = sock
         self.peer = peer
-        self.state = "hello"  # -> open -> raw
+        self.state = Mode.HELLO
         self.raw_since = 0.0
         self.live = False  # frames flow to it
         self.bad = 0
@@ -174,7 +184,7 @@ class SocketcandBus(can.BusABC):
         with self._lock:
             clients = list(self._clients)
         for client in clients:
-            if client is source or client.state != "raw":
+            if client is source or client.state is not Mode.RAW:
                 continue
             if not client.live and now - client.raw_since < self.hold:
                 continue
@@ -226,16 +236,16 @@ class SocketcandBus(can.BusABC):
         words = message[1:-1].split()
         if words == ["echo"]:
             client.write(b"< echo >")
-        elif client.state == "hello" and len(words) == 2 and words[0] == "open":
+        elif client.state is Mode.HELLO and len(words) == 2 and words[0] == "open":
             if words[1] == self.channel:
-                client.state = "open"
+                client.state = Mode.OPEN
                 client.write(b"< ok >")
             else:
                 client.write(f"< error no bus {words[1]} here (serving {self.channel}) >".encode())
-        elif client.state == "open" and words == ["rawmode"]:
-            client.state, client.raw_since = "raw", time.monotonic()
+        elif client.state is Mode.OPEN and words == ["rawmode"]:
+            client.state, client.raw_since = Mode.RAW, time.monotonic()
             client.write(b"< ok >")
-        elif client.state == "raw" and words[:1] == ["send"]:
+        elif client.state is Mode.RAW and words[:1] == ["send"]:
             try:
                 msg = parse_send(message)
             except ValueError as exc:
@@ -251,7 +261,7 @@ class SocketcandBus(can.BusABC):
             self._deliver(msg, client)
         else:
             self._bad(client, f"unexpected {message[:40]!r} in {client.state} state")
-            if client.state != "raw":
+            if client.state is not Mode.RAW:
                 client.write(b"< error unexpected command >")
 
     def _bad(self, client: _Client, why: str, n: int = 1) -> None:

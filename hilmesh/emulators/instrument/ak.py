@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hilmesh.components.base import Model
+from hilmesh.stations.drivers.ak_wire import AkCode, AkMode
 
 RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
 PERCENT = 0.01
@@ -97,7 +98,7 @@ class AkDyno:
         self.sets, self.reads = channels(model)
         self.state: Any = model.initial()
         self.inputs = {name: 0.0 for name in model.spec.inputs}
-        self.mode = "SMAN"
+        self.mode = AkMode.MANUAL
         self.enabled = False
         self.fault: str | None = None
         self.errors: list[int] = []
@@ -127,7 +128,7 @@ class AkDyno:
         return self._reply(code, status, reply)
 
     def poll(self) -> float | None:
-        if self.watchdog <= 0 or self.mode != "SREM" or not self.enabled:
+        if self.watchdog <= 0 or self.mode is not AkMode.REMOTE or not self.enabled:
             return None
         left = self._heard + self.watchdog - self.now()
         if left > 0:
@@ -147,7 +148,8 @@ class AkDyno:
 
     def _standby(self) -> None:
         self.enabled = False
-        self.mode = "STBY" if self.mode != "SMAN" else "SMAN"
+        if self.mode is not AkMode.MANUAL:
+            self.mode = AkMode.STANDBY
         for channel in self.sets.values():
             if channel.scale == PERCENT:  # throttle / torque command to zero
                 self.inputs[channel.signal] = 0.0
@@ -157,31 +159,31 @@ class AkDyno:
         return {**self.inputs, **{k: float(v) for k, v in out.items()}}
 
     def _execute(self, code: str, data: str) -> tuple[int, str]:
-        if code == "ASTZ":
+        if code == AkCode.STATUS:
             return OK, f"{self.mode} {'FAULT' if self.fault else 'OK'}"
-        if code == "ASTF":
+        if code == AkCode.ERRORS:
             found, self.errors = self.errors, []
             return OK, " ".join(str(e) for e in found) or "0"
-        if code == "SRES":
+        if code == AkCode.RESET:
             self.fault = None
             self.errors = []
             return OK, ""
-        if self.fault is not None and code[0] in "SE" and code != "SMAN":
+        if self.fault is not None and code[0] in "SE" and code != AkMode.MANUAL:
             return FAULT, ""
-        if code == "SREM":
-            self.mode, self.enabled = "SREM", True
+        if code == AkMode.REMOTE:
+            self.mode, self.enabled = AkMode.REMOTE, True
             return OK, ""
-        if code == "STBY":
-            if self.mode == "SMAN":
+        if code == AkMode.STANDBY:
+            if self.mode is AkMode.MANUAL:
                 return NOT_REMOTE, ""
-            self.mode = "STBY"
+            self.mode = AkMode.STANDBY
             self._standby()
             return OK, ""
-        if code == "SMAN":
+        if code == AkMode.MANUAL:
             self._standby()
-            self.mode = "SMAN"
+            self.mode = AkMode.MANUAL
             return OK, ""
-        if code == "EWDG":
+        if code == AkCode.WATCHDOG:
             value = float(data)
             if not 0.0 <= value <= MAX_WATCHDOG:
                 return OUT_OF_RANGE, ""
@@ -198,7 +200,7 @@ class AkDyno:
         value = float(data) * channel.scale
         if not math.isfinite(value):
             return BAD_DATA, ""
-        if self.mode == "SMAN":
+        if self.mode is AkMode.MANUAL:
             return NOT_REMOTE, ""
         if not self.enabled and channel.scale == PERCENT and value != 0.0:
             return DISABLED, ""

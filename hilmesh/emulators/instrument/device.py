@@ -20,6 +20,7 @@ from hilmesh.emulators.instrument import scpi
 from hilmesh.emulators.instrument.faults import FaultBox
 from hilmesh.emulators.instrument.plant import Drive, Plant, PlantTrip, Port
 from hilmesh.emulators.instrument.scpi import ScpiError
+from hilmesh.stations.drivers.scpi_settings import Clock
 from hilmesh.stations.links.scpi_profile import Emulation
 
 QUEUE_SIZE = 10
@@ -58,16 +59,16 @@ class Instrument:
         emulation: Emulation,
         *,
         measured_current: str = "source_positive",
-        clock: str = "wall",
+        clock: str = Clock.WALL,
         watchdog: float = 0.0,
         now: Callable[[], float] = time.monotonic,
     ) -> None:
-        if clock not in ("wall", "command"):
+        if clock not in tuple(Clock):
             raise ValueError(f"clock must be 'wall' or 'command', not {clock!r}")
         self.plant = plant
         self.emulation = emulation
         self.current_sign = -1.0 if measured_current == "source_positive" else 1.0
-        self.clock = clock
+        self.clock = Clock(clock)
         self.now = now
         self.drive = Drive()
         self.protections = self._default_protections()
@@ -124,7 +125,7 @@ class Instrument:
                 self._trip("watchdog")
             else:
                 waits.append(left)
-        if self.clock == "wall" and self.drive.output:
+        if self.clock is Clock.WALL and self.drive.output:
             waits.append(0.1)  # protections follow the model while the output is on
         return min(waits) if waits else None
 
@@ -161,7 +162,7 @@ class Instrument:
             self.errors.append((code, message))
 
     def _advance_wall(self, now: float) -> None:
-        if self.clock != "wall":
+        if self.clock is not Clock.WALL:
             return
         dt = now - self._t_model
         self._t_model = now
@@ -378,7 +379,7 @@ class Instrument:
         if query:
             raise scpi.UNDEFINED_HEADER
         dt = scpi.number(params, "s", 0.0, MAX_SIM_STEP)
-        if self.clock != "command":
+        if self.clock is not Clock.COMMAND:
             raise scpi.CONFLICT
         if dt > 0:
             self._advance(dt)  # one model step: the same trace as sim://

@@ -31,6 +31,7 @@ from typing import Any
 
 from hilmesh.errors import ConfigError
 from hilmesh.stations.drivers import Driver, DriverError, scheme_of
+from hilmesh.stations.drivers.ak_wire import AkCode, AkMode
 from hilmesh.stations.drivers.settings import number_setting, seconds_setting
 from hilmesh.stations.errors import LinkDown
 from hilmesh.stations.links.scpi_profile import DEFAULT_NUMBER
@@ -128,7 +129,7 @@ class AkDriver(Driver):
 
     def check(self) -> None:
         """The status query: DriverError when the controller is gone or reports a fault."""
-        status = self._ask("ASTZ")
+        status = self._ask(AkCode.STATUS)
         if "FAULT" in status.split():
             raise DriverError(f"{self.url}: the controller reports a latched fault ({status!r})")
 
@@ -139,19 +140,19 @@ class AkDriver(Driver):
             port, "\x03", self.timeout, self.spacing, self.timeouts, self.address, start="\x02"
         )
         try:
-            status = self._ask("ASTZ")
+            status = self._ask(AkCode.STATUS)
             if "FAULT" in status.split():
                 raise DriverError(
                     f"{self.url}: the controller reports a latched fault "
                     f"({status!r}); an operator must reset it"
                 )
-            self._ask("SREM")  # take control from the front panel
+            self._ask(AkMode.REMOTE)  # take control from the front panel
             if self.watchdog is not None:
-                self._ask("EWDG", format(self.watchdog, ".6g"))
-            self._ask("STBY")  # drive disabled until the first setpoint
+                self._ask(AkCode.WATCHDOG, format(self.watchdog, ".6g"))
+            self._ask(AkMode.STANDBY)  # drive disabled until the first setpoint
             self.enabled = False
-            self.mode = self._ask("ASTZ").split()[0]
-            if self.mode != "STBY":
+            self.mode = self._ask(AkCode.STATUS).split()[0]
+            if self.mode != AkMode.STANDBY:
                 raise DriverError(f"{self.url}: controller did not go to standby: {self.mode!r}")
         except DriverError:
             self._drop()
@@ -168,7 +169,7 @@ class AkDriver(Driver):
             if not math.isfinite(value):
                 raise DriverError(f"{self.url}: setpoint {name} = {value!r} is not finite")
         if not self.enabled:
-            self._ask("SREM")  # drive enable
+            self._ask(AkMode.REMOTE)  # drive enable
             self.enabled = True
         try:
             for name, value in setpoints.items():
@@ -192,7 +193,7 @@ class AkDriver(Driver):
             return
         self.enabled = False
         set_code = CODES[self.component][TORQUE_COMMAND[self.component]][0]
-        for code, data in ((set_code, "0"), ("STBY", "")):
+        for code, data in ((set_code, "0"), (AkMode.STANDBY, "")):
             try:
                 self._ask(code, data)
             except LinkDown as exc:
@@ -206,7 +207,7 @@ class AkDriver(Driver):
             return
         self.safe()
         try:
-            self._ask("SMAN")  # hand the controller back to the front panel
+            self._ask(AkMode.MANUAL)  # hand the controller back to the front panel
         except DriverError as exc:
             log.warning("%s: could not hand back to manual: %s", self.url, exc)
         self._drop()
@@ -215,14 +216,14 @@ class AkDriver(Driver):
         """Clear the controller's latched fault (an operator's reset); on a closed driver over
         a link of its own, since `open()` refuses a controller that reports one."""
         if self.link is not None:
-            self._ask("SRES")
+            self._ask(AkCode.RESET)
             return
         port = open_port(self.url, self._target, self.baud, self.timeout)
         self.link = Link(
             port, "\x03", self.timeout, self.spacing, self.timeouts, self.address, start="\x02"
         )
         try:
-            self._ask("SRES")
+            self._ask(AkCode.RESET)
         finally:
             self._drop()
 
@@ -249,9 +250,9 @@ class AkDriver(Driver):
         status = int(match.group("status"))
         if status != 0:
             errors = ""
-            if code != "ASTF":
+            if code != AkCode.ERRORS:
                 with contextlib.suppress(DriverError):
-                    errors = f"; error list {self._ask('ASTF')!r}"
+                    errors = f"; error list {self._ask(AkCode.ERRORS)!r}"
             why = STATUS.get(status, "error")
             raise DriverError(f"{self.url}: {code} {data} refused: status {status} ({why}){errors}")
         return match.group("data") or ""

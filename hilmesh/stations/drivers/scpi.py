@@ -37,7 +37,7 @@ from hilmesh.errors import ConfigError
 from hilmesh.stations.drivers import Driver, DriverError, Window
 from hilmesh.stations.drivers.scpi_direction import CURRENTS, direction_plan, validate
 from hilmesh.stations.drivers.scpi_faults import ScpiFaults
-from hilmesh.stations.drivers.scpi_settings import resolve
+from hilmesh.stations.drivers.scpi_settings import Clock, resolve
 from hilmesh.stations.errors import LinkDown
 from hilmesh.stations.links import scpi_line
 from hilmesh.stations.links.line import LineLink
@@ -122,7 +122,7 @@ class ScpiDriver(ScpiFaults, Driver):
         whose `baud` was given (a pty or a USB CDC port ignores the baud rate, so the default
         one does not count); 0 with spacing 0 otherwise: only the round trip bounds it."""
         s, p = self.settings, self.profile
-        lines = scpi_line.lines_per_step(s.compound, len(s.measure), s.clock == "command")
+        lines = scpi_line.lines_per_step(s.compound, len(s.measure), s.clock == Clock.COMMAND)
         example = p.format(12.345)
         units = [p.setpoints[n].set.format(value=example) for n in ("sink_current", "voltage")]
         units += [p.setpoints[n].get for n in ("sink_current", "voltage")]
@@ -202,7 +202,7 @@ class ScpiDriver(ScpiFaults, Driver):
     def apply(self, setpoints: Mapping[str, float], t: float) -> None:
         validate(self.url, setpoints)
         try:
-            if self.settings.clock == "command":
+            if self.settings.clock == Clock.COMMAND:
                 step = self._step_unit(t)
                 if step is not None:
                     self._link().send(step)
@@ -225,7 +225,7 @@ class ScpiDriver(ScpiFaults, Driver):
             return self.measure()
         validate(self.url, setpoints)
         try:
-            step = self._step_unit(t) if self.settings.clock == "command" else None
+            step = self._step_unit(t) if self.settings.clock == Clock.COMMAND else None
             fmt = self.profile.format
             writes = [
                 (name, fmt(value))

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any
 
 from hilmesh.errors import ConfigError
@@ -29,12 +30,22 @@ SETTINGS = (
     "backend",
     *PROTECTIONS,
 )
+
+
+class Clock(StrEnum):
+    """What advances an instrument's model: real time, or only the profile's step command (so a
+    lockstep rig's instrument follows the sim's steps however long each takes)."""
+
+    WALL = "wall"
+    COMMAND = "command"
+
+
 DEFAULTS: dict[str, Any] = {
     "baud": 115200,
     "timeout": 0.2,
     "timeouts": 3,
     "spacing": 0.005,
-    "clock": "wall",
+    "clock": Clock.WALL,
     "measure": "V,I",
 }
 
@@ -48,7 +59,7 @@ class Settings:
     timeouts: int  # consecutive timeouts before the instrument counts as frozen
     spacing: float  # minimum time between commands
     watchdog: float | None  # instrument communication watchdog to arm (None: leave it)
-    clock: str  # wall | command (send the profile's step before each setpoint)
+    clock: Clock  # command: send the profile's step before each setpoint
     vmin: float | None  # voltage setpoint while discharging (sinking); None: from the V limit
     vmax: float | None  # voltage setpoint while charging (sourcing); None: from the V limit
     measure: tuple[str, ...]  # signals measure() returns
@@ -69,10 +80,10 @@ def resolve(url: str, query: Mapping[str, str]) -> tuple[Profile, Settings]:
         if key not in SETTINGS or key == "profile":
             raise ConfigError(profile.origin, "unknown setting", f"settings.{key}")
     merged: dict[str, Any] = {**DEFAULTS, **profile.settings, **query}
-    clock = str(merged["clock"])
-    if clock not in ("wall", "command"):
+    if str(merged["clock"]) not in tuple(Clock):
         raise ConfigError(url, "must be wall or command", "clock")
-    if clock == "command" and "step" not in profile.commands:
+    clock = Clock(str(merged["clock"]))
+    if clock is Clock.COMMAND and "step" not in profile.commands:
         raise ConfigError(url, f"profile {profile.name} has no `step` command", "clock")
     measure = tuple(s.strip() for s in str(merged["measure"]).split(",") if s.strip())
     for signal in measure:

@@ -35,6 +35,7 @@ import math
 import threading
 import time
 from collections.abc import Mapping
+from enum import StrEnum
 from typing import TYPE_CHECKING, Any
 
 import can
@@ -86,6 +87,13 @@ def bus_kwargs(url: str, query: Mapping[str, str]) -> dict[str, Any]:
     return out
 
 
+class Wait(StrEnum):
+    """How fresh a measurement must be (the URL's `wait`)."""
+
+    LATEST = "latest"  # the newest frame within its message's timeout
+    NEXT = "next"  # a frame that arrived after the step's commands went out
+
+
 class CanDriver(CanFaults, DeviceStates, Driver):
     """One CAN device (inverter, engine or fuel-cell controller, BMS) through a map and a DBC."""
 
@@ -107,9 +115,10 @@ class CanDriver(CanFaults, DeviceStates, Driver):
         self.map = load_map(query["map"], query.get("dbc") or None)
         self.component = self.map.component
         merged: dict[str, Any] = {**self.map.settings, **query}
-        self.wait = str(merged.get("wait", "latest"))
-        if self.wait not in ("latest", "next"):
+        wait = str(merged.get("wait", Wait.LATEST))
+        if wait not in tuple(Wait):
             raise ConfigError(url, "must be latest or next", "wait")
+        self.wait = Wait(wait)
         self.bad_limit = int(number_setting(url, "bad_limit", merged.get("bad_limit", 3), 1, 1000))
         self.max_step = int(number_setting(url, "max_step", merged.get("max_step", 2), 1, 255))
         timeout = merged.get("timeout")
@@ -162,7 +171,7 @@ class CanDriver(CanFaults, DeviceStates, Driver):
         """The slowest command cycle (a step shorter than it never reaches the device), plus the
         slowest measurement cycle when each step waits for the frames that follow it."""
         command = max(m.cycle for m in self.map.commands.values())
-        if self.wait == "latest":
+        if self.wait is Wait.LATEST:
             return command
         return command + max((m.cycle for m in self.map.measurements.values()), default=0.0)
 
@@ -276,10 +285,10 @@ class CanDriver(CanFaults, DeviceStates, Driver):
         inbox = self.inbox
         signals = {s.name: m for m in self.map.measurements.values() for s in m.signals}
         longest = max((self.timeout or m.timeout) for m in self.map.measurements.values())
-        if self.wait == "next":  # the command's own frames go out first, at their cycle
+        if self.wait is Wait.NEXT:  # the command's own frames go out first, at their cycle
             longest += max(m.cycle for m in self.map.commands.values())
         deadline = time.monotonic() + longest
-        since = math.inf if self.wait == "next" and generation else -math.inf
+        since = math.inf if self.wait is Wait.NEXT and generation else -math.inf
         with self.lock:
             while True:
                 if inbox.fault is not None:
