@@ -288,6 +288,7 @@ def step_breakdown(n: int = 20000) -> dict[str, float]:
     out["driver (sim://, apply + measure)"] = per(
         lambda i: (driver.apply({"I": 1.0}, i * 0.01), driver.measure())
     )
+    from hilmesh.mesh.events import EventStream
     from hilmesh.stations.daemon.core import StationCore
     from hilmesh.stations.daemon.limits import Envelope
 
@@ -301,7 +302,7 @@ def step_breakdown(n: int = 20000) -> dict[str, float]:
         Envelope({"I": (-500.0, 500.0)}),
         2.0,
         lambda b: None,
-        lambda e: None,
+        EventStream("cycler"),  # never started: events queue, nothing is put
         step=0.01,
     )
     core.arm()

@@ -29,7 +29,6 @@ import zenoh
 
 from hilmesh.components import registry
 from hilmesh.coordinator.binding import Binding, Output, Result
-from hilmesh.coordinator.events import EventStream
 from hilmesh.coordinator.groups import StationGroups
 from hilmesh.coordinator.heard import MeshHeard
 from hilmesh.coordinator.links import LinkStats
@@ -44,6 +43,7 @@ from hilmesh.mesh.codec import (
     encode,
     encode_obj,
 )
+from hilmesh.mesh.events import CONGESTION, EventStream
 from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
 from hilmesh.mesh.node import Node
 from hilmesh.mesh.vocab import Source
@@ -127,9 +127,7 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
         d, k = self.decls, self.keys
         # Events wait for a congested link rather than being dropped after 1 ms: they have
         # their own thread, so the wait costs the step path nothing.
-        self.events.start(
-            d.publisher(k.event(NAME), congestion_control=zenoh.CongestionControl.BLOCK)
-        )
+        self.events.start(d.publisher(k.event(NAME), congestion_control=CONGESTION).put)
         for name, b in self.bindings.items():
             cmd = d.publisher(k.cmd(b.config.station)) if b.config.station else None
             self._pubs[name] = (d.publisher(k.sim_out(name)), d.publisher(k.sim_model(name)), cmd)

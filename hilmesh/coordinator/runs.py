@@ -20,9 +20,9 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 
 from hilmesh.coordinator.binding import Binding, Result
-from hilmesh.coordinator.events import EventStream
 from hilmesh.coordinator.states import State
 from hilmesh.mesh.codec import CodecError, Message, encode
+from hilmesh.mesh.events import EventStream
 from hilmesh.mesh.vocab import Source
 
 WATCH_S = 0.01

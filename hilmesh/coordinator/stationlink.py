@@ -18,11 +18,11 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 
 from hilmesh.coordinator.binding import Binding, Hardware, Result
-from hilmesh.coordinator.events import EventStream
 from hilmesh.coordinator.links import LinkStats
 from hilmesh.coordinator.states import State
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh.codec import CodecError, decode_obj, encode_obj
+from hilmesh.mesh.events import EventStream
 from hilmesh.mesh.keys import Keys
 from hilmesh.rig import Rig
 from hilmesh.similitude.law import ScalingLaw

@@ -28,7 +28,8 @@ import zenoh
 from hilmesh.components import registry
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh import presence
-from hilmesh.mesh.codec import CodecError, encode_obj, make_event
+from hilmesh.mesh.codec import CodecError, encode_obj
+from hilmesh.mesh.events import CONGESTION, EventStream
 from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
 from hilmesh.mesh.node import Node, NodeError
 from hilmesh.mesh.vocab import Source
@@ -123,7 +124,8 @@ class SimHostNode(Node):
         self.outages = self.gaps.past
         self._answers: Answers = queue.SimpleQueue()
         self._coord_alive = threading.Event()
-        self._event_pub: Any = None
+        self.events = EventStream(NAME)  # off the pacer: its own thread puts them
+        self._event = self.events.emit
         self._stats_pub: Any = None
         self._result: dict[str, Any] = {}
         self._by_name = {name: kind for kind, name in self.bound.items()}
@@ -142,7 +144,7 @@ class SimHostNode(Node):
         presence.claim(session, self.keys, NAME, "a sim host")
         d, k = self.decls, self.keys
         self.link.open(d, k, self._answers)
-        self._event_pub = d.publisher(k.event(NAME))
+        self.events.start(d.publisher(k.event(NAME), congestion_control=CONGESTION).put)
         self._stats_pub = d.publisher(k.stats(NAME))
         d.liveliness_subscriber(k.alive_all(), self._on_alive, history=True)
 
@@ -168,10 +170,6 @@ class SimHostNode(Node):
         elif name.startswith("recorder") and put and self.outages:
             for past in list(self.outages):  # a recorder back on the mesh: the gaps it missed
                 self._event("outage", None, **past)
-
-    def _event(self, kind: str, k: int | None = None, **detail: Any) -> None:
-        with contextlib.suppress(CodecError, zenoh.ZError):
-            self._event_pub.put(encode_obj(make_event(kind, NAME, k=k, **detail)))
 
     def _put_stats(self, final: bool = False) -> None:
         block = self.step_stats.block(final)
@@ -354,6 +352,7 @@ class SimHostNode(Node):
             self._event("outage", None, **past)
         summary = self.run_summary()
         self._event("done", k=stats.steps, n=n, **summary)
+        self.events.sync()  # `done` on the wire before the run's end is told otherwise
         if self.progress is not None:
             self.progress(stats.steps, n)
         return summary
@@ -375,6 +374,10 @@ class SimHostNode(Node):
             late=st.per_binding[binding],
             late_max_ms=round(st.late_max_ns / 1e6, 3),
         )
+
+    def on_close(self) -> list[str]:
+        self.events.close()  # the last events (outages, `done`) out before the publisher goes
+        return []
 
     def run_summary(self) -> dict[str, Any]:
         summary = self.step_stats.summary()

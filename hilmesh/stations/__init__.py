@@ -3,7 +3,7 @@
 Three layers, imports pointing down only:
 
 - `daemon/`: the station process: plan (the rig resolved, no I/O), core (state machine,
-  limits, the step path), node (the mesh), and the command stream, envelope and events it checks;
+  limits, the step path), node (the mesh), and the command stream and envelope it checks;
 - `drivers/`: the `Driver` contract and its backends chosen by URL (sim, scpi, ak, fuelcell,
   can): setpoints and measurements in SI by signal name, an instrument's protocol underneath;
 - `links/`: how lines reach an instrument: pyserial and VISA links with their query loop, SCPI's

@@ -34,11 +34,10 @@ def _ask(node: CoordinatorNode, **req: Any) -> dict[str, Any]:
 
 
 def _events(node: CoordinatorNode) -> list[dict[str, Any]]:
-    out = []
-    while not node.events._queue.empty():
-        payload = node.events._queue.get()
-        if payload is not None:
-            out.append(decode_obj(payload))
+    """The events queued so far: the stream (never started with no mesh) put into a list."""
+    out: list[dict[str, Any]] = []
+    node.events.start(lambda payload: out.append(decode_obj(payload)))
+    assert node.events.close()
     return out
 
 

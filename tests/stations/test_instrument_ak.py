@@ -7,13 +7,13 @@ from __future__ import annotations
 import os
 import time
 import tty
-from typing import Any
 
 import pytest
 
 from hilmesh.components import registry
 from hilmesh.emulators.instrument.ak import AkDyno, parse
 from hilmesh.mesh.codec import Message, decode, encode
+from hilmesh.mesh.events import EventStream
 from hilmesh.stations.daemon.core import FAULT, STANDBY, StationCore
 from hilmesh.stations.daemon.limits import Envelope
 from hilmesh.stations.drivers import DriverError, driver_for_url
@@ -185,7 +185,6 @@ def test_a_station_reset_clears_the_controllers_latched_fault(spawn: Spawner) ->
     driver = ak(f"ak+serial://{path}?spacing=0&watchdog=0.3")
     driver.open()
     meas: list[Message] = []
-    events: list[dict[str, Any]] = []
     core = StationCore(
         name="dyno",
         component="engine",
@@ -196,7 +195,7 @@ def test_a_station_reset_clears_the_controllers_latched_fault(spawn: Spawner) ->
         envelope=Envelope({"omega": (0.0, 600.0), "theta_cmd": (0.0, 1.0), "T": (-50.0, 200.0)}),
         cmd_timeout=30.0,
         put_meas=lambda b: meas.append(decode(b)),
-        put_event=events.append,
+        events=EventStream("dyno"),  # never started: the test reads no events
         step=0.01,
     )
 

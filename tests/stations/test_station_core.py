@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import math
+import weakref
 from typing import Any
 
 import msgpack
 import pytest
 
 from hilmesh.components import registry
-from hilmesh.mesh.codec import Message, decode, encode, encode_obj
-from hilmesh.stations.daemon.core import ARMED, EVENT_INTERVAL, FAULT, STANDBY, StationCore
+from hilmesh.mesh.codec import Message, decode, decode_obj, encode, encode_obj
+from hilmesh.mesh.events import INTERVAL_S, EventStream
+from hilmesh.stations.daemon.core import ARMED, FAULT, STANDBY, StationCore
 from hilmesh.stations.daemon.limits import Envelope
 from hilmesh.stations.drivers import driver_for_url
 
@@ -18,14 +20,17 @@ URL = "sim://battery?rating=odyssey-pc680"
 
 
 class Rig:
-    """A core wired to lists instead of the mesh."""
+    """A core wired to lists instead of the mesh (its events through a real EventStream)."""
 
     def __init__(
         self, url: str = URL, limits: Any = None, rates: Any = None, timeout: float = 1.0
     ) -> None:
         self.now = 0.0
         self.meas: list[Message] = []
-        self.events: list[dict[str, Any]] = []
+        self._events: list[dict[str, Any]] = []
+        self.stream = EventStream("cycler", clock=lambda: self.now)
+        self.stream.start(lambda b: self._events.append(decode_obj(b)))
+        weakref.finalize(self, self.stream.close, 1.0)  # its thread ends with the test
         self.driver = driver_for_url(url)
         self.driver.open()
         self.core = StationCore(
@@ -41,13 +46,19 @@ class Rig:
             ),
             cmd_timeout=timeout,
             put_meas=lambda b: self.meas.append(decode(b)),
-            put_event=self.events.append,
+            events=self.stream,
             step=0.01,
             clock=lambda: self.now,
         )
 
     def cmd(self, k: int, current: float, t: float | None = None) -> None:
         self.core.on_cmd(encode(Message(k, k * 0.01 if t is None else t, {"I": current})))
+
+    @property
+    def events(self) -> list[dict[str, Any]]:
+        """What the stream has put so far, once everything queued is out."""
+        assert self.stream.sync()
+        return self._events
 
     def kinds(self) -> list[str]:
         return [e["kind"] for e in self.events]
@@ -117,8 +128,8 @@ def test_clamp_events_rate_limited_with_count() -> None:
         r.cmd(k, 999.0)
         r.now += 0.001
     clamps = [e for e in r.events if e["kind"] == "clamp"]
-    assert 1 <= len(clamps) <= 1 + 50 * 0.001 / EVENT_INTERVAL + 1
-    r.now += EVENT_INTERVAL
+    assert 1 <= len(clamps) <= 1 + 50 * 0.001 / INTERVAL_S + 1
+    r.now += INTERVAL_S
     r.core.tick()  # the held-back last one goes out
     clamps = [e for e in r.events if e["kind"] == "clamp"]
     assert sum(1 + e["suppressed"] for e in clamps) == 50 == r.core.counters["clamped"]

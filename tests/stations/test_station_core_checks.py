@@ -9,8 +9,8 @@ from typing import Any
 import pytest
 
 from hilmesh.mesh.codec import Message, encode, encode_obj
+from hilmesh.mesh.events import INTERVAL_S
 from hilmesh.stations.daemon.core import ARMED, CHECK_S, FAULT, PAUSE_S, STANDBY
-from hilmesh.stations.daemon.events import EVENT_INTERVAL
 from hilmesh.stations.daemon.stream import MAX_GAP
 from hilmesh.stations.drivers import DriverError
 from tests.stations.test_station_core import URL, Rig
@@ -54,7 +54,7 @@ def test_far_future_and_old_k_are_refused_and_counted() -> None:
     c = r.core.counters
     assert c["k_refused"] == 4 and c["t_refused"] == 0 and c["applied"] == 2
     assert r.driver.applies == 2  # type: ignore[attr-defined]
-    r.now += EVENT_INTERVAL
+    r.now += INTERVAL_S
     r.core.tick()  # the held-back one goes out with the count
     refused = [e for e in r.events if e["kind"] == "k_refused"]
     assert sum(1 + e["suppressed"] for e in refused) == 4
@@ -195,7 +195,7 @@ def test_intruder_reported_rate_limited() -> None:
     assert r.core.counters["intruders"] == 5
     ev = r.events[-1]
     assert ev["kind"] == "intruder_seen" and ev["pid"] == 4242 and ev["host"] == "lab-2"
-    r.now += EVENT_INTERVAL
+    r.now += INTERVAL_S
     r.core.tick()
     assert r.events[-1]["suppressed"] == 3
     r.core.intruder({"pid": "nine", "host": 7})  # from the wire: anything at all

@@ -29,11 +29,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from hilmesh.errors import HilmeshError
-from hilmesh.mesh.codec import CodecError, Message, decode, encode, make_event
+from hilmesh.mesh.codec import CodecError, Message, decode, encode
+from hilmesh.mesh.events import EventStream
 from hilmesh.realtime import steptrace
 from hilmesh.similitude.spec import Rating
 from hilmesh.stations.daemon import ctl, tunables
-from hilmesh.stations.daemon.events import EVENT_INTERVAL, EventGate
 from hilmesh.stations.daemon.faults import FAULT_COUNTERS, FaultTable, signal_units
 from hilmesh.stations.daemon.limits import (
     CommandLimiter,
@@ -46,7 +46,7 @@ from hilmesh.stations.daemon.state import ARMED, FAULT, STANDBY, TRANSITIONS, St
 from hilmesh.stations.daemon.stream import MAX_GAP, CommandStream, Refused
 from hilmesh.stations.drivers import Driver, DriverError
 
-__all__ = ["ARMED", "EVENT_INTERVAL", "FAULT", "STANDBY", "StationCore", "StationState"]
+__all__ = ["ARMED", "FAULT", "STANDBY", "StationCore", "StationState"]
 
 PAUSE_S = 0.2
 """No command for this long (station clock) and the stream is paused: see CommandStream."""
@@ -95,7 +95,7 @@ class StationCore:
         envelope: Envelope,
         cmd_timeout: float,
         put_meas: Callable[[bytes], None],
-        put_event: Callable[[dict[str, Any]], None],
+        events: EventStream,
         *,
         step: float,
         max_gap: int = MAX_GAP,
@@ -114,13 +114,13 @@ class StationCore:
         self.tunable = tuple(tunable)
         self.step = step
         self._put_meas = put_meas
-        self._put_event = put_event
         self._clock = clock
         self._allowed = frozenset(self.inputs)
         self._limiter = CommandLimiter(envelope)
         self._limiter.reset(dict.fromkeys(self.inputs, 0.0))
         self.stream = CommandStream(step, max_gap)
-        self.events = EventGate(self._send, clock)
+        self.events = events  # its thread puts them; a flood of one kind is rate-limited
+        events.on_error = self._event_lost
         self.state = STANDBY
         self.fault: str | None = None
         self.counters: dict[str, int] = dict.fromkeys((*COUNTERS, *FAULT_COUNTERS), 0)
@@ -319,13 +319,10 @@ class StationCore:
         pid, host = event.get("pid"), event.get("host")
         return self.events.limited(
             "intruder_seen",
-            make_event(
-                "intruder_seen",
-                self.name,
-                state=self.state.value,
-                pid=pid if type(pid) is int else None,
-                host=host[:64] if type(host) is str else None,
-            ),
+            None,
+            state=self.state.value,
+            pid=pid if type(pid) is int else None,
+            host=host[:64] if type(host) is str else None,
         )
 
     def final_safe(self) -> list[str]:
@@ -385,14 +382,11 @@ class StationCore:
         return reply
 
     def _event(self, kind: str, k: int | None, **detail: Any) -> None:
-        self._send(make_event(kind, self.name, k, state=self.state.value, **detail))
+        self.events.emit(kind, k, state=self.state.value, **detail)
 
     def _limited(self, kind: str, k: int | None, **detail: Any) -> None:
-        self.events.limited(kind, make_event(kind, self.name, k, state=self.state.value, **detail))
+        self.events.limited(kind, k, state=self.state.value, **detail)
 
-    def _send(self, event: dict[str, Any]) -> None:
-        try:
-            self._put_event(event)
-        except Exception:  # events are reports; losing one must not stop the step path
-            self.counters.setdefault("event_errors", 0)
-            self.counters["event_errors"] += 1
+    def _event_lost(self) -> None:
+        """Events are reports; one lost (never encodable, or its put failed) is counted."""
+        self.counters["event_errors"] = self.counters.get("event_errors", 0) + 1

@@ -27,7 +27,8 @@ import zenoh
 
 from hilmesh.errors import HilmeshError
 from hilmesh.mesh import presence
-from hilmesh.mesh.codec import encode_obj, make_event
+from hilmesh.mesh.codec import encode_obj
+from hilmesh.mesh.events import CONGESTION, EventStream
 from hilmesh.mesh.keys import Keys
 from hilmesh.mesh.node import Node
 from hilmesh.rig import Rig
@@ -73,7 +74,7 @@ class StationNode(Node):
         self._driver_open = False
         self._released = threading.Event()  # the instrument is safe for the last time
         self._final_errors: list[str] = []
-        self._event_put: Callable[[bytes], None] | None = None
+        self.events = EventStream(self.name)
         self._meas_put: Callable[[bytes], Any] | None = None
         self._sink: list[bytes] | None = None  # a batch's measurements, while it is handled
 
@@ -85,9 +86,7 @@ class StationNode(Node):
         try:
             d = self.decls
             meas_pub = d.publisher(keys.meas(name))
-            event_pub = d.publisher(keys.event(name))
-            put_event = event_pub.put
-            self._event_put = put_event
+            self.events.start(d.publisher(keys.event(name), congestion_control=CONGESTION).put)
             self._meas_put = meas_pub.put
             self.core = StationCore(
                 name=name,
@@ -99,7 +98,7 @@ class StationNode(Node):
                 envelope=p.envelope,
                 cmd_timeout=p.config.cmd_timeout,
                 put_meas=self._put_meas,
-                put_event=lambda event: put_event(encode_obj(event)),
+                events=self.events,
                 step=p.step,
                 tunable=p.config.tunable,
             )
@@ -176,10 +175,9 @@ class StationNode(Node):
         self._drain("station stopped")
         core = self.core
         counters = dict(core.counters) if core is not None else {}
-        put = self._event_put
-        if put is not None and core is not None:
-            event = make_event("stopped", self.name, state=core.state.value, counters=counters)
-            _guard(lambda: put(encode_obj(event)))
+        if core is not None:
+            self.events.emit("stopped", state=core.state.value, counters=counters)
+        self.events.close()  # the last events out before the publisher is undeclared
         if errors:
             self.exit_status = 1
             self.error = "; ".join(errors)
