@@ -28,8 +28,8 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from hilmesh.mesh.codec import Message, encode
+from hilmesh.record.mcaplog import McapLog
 from hilmesh.record.reader import Log
-from hilmesh.record.recorder import McapLog
 
 T0 = 1_800_000_000_000_000_000
 TOPICS = [

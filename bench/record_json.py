@@ -31,7 +31,7 @@ import msgpack
 from mcap.writer import CompressionType, Writer
 
 from bench.record import messages, raw_writer
-from hilmesh.record.recorder import McapLog
+from hilmesh.record.mcaplog import McapLog
 
 
 def _json(payload: bytes) -> bytes:

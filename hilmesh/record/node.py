@@ -1,4 +1,4 @@
-"""The recorder node: every key of a rig into an MCAP log (hilmesh.record.service does the work).
+"""The recorder node: every key of a rig into an MCAP log (hilmesh.record.recorder does the work).
 
 Composed beside the sim host it never blocks the step path: subscriber callbacks only stamp and
 queue into the log's bounded queue, one writer thread owns the file, and what the queue refuses
@@ -54,7 +54,7 @@ class RecorderNode(Node):
         self._ready = threading.Event()
 
     def on_activate(self, session: zenoh.Session) -> None:
-        from hilmesh.record.service import Recorder, make_log
+        from hilmesh.record.recorder import Recorder, make_log
 
         presence.claim(session, Keys(self.rig.name), self.name, "a recorder")
 

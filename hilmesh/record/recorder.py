@@ -1,405 +1,204 @@
-"""McapLog: the MCAP file a run is recorded into, written by one thread fed by a queue.
+"""The recorder daemon: every key of a rig into an McapLog, plus what the mesh says about itself.
 
-The mcap Writer is not thread-safe (concurrent calls corrupt the file) and Zenoh calls
-subscriber callbacks on its own threads, so callbacks only `put` into a queue.SimpleQueue and a
-single writer thread owns the Writer. The Writer keeps the open chunk in memory; the writer thread
-closes it with `flush()` and `os.fsync` every `flush_s` seconds, so a SIGKILL or a power cut loses
-at most that period. Files rotate by size or age (a new name with the next index) because the
-Writer holds its indexes in memory until `finish()`.
+The subscriber callback only stamps and queues (Zenoh runs it on its own thread and a slow
+callback pushes back on the whole transport). Station `info` and the coordinator's status are
+asked once, in the background and with a timeout, so a missing station never delays the start
+of a recording; what they answer is added as metadata. Liveliness changes are recorded as
+`alive/<name>` messages, and the recorder's counters are put on `event/recorder` every second.
 """
 
 from __future__ import annotations
 
 import contextlib
-import os
-import queue
+import json
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable
 from pathlib import Path
-from typing import IO
+from typing import Any
 
-from mcap.writer import CompressionType, Writer
+import zenoh
 
-from hilmesh import __version__
-from hilmesh.realtime.grant import background
-from hilmesh.record.common import Attachment, RecordError, RecorderStats, step_of, strings
+from hilmesh.mesh import batch
+from hilmesh.mesh.codec import CodecError, decode_obj, encode_obj, make_event
+from hilmesh.mesh.events import CONGESTION, EventStream
+from hilmesh.mesh.keys import Keys
+from hilmesh.record.mcaplog import Attachment, McapLog, RecorderStats
+from hilmesh.record.meta import channel_describer, host_info, rig_metadata, software_versions
+from hilmesh.rig import Rig
 
-MESSAGE_ENCODING = "msgpack"
-PROFILE = ""
-LIBRARY = f"hilmesh/{__version__}"
-SUMMARY_METADATA = "hilmesh.recorder"
-FILE_METADATA = "hilmesh.file"
-DEFAULT_CHUNK = 1024 * 1024
-DEFAULT_MAX_QUEUE = 2_000_000
-
-Describe = Callable[[str], Mapping[str, str]]
+SOURCE = "recorder"
+STATS_PERIOD_S = 1.0
 
 
-class _Control:
-    __slots__ = ("args", "op")
+def _ns(sample: Any) -> int | None:
+    ts = sample.timestamp
+    if ts is None:
+        return None
+    try:
+        return int(ts.get_time_as_ntp64().as_nanos())
+    except (AttributeError, ValueError, OverflowError):
+        return None
 
-    def __init__(self, op: str, *args: object) -> None:
-        self.op = op
-        self.args = args
+
+def _flat(reply: dict[str, Any]) -> dict[str, str]:
+    return {
+        str(k): v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str)
+        for k, v in reply.items()
+    }
 
 
-class McapLog:
-    """A recording: `put` from any thread, one writer thread, files rotated and finished cleanly.
+def make_log(
+    rig: Rig,
+    out_dir: str | Path,
+    flush_s: float = 0.5,
+    rotate_bytes: int | None = None,
+    rotate_s: float | None = None,
+    on_file: Callable[[Path], None] | None = None,
+    site: str | None = None,
+) -> McapLog:
+    """The McapLog of a rig: rig, law, station, software and host metadata, the rig file."""
+    metadata = dict(rig_metadata(rig))
+    metadata["hilmesh.software"] = software_versions()
+    metadata["hilmesh.host"] = host_info()
+    if site is not None:  # `hilmesh log merge` tells the sites' recordings apart by it
+        metadata["hilmesh.site"] = {"site": site}
+    name = Path(rig.path).name if rig.path else f"{rig.name}.toml"
+    attachments = [Attachment(name, rig.text.encode(), "application/toml")] if rig.text else []
+    return McapLog(
+        out_dir,
+        rig.name,
+        metadata=metadata,
+        attachments=attachments,
+        describe=channel_describer(rig),
+        flush_s=flush_s,
+        rotate_bytes=rotate_bytes,
+        rotate_s=rotate_s,
+        on_file=on_file,
+    )
 
-    `metadata` maps record names to string maps written at the start of every file; `describe`
-    returns the channel metadata of a topic (station, component, domain, signals, units, rate);
-    `flush_s` bounds what a crash can lose; `rotate_bytes`/`rotate_s` start a new file (checked at
-    each flush, so a file may exceed the size by one flush period of data); `on_file` is called
-    with each new file's path.
-    """
+
+def _kind(payload: bytes) -> object:
+    try:
+        return decode_obj(payload).get("kind")
+    except CodecError:
+        return None
+
+
+class Recorder:
+    """Subscribes `hil/<rig>/**` on `session` and writes it to `log` until `stop` is set."""
 
     def __init__(
         self,
-        out_dir: str | Path,
-        prefix: str = "hilmesh",
-        *,
-        metadata: Mapping[str, Mapping[str, str]] | None = None,
-        attachments: Sequence[Attachment] = (),
-        describe: Describe | None = None,
-        flush_s: float = 0.5,
-        rotate_bytes: int | None = None,
-        rotate_s: float | None = None,
-        chunk_size: int = DEFAULT_CHUNK,
-        compression: CompressionType = CompressionType.ZSTD,
-        max_queue: int = DEFAULT_MAX_QUEUE,
-        fsync: bool = True,
-        on_file: Callable[[Path], None] | None = None,
-    ) -> None:
-        if not flush_s > 0:
-            raise RecordError(f"flush period must be > 0 s, got {flush_s}")
-        if rotate_bytes is not None and rotate_bytes <= 0:
-            raise RecordError(f"rotation size must be > 0 bytes, got {rotate_bytes}")
-        if rotate_s is not None and not rotate_s > 0:
-            raise RecordError(f"rotation period must be > 0 s, got {rotate_s}")
-        self.out_dir = Path(out_dir)
-        self.prefix = prefix
-        self.flush_s = float(flush_s)
-        self.rotate_bytes = rotate_bytes
-        self.rotate_s = rotate_s
-        self.chunk_size = chunk_size
-        self.compression = compression
-        self.max_queue = max_queue
-        self.fsync = fsync
-        self._on_file = on_file
-        self._metadata: dict[str, dict[str, str]] = {
-            name: strings(data) for name, data in (metadata or {}).items()
-        }
-        self._attachments = tuple(attachments)
-        self._describe = describe or (lambda topic: {})
-        self._described: dict[str, dict[str, str]] = {}
-        self._queue: queue.SimpleQueue[object] = queue.SimpleQueue()
-        self._lock = threading.Lock()
-        self._dequeued = 0  # messages the writer thread took off the queue
-        self._dropped = 0  # messages refused by `put`
-        self._closing = False
-        self._thread: threading.Thread | None = None
-        self.stats = RecorderStats()
-        self._stamp = time.strftime("%Y%m%d-%H%M%S")
-        self._index = 0
-        self._stream: IO[bytes] | None = None
-        self._writer: Writer | None = None
-        self._channels: dict[str, int] = {}
-        self._file_written = 0
-        self._file_opened = 0.0
+        rig: Rig,
+        session: zenoh.Session,
+        log: McapLog,
+        info_timeout: float = 2.0,
+        name: str = SOURCE,
+    ):
+        self.rig = rig
+        self.name = name  # recorder-<site> when the rig has sites
+        self.session = session
+        self.log = log
+        self.keys = Keys(rig.name)
+        self.info_timeout = info_timeout
+        self._decls: list[Any] = []
+        self.events = EventStream(name)  # `recording`, `recorder_stats`, `recording_end`
+        self._end_heard = threading.Event()  # the `recording_end` close() waits for
 
-    # -- producer side (any thread) --------------------------------------------------------------
-    def put(
-        self,
-        topic: str,
-        payload: bytes,
-        log_time: int | None = None,
-        publish_time: int | None = None,
-    ) -> None:
-        """Queue one message; `log_time` defaults to now (ns), `publish_time` to `log_time`.
+    def start(self, wait: float = 2.0) -> bool:
+        """Subscribe, then put a `recording` event and wait until it comes back through the
+        router: once it has, the subscription is in place and nothing published is missed.
+        Returns False if it did not come back within `wait` seconds."""
+        put = self.log.put
+        own = self.keys.event(self.name)
+        heard = threading.Event()
 
-        Lock-free except when the message is refused (queue full or closing): what is queued is
-        counted by the writer thread, so counts stay exact with any number of producer threads.
-        """
-        if log_time is None:
-            log_time = time.time_ns()
-        if self._closing or self._queue.qsize() >= self.max_queue:
-            with self._lock:
-                self._dropped += 1
-            return
-        self._queue.put(
-            (topic, payload, log_time, log_time if publish_time is None else publish_time)
-        )
+        group = f"{self.keys.prefix}/group/"
 
-    def add_metadata(self, name: str, data: Mapping[str, object]) -> None:
-        """Queue a metadata record for this file and every later one (e.g. a station's info)."""
-        self._queue.put(_Control("metadata", name, strings(data)))
-
-    def counters(self) -> dict[str, int]:
-        """A snapshot of the counters, cheap enough to publish every second."""
-        with self._lock:
-            refused = self._dropped
-        queued = self._queue.qsize()
-        return {
-            "received": self._dequeued + queued + refused,
-            "written": self.stats.written,
-            "dropped": refused + self.stats.dropped,
-            "queued": self._queue.qsize(),
-            "unreadable": self.stats.unreadable,
-            "files": len(self.stats.files),
-        }
-
-    @property
-    def path(self) -> Path | None:
-        """The file being written (None before `start`)."""
-        return Path(self.stats.files[-1]) if self.stats.files else None
-
-    # -- lifecycle ---------------------------------------------------------------------------------
-    def start(self) -> Path:
-        """Open the first file and start the writer thread; return the file's path."""
-        if self._thread is not None:
-            raise RecordError("log already started")
-        try:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise RecordError(f"cannot create {self.out_dir}: {exc.strerror or exc}") from None
-        self._open_file()
-        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
-        self._thread.start()
-        path = self.path
-        assert path is not None
-        return path
-
-    def close(self, timeout: float | None = None) -> RecorderStats:
-        """Write what is queued, the summary record and the index; return the final counters.
-
-        Stop the producers first (undeclare the subscriber): a message queued after the stop
-        marker is counted as dropped."""
-        self._closing = True
-        if self._thread is not None:
-            self._queue.put(_Control("stop"))
-            self._thread.join(timeout)
-            self._thread = None
-        late = 0
-        while True:  # messages that raced the stop marker
-            try:
-                item = self._queue.get_nowait()
-            except queue.Empty:
-                break
-            late += type(item) is tuple
-        with self._lock:
-            self.stats.dropped += self._dropped + late
-            self._dropped = 0
-            self.stats.received = self._dequeued + self.stats.dropped
-        return self.stats
-
-    def __enter__(self) -> McapLog:
-        if self._thread is None:
-            self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    # -- writer thread -----------------------------------------------------------------------------
-    def _run(self) -> None:
-        background()  # off the step path: normal priority under real time
-        get = self._queue.get
-        next_flush = time.monotonic() + self.flush_s
-        running = True
-        while running:
-            try:
-                item = get(timeout=max(0.0, next_flush - time.monotonic()))
-            except queue.Empty:
-                item = None
-            if item is not None:
-                running = self._drain(item, next_flush)
-            now = time.monotonic()
-            if running and now >= next_flush:
-                self._flush()
-                self._maybe_rotate(now)
-                next_flush = now + self.flush_s
-        self._finish_file()
-
-    def _drain(self, item: object, until: float) -> bool:
-        """Write `item` and whatever follows it in the queue, until the queue is empty, a stop
-        marker comes (returns False) or the flush time `until` has passed. The loop is the
-        recorder's hot path: locals only, counters added up once per call."""
-        get_nowait = self._queue.get_nowait
-        channels = self._channels
-        monotonic = time.monotonic
-        writer = self._writer
-        add = writer.add_message if writer is not None else None
-        taken = counted = written = unreadable = dropped = 0
-        running = True
-        try:
-            while True:
-                if type(item) is tuple:
-                    taken += 1
-                    topic, payload, log_time, publish_time = item
-                    if add is None:
-                        dropped += 1
-                    else:
-                        cid = channels.get(topic)
-                        if cid is None:
-                            cid = self._register(writer, topic)  # type: ignore[arg-type]
-                        seq = step_of(payload)
-                        if seq is None:
-                            unreadable += 1
-                            seq = 0
-                        try:
-                            add(cid, log_time, payload, publish_time, seq)
-                            written += 1
-                        except OSError as exc:
-                            self._fail(exc)
-                            dropped += 1
-                            add = None
-                else:
-                    assert isinstance(item, _Control)
-                    if item.op == "stop":
-                        running = False
-                        break
-                    self._control(item)
-                    writer = self._writer
-                    add = writer.add_message if writer is not None else None
-                if not taken & 1023:
-                    self._dequeued += taken - counted  # keeps `counters()` current
-                    counted = taken
-                    if monotonic() >= until:
-                        break
-                item = get_nowait()
-        except queue.Empty:
-            pass
-        finally:
-            self._dequeued += taken - counted
-            self.stats.written += written
-            self.stats.unreadable += unreadable
-            self.stats.dropped += dropped
-            self._file_written += written
-        return running
-
-    def _register(self, writer: Writer, topic: str) -> int:
-        meta = self._described.get(topic)
-        if meta is None:
-            try:
-                meta = strings(self._describe(topic))
-            except Exception as exc:  # a describe bug must not stop the recording
-                meta = {"describe_error": f"{type(exc).__name__}: {exc}"[:200]}
-            self._described[topic] = meta
-        channel = writer.register_channel(topic, MESSAGE_ENCODING, 0, meta)
-        self._channels[topic] = channel
-        self.stats.channels = max(self.stats.channels, len(self._channels))
-        return channel
-
-    def _control(self, item: _Control) -> None:
-        if item.op == "metadata":
-            name, data = item.args
-            assert isinstance(name, str) and isinstance(data, dict)
-            self._metadata[name] = data
-            if self._writer is not None:
-                try:
-                    self._writer.add_metadata(name, data)
-                except OSError as exc:
-                    self._fail(exc)
-
-    def _flush(self) -> None:
-        if self._writer is None or self._stream is None:
-            return
-        try:
-            self._writer.flush()
-            if self.fsync:
-                os.fsync(self._stream.fileno())
-        except OSError as exc:
-            self._fail(exc)
-
-    def _maybe_rotate(self, now: float) -> None:
-        if self._stream is None:
-            return
-        too_big = self.rotate_bytes is not None and self._stream.tell() >= self.rotate_bytes
-        too_old = self.rotate_s is not None and now - self._file_opened >= self.rotate_s
-        if (too_big or too_old) and self._file_written > 0:
-            self._finish_file()
-            try:
-                self._open_file()
-            except RecordError as exc:
-                self.stats.error = str(exc)
-
-    def _fail(self, exc: OSError) -> None:
-        path = self.path
-        self.stats.error = f"writing {path}: {exc.strerror or exc}"
-        self._writer = None
-        if self._stream is not None:
-            with contextlib.suppress(OSError):
-                self._stream.close()
-            self._stream = None
-
-    # -- files -------------------------------------------------------------------------------------
-    def _next_path(self) -> Path:
-        while True:
-            path = self.out_dir / f"{self.prefix}-{self._stamp}-{self._index:03d}.mcap"
-            self._index += 1
-            if not path.exists():
-                return path
-
-    def _open_file(self) -> None:
-        previous = self.stats.files[-1] if self.stats.files else ""
-        path = self._next_path()
-        try:
-            stream = open(path, "xb")  # noqa: SIM115 - closed in _finish_file
-        except OSError as exc:
-            raise RecordError(f"cannot create {path}: {exc.strerror or exc}") from None
-        writer = Writer(stream, chunk_size=self.chunk_size, compression=self.compression)
-        try:
-            writer.start(profile=PROFILE, library=LIBRARY)
-            writer.add_metadata(
-                FILE_METADATA,
-                {
-                    "index": str(len(self.stats.files)),
-                    "previous": Path(previous).name if previous else "",
-                    "opened_wall_ns": str(time.time_ns()),
-                    "flush_s": repr(self.flush_s),
-                },
-            )
-            for name, data in self._metadata.items():
-                writer.add_metadata(name, data)
+        def on_sample(sample: Any) -> None:
             now = time.time_ns()
-            for att in self._attachments:
-                writer.add_attachment(now, now, att.name, att.media_type, att.data)
-            stream.flush()
-        except OSError as exc:
-            stream.close()
-            raise RecordError(f"cannot write {path}: {exc.strerror or exc}") from None
-        self._stream = stream
-        self._writer = writer
-        self._channels = {}
-        self._file_written = 0
-        self._file_opened = time.monotonic()
-        self.stats.files.append(str(path))
-        if self._on_file is not None:
-            self._on_file(path)
+            key = str(sample.key_expr)
+            payload = sample.payload.to_bytes()
+            if key.startswith(group):  # a batch of stations: recorded as each station's message
+                try:
+                    for part_key, part in batch.split(key, payload):
+                        put(part_key, part, now, _ns(sample) or now)
+                    return
+                except CodecError:
+                    pass  # a malformed batch is kept as it came
+            put(key, payload, now, _ns(sample) or now)
+            if key == own:
+                heard.set()
+                if _kind(payload) == "recording_end":
+                    self._end_heard.set()
 
-    def _finish_file(self) -> None:
-        writer, stream = self._writer, self._stream
-        if writer is None or stream is None:
-            return
-        counts = self.counters()
-        summary = self.stats.as_metadata()
-        summary.update(
-            received=str(counts["received"]),
-            dropped=str(counts["dropped"]),
-            file_written=str(self._file_written),
-            closed_wall_ns=str(time.time_ns()),
+        def on_alive(sample: Any) -> None:
+            now = time.time_ns()
+            key = str(sample.key_expr)
+            kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
+            name = key.rsplit("/", 1)[-1]
+            put(key, encode_obj(make_event(kind, self.name, name=name)), now, now)
+
+        self._decls.append(self.session.declare_subscriber(self.keys.everything(), on_sample))
+        self._decls.append(self.session.liveliness().declare_token(self.keys.alive(self.name)))
+        self._decls.append(
+            self.session.liveliness().declare_subscriber(
+                self.keys.alive_all(), on_alive, history=True
+            )
         )
+        self._decls.append(self.session.declare_publisher(own, congestion_control=CONGESTION))
+        self.events.start(self._decls[-1].put)
+        path = str(self.log.path or "")
+        deadline = time.monotonic() + wait
+        while not heard.is_set() and time.monotonic() < deadline:
+            self.events.emit("recording", path=path)
+            heard.wait(0.05)
+        threading.Thread(target=self._ask_mesh, name="recorder-info", daemon=True).start()
+        return heard.is_set()
+
+    def _ask(self, selector: str, payload: bytes) -> list[dict[str, Any]]:
+        replies = []
         try:
-            writer.flush()  # the open chunk first: the summary record then follows every message
-            writer.add_metadata(SUMMARY_METADATA, summary)
-            writer.finish()
-            stream.flush()
-            if self.fsync:
-                os.fsync(stream.fileno())
-            self.stats.bytes += stream.tell()
-            stream.close()
-        except OSError as exc:
-            self._fail(exc)
-        self._writer = None
-        self._stream = None
+            for reply in self.session.get(selector, payload=payload, timeout=self.info_timeout):
+                if reply.ok is None:
+                    continue
+                try:
+                    replies.append(decode_obj(reply.ok.payload.to_bytes()))
+                except CodecError:
+                    continue
+        except zenoh.ZError:
+            pass
+        return replies
+
+    def _ask_mesh(self) -> None:
+        """Best effort: each station's info and the coordinator's status, as metadata."""
+        for station in self.rig.stations:
+            for info in self._ask(self.keys.info(station), encode_obj({}))[:1]:
+                self.log.add_metadata(f"hilmesh.station.{station}.info", _flat(info))
+        for status in self._ask(self.keys.ctl(), encode_obj({"op": "status"}))[:1]:
+            self.log.add_metadata("hilmesh.coordinator.status", _flat(status))
+
+    def run(
+        self, stop: threading.Event, on_stats: Callable[[dict[str, int]], None] | None = None
+    ) -> None:
+        """Put the counters on `event/recorder` every second until `stop`."""
+        while not stop.wait(STATS_PERIOD_S):
+            counters = self.log.counters()
+            self.events.emit("recorder_stats", **counters)
+            if on_stats is not None:
+                on_stats(counters)
+
+    def close(self, wait: float = 2.0) -> RecorderStats:
+        """Stop recording. First a `recording_end` event of its own, waited for (up to `wait`
+        s): the subscription delivers in order, so once it is back every sample this process
+        published before it is in the log, however far behind its callback thread ran."""
+        if self._decls:
+            self.events.emit("recording_end")
+            self._end_heard.wait(wait)
+        self.events.close()
+        for decl in reversed(self._decls):  # the watch on alive/* before its own token goes
+            with contextlib.suppress(zenoh.ZError):
+                decl.undeclare()
+        self._decls.clear()
+        return self.log.close()

@@ -6,7 +6,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from hilmesh.mesh.codec import Message, encode, encode_obj, make_event
-from hilmesh.record.recorder import McapLog
+from hilmesh.record.mcaplog import McapLog
 
 T0 = 1_700_000_000_000_000_000  # a fixed log-time origin (ns), so tests do not depend on the clock
 STEP_NS = 10_000_000  # 10 ms
