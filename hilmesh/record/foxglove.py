@@ -23,7 +23,7 @@ from mcap.writer import CompressionType, Writer
 
 from hilmesh.mesh.keys import InvalidKey, parse_key
 from hilmesh.record.reader import Log, LogMessage
-from hilmesh.view import schemas
+from hilmesh.view import eventlog, schemas
 
 Timeline = Literal["sim", "wall"]
 
@@ -164,7 +164,7 @@ def export_foxglove(
         ids: dict[int, int] = {}
         log_channels: dict[str, int] = {}
         log_schema = writer.register_schema(
-            schemas.LOG_SCHEMA_NAME, "jsonschema", json.dumps(schemas.log_schema()).encode()
+            eventlog.LOG_SCHEMA_NAME, "jsonschema", json.dumps(eventlog.log_schema()).encode()
         )
         for c in channels.values():
             name, schema = channel_schema(c.topic, c.metadata)
@@ -189,7 +189,7 @@ def export_foxglove(
             writer.add_message(ids[m.channel_id], when, body, m.publish_time, m.sequence)
             n += 1
             if _is_event(m.topic) and isinstance(m.data, dict):
-                entry = schemas.event_to_log(m.data, m.log_time)
+                entry = eventlog.event_to_log(m.data, m.log_time)
                 if clock is not None:  # the log line at its place on the sim timeline
                     entry["timestamp"] = {"sec": when // 10**9, "nsec": when % 10**9}
                 rig = m.topic.split("/")[1]

@@ -28,102 +28,127 @@ def _words(spec: Any, name: str) -> str:
 
 
 def build_layout(rig: Rig) -> Any:
-    """The layout of `rig` as a `foxglove.layouts.Layout`."""
+    """The layout of `rig` as a `foxglove.layouts.Layout`: the bindings' plots beside the side
+    column (events, status, switching)."""
     import foxglove.layouts as fl
 
-    k = f"/hil/{rig.name}"
     plots: list[Any] = []
     for name, b in rig.bindings.items():
         spec = registry.spec(b.component)
-        for out in spec.outputs:
-            plots.append(
-                fl.PlotPanel(
-                    title=f"{name}: {_words(spec, out)}, hardware vs prototype model",
-                    config=fl.PlotConfig(
-                        paths=[
-                            fl.PlotSeries(
-                                value=f"{k}/sim/{name}/out.{schemas.SIGNALS}.{out}",
-                                label="fed back (hardware, rescaled; model on a fault)",
-                                color=HARDWARE,
-                                line_size=1.5,
-                            ),
-                            fl.PlotSeries(
-                                value=f"{k}/sim/{name}/model.{schemas.SIGNALS}.{out}",
-                                label="prototype model",
-                                color=MODEL,
-                                line_size=1.0,
-                                line_style="dashed",
-                            ),
-                        ],
-                        show_legend=True,
-                        legend_display="top",
-                        is_synced=True,
-                        y_axis_label=_words(spec, out),
-                    ),
-                )
-            )
-        for inp in spec.inputs:
-            series = [
+        plots += [_output_plot(fl, rig, name, spec, out) for out in spec.outputs]
+        plots += [_input_plot(fl, rig, name, spec, inp, b.station) for inp in spec.inputs]
+        plots += _state_plots(fl, rig, name, spec, b.station)
+    main = fl.SplitContainer(
+        direction="column", items=[fl.SplitItem(proportion=1, content=p) for p in plots]
+    )
+    return fl.Layout(
+        content=fl.SplitContainer(
+            direction="row",
+            items=[
+                fl.SplitItem(proportion=3, content=main),
+                fl.SplitItem(proportion=1, content=_side(fl, rig)),
+            ],
+        )
+    )
+
+
+def _output_plot(fl: Any, rig: Rig, name: str, spec: Any, out: str) -> Any:
+    """One output fed back to the vehicle (hardware, rescaled) against the prototype model."""
+    k = f"/hil/{rig.name}"
+    return fl.PlotPanel(
+        title=f"{name}: {_words(spec, out)}, hardware vs prototype model",
+        config=fl.PlotConfig(
+            paths=[
                 fl.PlotSeries(
-                    value=f"{k}/sim/{name}/in.{schemas.SIGNALS}.{inp}",
-                    label="prototype (sim host)",
-                    color=MODEL,
-                )
-            ]
-            if b.station:
-                series.append(
-                    fl.PlotSeries(
-                        value=f"{k}/station/{b.station}/cmd.{schemas.SIGNALS}.{inp}",
-                        label=f"hardware command ({b.station}, right axis)",
-                        color=HARDWARE,
-                        use_right_y_axis=True,
-                    )
-                )
-            plots.append(
-                fl.PlotPanel(
-                    title=f"{name}: {_words(spec, inp)}",
-                    config=fl.PlotConfig(
-                        paths=series,
-                        show_legend=True,
-                        legend_display="top",
-                        is_synced=True,
-                        y_axis_label=f"prototype {_words(spec, inp)}",
-                        right_y_axis=fl.PlotRightAxis(label="hardware") if b.station else None,
-                    ),
-                )
-            )
-        states = spec.names("state")
-        if states:
-            series = [
+                    value=f"{k}/sim/{name}/out.{schemas.SIGNALS}.{out}",
+                    label="fed back (hardware, rescaled; model on a fault)",
+                    color=HARDWARE,
+                    line_size=1.5,
+                ),
                 fl.PlotSeries(
-                    value=f"{schemas.topic(Keys(rig.name).sim_state(name))}.{schemas.SIGNALS}.{st}",
-                    label=f"prototype model {st}",
+                    value=f"{k}/sim/{name}/model.{schemas.SIGNALS}.{out}",
+                    label="prototype model",
                     color=MODEL,
-                )
-                for st in states
-                if spec.variable(st).unit in ("1", "")
-            ]
-            if b.station:
-                series += [
-                    fl.PlotSeries(
-                        value=f"{k}/view/status.stations.{b.station}.driver_state.{st}",
-                        label=f"instrument {st} (where it tells, live)",
-                        color=HARDWARE,
-                    )
-                    for st in states
-                    if spec.variable(st).unit in ("1", "")
-                ]
-            if series:
-                plots.append(
-                    fl.PlotPanel(
-                        title=f"{name}: state ({', '.join(states)})",
-                        config=fl.PlotConfig(
-                            paths=series, show_legend=True, legend_display="top", is_synced=True
-                        ),
-                    )
-                )
+                    line_size=1.0,
+                    line_style="dashed",
+                ),
+            ],
+            show_legend=True,
+            legend_display="top",
+            is_synced=True,
+            y_axis_label=_words(spec, out),
+        ),
+    )
+
+
+def _input_plot(fl: Any, rig: Rig, name: str, spec: Any, inp: str, station: str | None) -> Any:
+    """One input in both domains: the sim host's, and the station's command (right axis)."""
+    k = f"/hil/{rig.name}"
+    series = [
+        fl.PlotSeries(
+            value=f"{k}/sim/{name}/in.{schemas.SIGNALS}.{inp}",
+            label="prototype (sim host)",
+            color=MODEL,
+        )
+    ]
+    if station:
+        series.append(
+            fl.PlotSeries(
+                value=f"{k}/station/{station}/cmd.{schemas.SIGNALS}.{inp}",
+                label=f"hardware command ({station}, right axis)",
+                color=HARDWARE,
+                use_right_y_axis=True,
+            )
+        )
+    return fl.PlotPanel(
+        title=f"{name}: {_words(spec, inp)}",
+        config=fl.PlotConfig(
+            paths=series,
+            show_legend=True,
+            legend_display="top",
+            is_synced=True,
+            y_axis_label=f"prototype {_words(spec, inp)}",
+            right_y_axis=fl.PlotRightAxis(label="hardware") if station else None,
+        ),
+    )
+
+
+def _state_plots(fl: Any, rig: Rig, name: str, spec: Any, station: str | None) -> list[Any]:
+    """The shadow's dimensionless states (SOC, ...) against the instrument's, where it tells."""
+    states = spec.names("state")
+    shown = [st for st in states if spec.variable(st).unit in ("1", "")]
+    topic = schemas.topic(Keys(rig.name).sim_state(name))
+    series = [
+        fl.PlotSeries(
+            value=f"{topic}.{schemas.SIGNALS}.{st}", label=f"prototype model {st}", color=MODEL
+        )
+        for st in shown
+    ]
+    if station:
+        series += [
+            fl.PlotSeries(
+                value=f"/hil/{rig.name}/view/status.stations.{station}.driver_state.{st}",
+                label=f"instrument {st} (where it tells, live)",
+                color=HARDWARE,
+            )
+            for st in shown
+        ]
+    if not series:
+        return []
+    return [
+        fl.PlotPanel(
+            title=f"{name}: state ({', '.join(states)})",
+            config=fl.PlotConfig(
+                paths=series, show_legend=True, legend_display="top", is_synced=True
+            ),
+        )
+    ]
+
+
+def _side(fl: Any, rig: Rig) -> Any:
+    """The side column: the events (Log panel), the status, a call to switch a binding."""
     first = next(iter(rig.bindings), "")
-    side = fl.SplitContainer(
+    return fl.SplitContainer(
         direction="column",
         items=[
             fl.SplitItem(
@@ -160,18 +185,6 @@ def build_layout(rig: Rig) -> Any:
                 ),
             ),
         ],
-    )
-    main = fl.SplitContainer(
-        direction="column", items=[fl.SplitItem(proportion=1, content=p) for p in plots]
-    )
-    return fl.Layout(
-        content=fl.SplitContainer(
-            direction="row",
-            items=[
-                fl.SplitItem(proportion=3, content=main),
-                fl.SplitItem(proportion=1, content=side),
-            ],
-        )
     )
 
 

@@ -26,13 +26,13 @@ from typing import Any
 
 import zenoh
 
-from hilmesh.components import registry
 from hilmesh.mesh.codec import CodecError, decode, decode_obj
 from hilmesh.mesh.keys import Keys
 from hilmesh.mesh.node import Node
 from hilmesh.rig import Rig
-from hilmesh.view import schemas
+from hilmesh.view import eventlog, schemas
 from hilmesh.view.ask import NoAnswer, ask, ask_many, elsewhere, rigs_seen
+from hilmesh.view.channels import make_channels
 from hilmesh.view.front import Front
 from hilmesh.view.groupsub import GroupWatch
 from hilmesh.view.sdk import SdkLog, ViewError, start_private_server
@@ -221,39 +221,9 @@ class ViewNode(Node):
 
     # -- set-up ---------------------------------------------------------------------------------
     def _make_channels(self, foxglove: Any, ctx: Any) -> None:
-        k, rig = self.keys, self.rig
-
-        def channel(topic: str, name: str, schema: dict[str, Any]) -> None:
-            self._channels[topic] = foxglove.Channel(
-                topic,
-                message_encoding="json",
-                schema=foxglove.Schema(
-                    name=name, encoding="jsonschema", data=json.dumps(schema).encode()
-                ),
-                context=ctx,
-            )
-
-        keys: list[tuple[str, str, str]] = []
-        for b in rig.bindings:
-            keys += [(k.sim_in(b), "sim_in", b), (k.sim_out(b), "sim_out", b)]
-            keys.append((k.sim_model(b), "sim_model", b))
-            if registry.spec(rig.bindings[b].component).names("state"):
-                keys.append((k.sim_state(b), "sim_state", b))
-        for s in rig.stations:
-            keys += [(k.cmd(s), "cmd", s), (k.meas(s), "meas", s)]
-        for process, stations in rig.station_groups().items():
-            for s in stations:
-                self._batched[k.cmd(s)] = (k.group_cmd(process), s)
-                self._batched[k.meas(s)] = (k.group_meas(process), s)
-        keys.append((k.stats("simhost"), "stats", "simhost"))
-        for key, kind, name in keys:
-            self._kinds[key] = (kind, name)
-            self._key_of[schemas.topic(key)] = key
-            channel(schemas.topic(key), *schemas.schema_for_key(rig, key))
-        events = schemas.events_topic(rig.name)
-        channel(events, schemas.LOG_SCHEMA_NAME, schemas.log_schema())
-        status = schemas.status_topic(rig.name)
-        channel(status, "hilmesh.status", schemas.status_schema(status))
+        made = make_channels(foxglove, ctx, self.rig)
+        self._channels, self._kinds = made.by_topic, made.kinds
+        self._key_of, self._batched = made.key_of, made.batched
 
     def _detach_sdk_log(self) -> None:
         if self._fox_log is not None:
@@ -331,7 +301,7 @@ class ViewNode(Node):
             self.counters["events"] += 1
             k = event.get("k")
             at = round(k * self.rig.step * 1e9) if type(k) is int and k >= 0 else self._sim_now
-            self._log(topic, schemas.placed(schemas.event_to_log(event, time.time_ns()), at), at)
+            self._log(topic, eventlog.placed(eventlog.event_to_log(event, time.time_ns()), at), at)
 
     def _log(self, topic: str, message: dict[str, Any], sim_ns: int | None = None) -> None:
         """Log `message` on `topic` at `sim_ns` on the timeline (the time last seen if None)."""
@@ -350,7 +320,7 @@ class ViewNode(Node):
     def _note_operator(self, line: str) -> None:
         self._note(line)
         event = {"kind": "operator", "source": "view", "wall": time.time(), "action": line}
-        entry = schemas.placed(schemas.event_to_log(event, time.time_ns()), self._sim_now)
+        entry = eventlog.placed(eventlog.event_to_log(event, time.time_ns()), self._sim_now)
         self._log(schemas.events_topic(self.rig.name), entry)
 
     # -- status and control ---------------------------------------------------------------------

@@ -11,7 +11,7 @@ import pytest
 from hilmesh.components import registry
 from hilmesh.mesh.keys import Keys
 from hilmesh.rig import load_rig
-from hilmesh.view import schemas
+from hilmesh.view import eventlog, schemas
 from hilmesh.view.services import RequestError, parse_request
 from hilmesh.view.status import build_status, status_lines
 from hilmesh.view.throttle import Shown
@@ -54,18 +54,18 @@ def test_events_become_log_lines_with_levels() -> None:
         "binding": "battery",
         "reason": "stale",
     }
-    log = schemas.event_to_log(fault, 0)
-    assert log["level"] == schemas.ERROR and log["name"] == "coordinator"
+    log = eventlog.event_to_log(fault, 0)
+    assert log["level"] == eventlog.ERROR and log["name"] == "coordinator"
     assert log["timestamp"] == {"sec": 1700000000, "nsec": 250000000}
     assert log["message"].startswith("fault at k=120") and "reason stale" in log["message"]
     assert log["line"] == 120 and log["file"] == "fault"
-    assert schemas.level_of("clamp") == schemas.WARNING
-    assert schemas.level_of("attached") == schemas.INFO
+    assert eventlog.level_of("clamp") == eventlog.WARNING
+    assert eventlog.level_of("attached") == eventlog.INFO
     assert log["message"].endswith("; wall 2023-11-14T22:13:20.250Z")  # kept on any timeline
-    odd = schemas.event_to_log({"kind": "x", "wall": float("nan"), "k": None}, 5)
+    odd = eventlog.event_to_log({"kind": "x", "wall": float("nan"), "k": None}, 5)
     assert odd["timestamp"] == {"sec": 0, "nsec": 5} and odd["line"] == 0
     assert "wall" not in odd["message"]
-    moved = schemas.placed(log, 1_200_000_000)
+    moved = eventlog.placed(log, 1_200_000_000)
     assert moved["timestamp"] == {"sec": 1, "nsec": 200_000_000}
     assert moved["message"] == log["message"] and log["timestamp"]["sec"] == 1700000000
 
