@@ -110,8 +110,9 @@ class EventStream:
             if self._closing or now - gate.last >= self.interval:
                 self._release(gate, event, now)
                 return True
+            if gate.pending is None:
+                self._cond.notify_all()  # the thread may have to wake earlier for it
             gate.pending = event
-            self._cond.notify_all()  # the thread may have to wake earlier for it
             return False
 
     def flush(self) -> None:
