@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import subprocess
 import sys
 import tempfile
@@ -40,6 +41,7 @@ from hilmesh.mesh.codec import decode
 from hilmesh.mesh.config import session_config
 from hilmesh.mesh.keys import Keys
 from hilmesh.mesh.session import open_session
+from hilmesh.plants import plant_model
 from hilmesh.similitude.law import ScalingLaw
 
 HARDWARE = "odyssey-pc680"
@@ -104,7 +106,7 @@ def one_run(
     soc = soc_for_ocv(PROTOTYPE, INITIAL_OCV[case])
     spec, proto = registry.spec("battery"), registry.rating(PROTOTYPE)
     law = ScalingLaw(spec, proto, registry.rating(HARDWARE))
-    gain = float(law.output_gains["V"])
+    gain, i_gain = float(law.output_gains["V"]), float(law.input_gains["I"])
     with Launcher(work / f"logs-{name}") as launcher:
         router = launcher.hilmesh("router", "router", "--listen", "tcp/127.0.0.1:0")
         endpoint = router.wait_line(r"listening on (\S+)", 60).group(1)
@@ -130,6 +132,7 @@ def one_run(
             )  # fmt: skip
             station_endpoint = "tcp/" + proc.wait_line(r"(127\.0\.0\.1:\d+)", 60).group(1)
         hardware: dict[int, float] = {}
+        applied: dict[int, tuple[float, float]] = {}  # k -> (t, I) as the instrument had them
         answers: dict[int, float] = {}
         sources: dict[int, str] = {}
         lock = threading.Lock()
@@ -138,6 +141,7 @@ def one_run(
             m = decode(smp.payload.to_bytes())
             with lock:
                 hardware[m.k] = m.signals["V"] * gain
+                applied[m.k] = (m.t, m.signals["I"])
 
         def on_out(smp: Any) -> None:
             m = decode(smp.payload.to_bytes())
@@ -164,19 +168,22 @@ def one_run(
     with trace.open() as fh:
         rows = list(csv.DictReader(fh))
     used = {int(r["k"]): float(r["battery.V"]) for r in rows}
+    true = {k: v * gain for k, v in replay(applied, soc).items()}
     # From the first step the hardware answers for (the on-line sequence's rest steps before it
     # are the model's, and the hardware's answer to them is at rest, not to the vehicle's input).
     first = min((k for k, s in sources.items() if s != "model"), default=min(used))
     ks = [k for k in sorted(used) if k > first and k - 1 in hardware]
-    diff = np.array([used[k] - hardware[k - 1] for k in ks])
-    centred = diff - diff.mean()
     with (work / f"{name}-steps.csv").open("w") as fh:
-        fh.write("k,used,answer,hardware\n")
+        fh.write("k,used,answer,hardware,true,I\n")
         for k in sorted(used):
-            fh.write(f"{k},{used[k]},{answers.get(k - 1, '')},{hardware.get(k - 1, '')}\n")
+            j = k - 1
+            fh.write(
+                f"{k},{used[k]},{answers.get(j, '')},{hardware.get(j, '')},{true.get(j, '')},"
+                f"{applied[j][1] / i_gain if j in applied else ''}\n"
+            )
     # The coordinator's answers against the hardware's, the misses of the vehicle aside.
     both = [k for k in sorted(answers) if k in hardware and sources[k] != "model"]
-    ans = np.array([answers[k] - hardware[k] for k in both])
+    fed, fed_bias = rms([used[k] - hardware[k - 1] for k in ks])
     return {
         "case": case,
         "delay_ms": delay_ms,
@@ -184,12 +191,43 @@ def one_run(
         "steps": summary["steps"],
         "scored": len(ks),
         "late": summary["late"],
-        "rms_v": float(np.sqrt(np.mean(centred * centred))),
-        "bias_v": float(diff.mean()),
-        "answer_rms_v": float(np.std(ans)) if ans.size else float("nan"),
-        "noise_v": gain * NOISE_V if noise else 0.0,
+        "rms_v": fed,
+        "bias_v": fed_bias,
+        "true_rms_v": rms([used[k] - true[k - 1] for k in ks])[0],
+        "answer_rms_v": rms([answers[k] - hardware[k] for k in both])[0],
+        "answer_true_rms_v": rms([answers[k] - true[k] for k in both])[0],
+        "noise_v": rms([hardware[k] - true[k] for k in hardware])[0],
         "unanswered": sum(1 for k in range(min(used), max(used) + 1) if k not in answers),
     }
+
+
+def rms(diff: Sequence[float]) -> tuple[float, float]:
+    """Bias-removed RMS and the bias of a run's differences (nan when there are none)."""
+    if not diff:
+        return math.nan, math.nan
+    d = np.asarray(diff)
+    return float(np.std(d)), float(d.mean())
+
+
+def replay(applied: dict[int, tuple[float, float]], soc: float) -> dict[int, float]:
+    """The hardware's own answers without its instrument's noise (hardware domain): its model
+    stepped as the sim:// driver steps it, on the (t, I) the instrument measured at each k.
+
+    What a zero-delay loop passes on is the measurement, noise and all, while a prediction
+    cannot know the noise: scored against the measurement, the zero-delay loop gets its
+    instrument's noise free and any prediction pays it. Against this replay, both are scored
+    against the same thing, the hardware's true answer."""
+    model = plant_model(registry.rating(HARDWARE), "1rc")
+    state = model.initial(SOC=soc)
+    out: dict[int, float] = {}
+    last: tuple[float, float] | None = None
+    for k in sorted(applied):
+        t, current = applied[k]
+        if last is not None and t > last[0]:
+            state = model.step(state, {"I": last[1]}, t - last[0])[0]
+        out[k] = model.step(state, {"I": current}, 0.0)[1]["V"]
+        last = (t, current)
+    return out
 
 
 def plot(results: list[dict[str, Any]], path: Path) -> None:
@@ -239,6 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cases = [c.strip().upper() for c in args.cases.split(",")]
     relay = relay_args(0, args.jitter_ms, args.loss)[2:]
     work = Path(tempfile.mkdtemp(prefix="hilmesh-bench-comp-"))
+    print(f"runs in {work}", flush=True)
     if args.baseline:
         from bench.delay import main as delay_main
 
@@ -246,7 +285,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             delay_main(["--delay-ms", str(d), "--n", "300"])  # the relay's own added delay
     results = []
     for case in cases:
-        base = None
+        base = true_base = None
         for d in delays:
             for compensate in (False, True):
                 r = one_run(
@@ -255,13 +294,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )  # fmt: skip
                 results.append(r)
                 if d == 0 and not compensate:
-                    base = r["rms_v"]
+                    base, true_base = r["rms_v"], r["true_rms_v"]
                 ratio = f"{r['rms_v'] / base:5.2f} x zero-delay" if base else ""
+                true_ratio = f" {r['true_rms_v'] / true_base:.2f} x" if base else ""
                 print(
                     f"{case:>3} one-way {d:>3} ms, compensation {'on ' if compensate else 'off'}: "
                     f"bias-removed RMS {r['rms_v']:.3f} V (bias {r['bias_v']:+.3f} V) {ratio}, "
                     f"{r['late']} deadline misses in {r['steps']} steps "
-                    f"(answers alone {r['answer_rms_v']:.3f} V)",
+                    f"(answers alone {r['answer_rms_v']:.3f} V); against the hardware's true "
+                    f"answer {r['true_rms_v']:.3f} V{true_ratio} (answers "
+                    f"{r['answer_true_rms_v']:.3f} V, instrument noise {r['noise_v']:.3f} V)",
                     flush=True,
                 )
     if args.plot:

@@ -42,6 +42,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from hilmesh.coordinator import residual
 from hilmesh.coordinator.results import Counters, Output, Pending, Result
 
 if TYPE_CHECKING:
@@ -51,19 +52,11 @@ else:
 
 WINDOW = 256
 """Steps a measurement may lag the newest step predicted and still be learned from."""
-MEMORY_S = 0.3
-"""Time constant (s) of the fit's forgetting: short, so the fit stays local (the residual is
-not linear in the input over a whole cycle), long against the noise (30 steps of 10 ms)."""
-RIDGE = 0.2
-"""Ridge on the input slopes (inputs normalised to their scale): below this much excitation,
-the fit holds the mean offset rather than guess a slope (a slope fitted on noise costs more
-than it gains where the ScalingLaw already matches the resistances, as on the demo's pack)."""
-RIDGE_TREND = 0.001
-"""Ridge on the trend (time in units of the memory): light, the trend is what carries the slow
-part over the steps in flight (on the demo's EV, 0.05 doubles the error at 50 ms)."""
+MEMORY_S = residual.MEMORY_S
 BOUND = 3.0
 """A predicted residual may be at most this many times the largest one observed (decaying with
-the fit's memory) beyond the last: a fit extrapolating on inputs it never saw stays bounded."""
+the local model's memory) beyond the last: a fit extrapolating on inputs it never saw stays
+bounded."""
 FALLBACK_AFTER = 3
 """Measurements beyond the window in a row that mean the delay is, not one stray."""
 LOST_AFTER = 8
@@ -86,13 +79,25 @@ class PredictorCounts:
 
 @dataclass
 class _Fit:
-    """Exponentially weighted least squares of one output's residual on [1, u]."""
+    """One output's residual models (`hilmesh.coordinator.residual`) and what it observed."""
 
-    S: np.ndarray
-    r: np.ndarray
-    theta: np.ndarray
+    local: residual.Regression
+    dynamic: residual.Regression
+    combination: residual.Combination
     last: float = 0.0  # the last residual observed (the fall-back's offset)
     span: float = 0.0  # the largest residual observed, in magnitude (bounds a prediction)
+
+
+@dataclass
+class _Step:
+    """What a predicted step's measurement is matched with: the features and the shadow's
+    output of that step, and each model's prediction for it (to score the models by)."""
+
+    phi: np.ndarray | None  # [1, u] (normalised), None for an input that was not finite
+    bank: np.ndarray | None  # the low-passed inputs
+    charge: np.ndarray  # the inputs' integral up to the step (the local model's feature)
+    shadow: dict[str, float]
+    predicted: dict[str, np.ndarray]
 
 
 @dataclass
@@ -116,12 +121,15 @@ class Predictor:
         import numpy as np
 
         self._fits: dict[str, _Fit] = {}
-        self._history: dict[int, tuple[np.ndarray | None, dict[str, float]]] = {}
+        self._history: dict[int, _Step] = {}
         self._newest = -1
         self._old_in_row = 0
-        self._ref = 0  # the step the fit's time regressor is centred on (the newest measured)
+        self._ref = 0  # the step the local model's time regressor is centred on
+        self._charge = np.zeros(len(self.inputs))  # sum of u dt, in units of scale x memory
+        self._ref_charge = self._charge  # ... at that step
         self._forget = math.exp(-self.dt / self.memory)
         self._scale = np.array([max(abs(self.scale.get(n, 1.0)), 1e-12) for n in self.inputs])
+        self._bank = residual.FilterBank(len(self.inputs), self.dt)
 
     # -- the step -------------------------------------------------------------------------------
     def predict(
@@ -130,7 +138,11 @@ class Predictor:
         """Step k's answer: the shadow's output plus the residual predicted for its inputs.
         Remembers the step so that its measurement, when it comes, is matched to it."""
         phi = self._features(inputs)
-        self._history[k] = (phi, dict(shadow))
+        bank = None
+        if phi is not None:
+            bank = self._bank.step(phi[1:])
+            self._charge = self._charge + phi[1:] * (self.dt / self.memory)
+        step = self._history[k] = _Step(phi, bank, self._charge, dict(shadow), {})
         self._newest = max(self._newest, k)
         history = self._history
         while history and (oldest := next(iter(history))) < self._newest - self.window:
@@ -140,7 +152,15 @@ class Predictor:
         for name, fit in self._fits.items():
             if name not in out:
                 continue
-            e = fit.last if self.fallback or phi is None else float(fit.theta @ self._at(phi, k))
+            if self.fallback or phi is None or bank is None:
+                e = fit.last
+            else:
+                x_local, x_dyn = self._at(phi, k, step.charge), _dyn(phi, bank)
+                each = step.predicted[name] = np.array(
+                    [fit.local.value(x_local), fit.dynamic.value(x_dyn)]
+                )
+                lev = np.array([fit.local.leverage(x_local), fit.dynamic.leverage(x_dyn)])
+                e = float(fit.combination.weights(lev) @ each)
             if not math.isfinite(e):
                 self.counts.not_finite += 1
                 e = fit.last if math.isfinite(fit.last) else 0.0
@@ -158,8 +178,8 @@ class Predictor:
         is the shadow's output of step k if the caller still has it (the offset held in the
         fall-back). Returns a line for the operator when the predictor falls back or
         recovers, else None."""
-        entry = self._history.pop(k, None)
-        if entry is None:
+        step = self._history.pop(k, None)
+        if step is None:
             if k < self._newest - self.window:
                 self.counts.too_old += 1
                 self._old_in_row += 1
@@ -175,20 +195,26 @@ class Predictor:
             else:
                 self.counts.unmatched += 1
             return None
-        phi, shadow = entry
-        residual = {n: float(hw[n]) - v for n, v in shadow.items() if n in hw}
-        if phi is None or not all(math.isfinite(e) for e in residual.values()):
+        residuals = {n: float(hw[n]) - v for n, v in step.shadow.items() if n in hw}
+        phi, bank = step.phi, step.bank
+        if phi is None or bank is None or not all(math.isfinite(e) for e in residuals.values()):
             self.counts.not_finite += 1
             return None
         self.counts.learned += 1
         self._old_in_row = 0
         self.delay = self._newest - k
         if not self._fits:
-            self._ref = k
+            self._ref, self._ref_charge = k, step.charge
         elif k > self._ref:
-            self._recentre(k)
-        for name, e in residual.items():
-            self._learn(name, self._at(phi, k), e)
+            self._recentre(k, step.charge)
+        for name, e in residuals.items():
+            fit = self._fit(name, e)
+            if name in step.predicted:
+                fit.combination.score(step.predicted[name], e)
+            fit.local.learn(self._at(phi, k, step.charge), e)
+            fit.dynamic.learn(_dyn(phi, bank), e)
+            fit.last = e
+            fit.span = max(fit.span * self._forget, abs(e))
         if self.fallback:
             self.fallback = False
             return f"delay back within the predictor's window ({self.delay} steps in flight)"
@@ -200,15 +226,19 @@ class Predictor:
         for name, v in shadow.items():
             e = float(hw.get(name, math.nan)) - float(v)
             if math.isfinite(e):
-                self._fit(name, len(self.inputs) + 2, e).last = e
+                self._fit(name, e).last = e
 
-    def _fit(self, name: str, n: int, e: float) -> _Fit:
-        """Output `name`'s fit, begun at residual `e` (the offset held; slopes zero)."""
+    def _fit(self, name: str, e: float) -> _Fit:
+        """Output `name`'s models, begun at residual `e` (the offset held; slopes zero)."""
         fit = self._fits.get(name)
         if fit is None:
-            theta = np.zeros(n)
-            theta[0] = e
-            fit = self._fits[name] = _Fit(np.zeros((n, n)), np.zeros(n), theta, e)
+            n = len(self.inputs)
+            fit = self._fits[name] = _Fit(
+                residual.local(n, self.dt, self.memory, e),
+                residual.dynamic(n, self.dt, e),
+                residual.Combination(2, self.dt),
+                e,
+            )
         return fit
 
     def _features(self, inputs: Mapping[str, float]) -> np.ndarray | None:
@@ -217,47 +247,42 @@ class Predictor:
             return None
         return np.concatenate(([1.0], np.asarray(u, dtype=float) / self._scale))
 
-    def _at(self, phi: np.ndarray, k: int) -> np.ndarray:
-        """The features of step k: its inputs' and its time since the newest measured step
-        (in units of the fit's memory), so the slow part of the residual is extrapolated over
-        the steps in flight rather than lagging by the memory."""
-        return np.append(phi, (k - self._ref) * self.dt / self.memory)
+    def _at(self, phi: np.ndarray, k: int, charge: np.ndarray) -> np.ndarray:
+        """The local model's features of step k: its inputs', its time and the inputs'
+        integral since the newest measured step (in units of the memory), so the slow part
+        of the residual is extrapolated over the steps in flight rather than lagging by the
+        memory, at the rate the inputs give it (a drift by charge follows the current)."""
+        t = (k - self._ref) * self.dt / self.memory
+        return np.concatenate((phi, [t], charge - self._ref_charge))
 
-    def _recentre(self, k: int) -> None:
-        """Move the time regressor's origin to step k (the fit itself does not change)."""
-        shift = (k - self._ref) * self.dt / self.memory
-        self._ref = k
+    def _recentre(self, k: int, charge: np.ndarray) -> None:
+        """Move the time and charge regressors' origin to step k (the fit does not change)."""
+        m = len(self.inputs)
+        T = np.eye(2 + 2 * m)
+        T[1 + m, 0] = -(k - self._ref) * self.dt / self.memory  # tau' = tau - shift x 1
+        T[2 + m :, 0] = -(charge - self._ref_charge)
+        self._ref, self._ref_charge = k, charge
         for fit in self._fits.values():
-            T = np.eye(fit.r.size)
-            T[-1, 0] = -shift  # tau' = tau - shift x 1
-            fit.S = T @ fit.S @ T.T
-            fit.r = T @ fit.r
-
-    def _learn(self, name: str, phi: np.ndarray, e: float) -> None:
-        n = phi.size
-        fit = self._fit(name, n, e)
-        fit.S = self._forget * fit.S + np.outer(phi, phi)
-        fit.r = self._forget * fit.r + phi * e
-        fit.last = e
-        fit.span = max(fit.span * self._forget, abs(e))
-        ridge = np.full(n, RIDGE)
-        ridge[0] = 1e-9  # the mean offset itself is never shrunk
-        ridge[-1] = RIDGE_TREND
-        try:
-            theta = np.linalg.solve(fit.S + np.diag(ridge), fit.r)
-        except np.linalg.LinAlgError:
-            return
-        if np.all(np.isfinite(theta)):
-            fit.theta = theta
+            fit.local.transform(T)
 
     def status(self) -> dict[str, object]:
-        """Counts, the measured delay and the fit, for `hilmesh ctl status`."""
+        """Counts, the measured delay and the fits, for `hilmesh ctl status`."""
         return {
             **vars(self.counts),
             "delay_steps": self.delay,
             "fallback": self.fallback,
-            "fit": {n: [float(x) for x in f.theta] for n, f in self._fits.items()},
+            "fit": {n: [float(x) for x in f.local.theta] for n, f in self._fits.items()},
+            "dynamic": {n: [float(x) for x in f.dynamic.theta] for n, f in self._fits.items()},
+            "weights": {
+                n: [float(x) for x in f.combination.weights(np.zeros(2))]
+                for n, f in self._fits.items()
+            },
         }
+
+
+def _dyn(phi: np.ndarray, bank: np.ndarray) -> np.ndarray:
+    """The dynamic model's features: [1, u] and the low-passed inputs."""
+    return np.concatenate((phi, bank))
 
 
 class Compensating:
