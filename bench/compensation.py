@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.compensation_plot import plot
 from hilmesh.components import registry
 from hilmesh.demo.chapter5 import INITIAL_OCV, PROTOTYPE, VEHICLES, soc_for_ocv
 from hilmesh.launch.children import Launcher
@@ -230,49 +231,21 @@ def replay(applied: dict[int, tuple[float, float]], soc: float) -> dict[int, flo
     return out
 
 
-def plot(results: list[dict[str, Any]], path: Path) -> None:
-    """The error against delay, per case, with the zero-delay loop and twice it."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    cases = sorted({r["case"] for r in results}, reverse=True)
-    fig, axes = plt.subplots(1, len(cases), figsize=(5.5 * len(cases), 4), squeeze=False)
-    for ax, case in zip(axes[0], cases, strict=True):
-        mine = [r for r in results if r["case"] == case]
-        base = next((r["rms_v"] for r in mine if r["delay_ms"] == 0 and not r["compensate"]), None)
-        for comp, label in ((False, "uncompensated"), (True, "compensated (predictor)")):
-            pts = sorted((r["delay_ms"], r["rms_v"]) for r in mine if r["compensate"] is comp)
-            ax.plot(*zip(*pts, strict=True), "o-", label=label)
-        if base is not None:
-            ax.axhline(base, color="k", ls="--", lw=1, label="zero-delay loop")
-            ax.axhline(2 * base, color="k", ls=":", lw=1, label="2 x zero-delay")
-        noise = max((r.get("noise_v", 0.0) for r in mine), default=0.0)
-        if noise:
-            ax.axhline(noise, color="tab:green", ls="-.", lw=1, label="the measurement's noise")
-        ax.set_title(f"{case} ({VEHICLES[case]}) on US06, an {HARDWARE} for the pack", fontsize=10)
-        ax.set_xlabel("one-way delay (ms)")
-        ax.set_ylabel("fed-back pack voltage error, RMS (V)")
-        ax.set_yscale("log")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.compensation", description=__doc__)
     p.add_argument("--seconds", type=float, default=20.0, help="length of each run (default 20)")
     p.add_argument("--delays", default="0,20,50,100", help="one-way delays, ms (0,20,50,100)")
     p.add_argument("--cases", default="PAR,EV", help="the demo's vehicles (default PAR,EV)")
     p.add_argument("--plot", type=Path, help="write the error against delay to this PNG")
+    p.add_argument("--replot", type=Path, help="only plot the results (JSON) of an earlier run")
     p.add_argument("--jitter-ms", type=float, default=0.0, help="relay jitter (if it has it)")
     p.add_argument("--loss", type=float, default=0.0, help="relay loss fraction (if it has it)")
     p.add_argument("--clean", action="store_true", help="an instrument without noise")
     p.add_argument("--baseline", action="store_true", help="first measure the relay's own delay")
     args = p.parse_args(argv)
+    if args.replot:
+        plot(json.loads(args.replot.read_text().strip().splitlines()[-1]), args.plot)
+        return 0
     delays = sorted({int(d) for d in args.delays.split(",")} | {0})
     cases = [c.strip().upper() for c in args.cases.split(",")]
     relay = relay_args(0, args.jitter_ms, args.loss)[2:]
@@ -309,6 +282,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.plot:
         plot(results, args.plot)
         print(f"plot: {args.plot}")
+    (work / "results.json").write_text(json.dumps(results) + "\n")
     print(json.dumps(results))
     return 0
 

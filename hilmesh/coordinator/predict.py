@@ -9,21 +9,22 @@ e(j) = hw(j) - shadow(j) with the inputs u(j) of that same step. The shadow's st
 corrected by the delayed measurements as they arrive (`shadow.correct`, in the Binding), so this
 module only has the residual to predict: a Smith predictor whose model error is learned.
 
-Why a regression on the step's inputs and not the last offset held: the residual of a unit that
-differs from its prototype (another battery's resistance, an instrument's lag) has a part that
-follows the input at once (a resistance mismatch dR x I) and a part that drifts (open-circuit
-voltage as the two units' SOC run apart, polarisation). Holding the offset of step k - d carries
-the first part d steps stale, and the second too. So per output the residual is fitted as
-e = a + b . u + c . t over the matched steps, by exponentially weighted least squares (forgetting
-with time constant `memory`, so the fit stays local): b learns the instant part, a + c t tracks
-the drift and extrapolates it over the steps in flight, where a mean alone would lag by the
-memory. The prediction is e(k) = a + b . u(k) + c . t(k), u(k) being known now. A ridge on b
-pulls the fit back to the held mean when the inputs have not moved enough to tell b (no wind-up
-at rest). On the demo's pack emulated by an Odyssey (100 ms round trip, in process), the
-answers' error is 0.071 V (PAR) and 0.090 V (EV) against 0.089 and 0.100 V with the offset
-held, the measurement's own noise being 0.065 V; where the residual follows the input (a unit
-whose resistance the law does not match), holding is wrong by the input's change and the fit
-is twenty times closer (tests/coordinator/test_predict.py).
+How the residual is predicted is `hilmesh.coordinator.residual`: per output a local model
+(offset + slope x the inputs + a trend in time and in the inputs' charge, over 0.3 s) and a
+dynamic one (offset + slope + the inputs through a fixed filter bank of 1, 10 and 100 s, over
+3 s), the answer being the one whose realised error (its own predictions for the steps since
+measured), weighed by its leverage at this step, is the least. Why both: the demo's EV draws
+a current that jumps once a second (the cycle's speed points) with the hardware - shadow
+residual changing at a rate that follows the current (the two units' charge and polarisation
+part); a short memory lags that at every jump and passes the instrument's noise on, a trend
+extrapolates the noise over the steps in flight, while the bank spans a residual that is a
+linear filter of the current and averages the noise over seconds. The bank needs seconds of
+excited data; until then, or where the unit leaves what the bank spans, the local model
+answers. Replayed in process (`python -m bench.compensation_replay`, a run's own current, the
+Odyssey with its noise, 50 ms each way), the answers are within 0.017 V (PAR) and 0.02-0.03 V
+(EV) of the hardware's true answer, against 0.083 and 0.096 V from the local model alone
+without the charge (the method before), and 0.061 V of instrument noise that a zero-delay loop
+passes on.
 A learned correction over repeated cycles was rejected: it needs the cycle to repeat exactly,
 which a driver-in-the-loop or a changed SOC breaks, while this learns within a few seconds.
 

@@ -64,13 +64,13 @@ class Regression:
 
     def __init__(self, n: int, forget: float, ridge: np.ndarray, e0: float) -> None:
         _numpy()
-        self.S = np.zeros((n, n))
-        self.r = np.zeros(n)
-        self.theta = np.zeros(n)
+        self.S: np.ndarray = np.zeros((n, n))
+        self.r: np.ndarray = np.zeros(n)
+        self.theta: np.ndarray = np.zeros(n)
         self.theta[0] = e0  # begun at the offset held, slopes zero
         self.forget = forget
         self.ridge = np.diag(ridge)
-        self.P = np.diag(1.0 / ridge)  # (S + ridge)^-1: nothing learned yet
+        self.P: np.ndarray = np.diag(1.0 / ridge)  # (S + ridge)^-1: nothing learned yet
 
     def value(self, phi: np.ndarray) -> float:
         return float(self.theta @ phi)
