@@ -120,7 +120,7 @@ def recorded_events(path: Path) -> list[dict[str, Any]]:
 
 
 def event_line(event: dict[str, Any], as_json: bool) -> str:
-    from hilmesh.view.eventlog import event_to_log
+    from hilmesh.display.eventlog import event_to_log
 
     if as_json:
         return json.dumps(event, default=str)

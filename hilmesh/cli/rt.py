@@ -37,6 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def check(args: argparse.Namespace) -> int:
     from hilmesh.errors import HilmeshError
+    from hilmesh.mesh import roundtrip
     from hilmesh.realtime import floor, grant
     from hilmesh.realtime.config import RealtimeConfig
 
@@ -63,7 +64,7 @@ def check(args: argparse.Namespace) -> int:
     if ct is not None:
         floors.append(ct)
     if not args.no_zenoh:
-        floors.append(floor.round_trips(rate, args.seconds))
+        floors.append(roundtrip.round_trips(rate, args.seconds))
     ok, advice = floor.verdict(floors, info, g.fifo)
     report: dict[str, Any] = {
         "rate_hz": rate,

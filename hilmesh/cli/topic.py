@@ -223,7 +223,7 @@ def format_message(key: str, payload: bytes, units: dict[str, str], as_json: boo
     if as_json:
         return json.dumps({"key": key, **obj}, default=str)
     if "kind" in obj and "source" in obj:
-        from hilmesh.view.eventlog import event_to_log
+        from hilmesh.display.eventlog import event_to_log
 
         wall = obj.get("wall")
         stamp = time.strftime("%H:%M:%S", time.localtime(wall)) if isinstance(wall, float) else ""

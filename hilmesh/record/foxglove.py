@@ -21,9 +21,9 @@ from typing import Any, Literal
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from hilmesh.display import eventlog, schemas
 from hilmesh.mesh.keys import InvalidKey, parse_key
 from hilmesh.record.reader import Log, LogMessage
-from hilmesh.view import eventlog, schemas
 
 Timeline = Literal["sim", "wall"]
 

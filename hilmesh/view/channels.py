@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hilmesh.components import registry
+from hilmesh.display import eventlog, schemas
 from hilmesh.mesh.keys import Keys
 from hilmesh.rig import Rig
-from hilmesh.view import eventlog, schemas
 
 
 @dataclass

@@ -12,9 +12,9 @@ from __future__ import annotations
 from typing import Any
 
 from hilmesh.components import registry
+from hilmesh.display import schemas
 from hilmesh.mesh.keys import Keys
 from hilmesh.rig import Rig
-from hilmesh.view import schemas
 from hilmesh.view.services import service_name
 
 HARDWARE = "#1f77b4"

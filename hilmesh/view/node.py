@@ -26,11 +26,11 @@ from typing import Any
 
 import zenoh
 
+from hilmesh.display import eventlog, schemas
 from hilmesh.mesh.codec import CodecError, decode, decode_obj
 from hilmesh.mesh.keys import Keys
 from hilmesh.mesh.node import Node
 from hilmesh.rig import Rig
-from hilmesh.view import eventlog, schemas
 from hilmesh.view.ask import NoAnswer, ask, ask_many, elsewhere, rigs_seen
 from hilmesh.view.channels import make_channels
 from hilmesh.view.front import Front

@@ -12,8 +12,8 @@ import json
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from hilmesh.display.schemas import request_schema
 from hilmesh.errors import HilmeshError
-from hilmesh.view.schemas import request_schema
 
 OPS: tuple[str, ...] = ("switch", "online", "offline", "arm", "reset")
 

@@ -4,7 +4,7 @@ Foxglove decodes JSON with a jsonschema, not msgpack, so every step message is s
 `{"k", "t", "signals": {signal: number}, "src"}` (the mesh's one-letter `s` spelt out, so a
 plot path reads `/hil/demo/sim/battery/out.signals.V`), and its schema lists each signal of the
 component with its unit in the description. Events are `foxglove.Log` messages, which
-Foxglove's Log panel understands (hilmesh.view.eventlog). The topics and fields are the same
+Foxglove's Log panel understands (hilmesh.display.eventlog). The topics and fields are the same
 live and in exported recordings, so one layout works for both. On the timeline a step sits at
 its prototype time.
 """

@@ -1,6 +1,6 @@
 """Events as `foxglove.Log` messages: the one form the view, `ctl events` and exports show them in.
 
-The seam with hilmesh.view.schemas: that module says what each channel's messages look like
+The seam with hilmesh.display.schemas: that module says what each channel's messages look like
 (jsonschemas, step messages); this one has the Log's schema and turns an event of the mesh,
 live or recorded, into a Log entry: its level from its kind, its text from its fields, its place
 on the timeline.
