@@ -64,7 +64,7 @@ def _node(steps: int) -> tuple[CoordinatorNode, dict[str, dict[str, float]]]:
         windows = rating_windows(b.prototype.limits)
         inputs[name] = {n: 0.05 * windows[n][1] if n in windows else 0.0 for n in b.spec.inputs}
     node._state_pubs = {}
-    node.listen(lambda name, out: None)
+    node.listen(lambda name, k, t, signals, source: None)
     return node, inputs
 
 

@@ -41,6 +41,21 @@ def test_an_empty_trace_writes_nothing(tmp_path: Path) -> None:
     assert not (tmp_path / "none").exists()
 
 
+def test_the_null_tracer_takes_every_call_and_keeps_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(steptrace, "TRACE", None)
+    null = steptrace.tracer()
+    assert null is steptrace.NULL
+    point = null.point("coordinator.battery.cmd")
+    null.mark(0, point)
+    null.mark(1, point, null.now())
+    assert null.now() == 0 and not vars(null)  # no state: nothing to grow, nothing to write
+    real = StepTrace(tmp_path)
+    monkeypatch.setattr(steptrace, "TRACE", real)
+    assert steptrace.tracer() is real and real.now() > 0
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_a_traced_run_lines_up_across_its_processes(spawn: Spawner, tmp_path: Path) -> None:

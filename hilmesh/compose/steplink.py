@@ -12,7 +12,6 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hilmesh.coordinator.binding import Output
 from hilmesh.coordinator.node import CoordinatorNode
 from hilmesh.mesh.keys import Keys
 from hilmesh.mesh.node import Declarations
@@ -35,10 +34,12 @@ class LocalLink:
         names = self.coordinator.bindings
         self._pubs = {name: decls.publisher(keys.sim_in(name)) for name in names}
 
-    def _on_output(self, binding: str, out: Output) -> None:
+    def _on_output(
+        self, binding: str, k: int, t: float, signals: dict[str, float], source: str
+    ) -> None:
         answers = self._answers
         if answers is not None:
-            answers.put(Answer(binding, out.k, out.signals, out.source))
+            answers.put(Answer(binding, k, signals, source))
 
     def send(
         self, k: int, t: float, inputs: Mapping[str, dict[str, float]], source: str

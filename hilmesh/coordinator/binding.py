@@ -10,22 +10,32 @@ Nothing from the wire is trusted: a step's k must advance (by at most `max_jump`
 k x dt, its inputs finite and inside the prototype's envelope; a refused step never reaches the
 shadow model or the station. The shadow's own outputs are checked after every step, and a
 shadow that leaves the prototype's physical envelope is a fault of its own, rolled back so that
-the vehicle is never fed a diverged value. Both entry points answer with one `Result`.
+the vehicle is never fed a diverged value.
+
+The seam: this module is the step path, `switches` the source changes (faults, switches, the
+on-line sequence's alignment). The step path runs for every binding at every step, so it makes
+no object of its own in the common case: `take_input` and `take_measurement` check, scale and
+limit in one pass over per-binding plans (tuples precomputed at attach, with the envelope's
+windows folded in), reuse their Pending records, leave the command's values and the answer in
+the binding and say with a small int (`Did`) what the node must send. Faults, the on-line
+sequence and delay compensation are rare or heavy anyway and answer with a `Result`, as do
+`on_input` and `on_measurement`, the same path for tests and tools.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
 from hilmesh.components.base import Model
 from hilmesh.coordinator import shadow
 from hilmesh.coordinator import transfer as xfer
+from hilmesh.coordinator.checks import K_LIMIT, Checks
 from hilmesh.coordinator.predict import Compensating, Predictor
 from hilmesh.coordinator.results import Counters, Hardware, Output, Pending, Result, Window
-from hilmesh.coordinator.states import ATTACHED, State, check, source_of
-from hilmesh.coordinator.transfer import Source, Transfer
+from hilmesh.coordinator.states import ATTACHED, State
+from hilmesh.coordinator.switches import Switching
+from hilmesh.coordinator.transfer import Transfer
 from hilmesh.rig import BindingConfig
 from hilmesh.similitude.envelope import output_envelope, physical_windows
 from hilmesh.similitude.spec import Rating, Spec
@@ -33,6 +43,7 @@ from hilmesh.similitude.spec import Rating, Spec
 __all__ = [
     "Binding",
     "Counters",
+    "Did",
     "Hardware",
     "Output",
     "Pending",
@@ -44,11 +55,24 @@ __all__ = [
 MAX_JUMP_S = 60.0
 """A step may skip forward by at most this much prototype time (a mesh outage); further is
 refused as far-future."""
-K_LIMIT = 2**53
-"""Step indices at or beyond this are not exact in a float time base: refused."""
 
 
-class Binding(Compensating):
+class Did:
+    """What a step did, for the node (`take_input`, `take_measurement`)."""
+
+    NOTHING = 0  # a measurement of no pending step (counted)
+    REFUSED = 1  # the input was refused: `refused` says why
+    COMMAND = 2  # `cmd_values` at `t_hw` go to the station; `model_out` is the reference
+    MODEL = 3  # the model answered the input: `out` (of `out_k`), and `model_out`
+    HARDWARE = 4  # the measurement answered its step: `out` (of `out_k`, at `out_t`)
+    SLOW = 5  # `result` says it all (a fault, the on-line sequence, compensation)
+
+
+_ONLINE, _STANDBY, _PRE = State.ONLINE, State.STANDBY, State.PRECONDITIONING
+_REFUSED, _COMMAND, _MODEL, _HARDWARE, _SLOW = 1, 2, 3, 4, 5  # Did's, as module constants
+
+
+class Binding(Checks, Switching, Compensating):
     """One component: shadow model always, hardware when on line and healthy."""
 
     def __init__(
@@ -70,7 +94,7 @@ class Binding(Compensating):
         self.dt = step
         self.time_scaling = time_scaling
         self.shadow: Any = model.initial(**dict(config.initial))
-        self._unit: tuple[float, Any] = (0.0, self.shadow)  # the hardware's last known state
+        self._unit_t, self._unit_state = 0.0, self.shadow  # the hardware's last known state
         self.state = State.MODEL_ONLY if config.station is None else State.OFFLINE
         self.fault: str | None = None
         self.want_online = False  # go on line at the next step (station armed)
@@ -81,24 +105,35 @@ class Binding(Compensating):
         self.transfer: Transfer | None = None
         self.last_out: dict[str, float] = {}  # the vehicle's last output
         self.last_ref: dict[str, float] = {}  # the shadow's output of that step (its basis)
-        self.last_hw: dict[str, float] = {}
         self._join = False
         self.predictor: Predictor | None = None  # delay compensation, this on-line period
         self.last_t = 0.0
         self.last_k = -1
+        # What the last step left for the node (see Did).
+        self.did = Did.NOTHING  # what the last input did
+        self.refused: str | None = None
+        self.result: Result | None = None
+        self.model_out: dict[str, float] = {}
+        self.out: dict[str, float] = {}
+        self.out_k = 0
+        self.out_t = 0.0
+        self.t_hw = 0.0
+        self._spare: list[Pending] = []  # answered Pending records, to be reused
+        self._measured: dict[str, float] = {}  # the measured inputs, for the shadow's correction
         self._max_jump = max(1, round(MAX_JUMP_S / step))
         self._inputs = tuple(spec.inputs)
         self._states = frozenset(spec.names("state"))
-        self._input_windows = tuple(
+        self._in_windows = tuple(
             (n, lo, hi) for n, (lo, hi) in (input_windows or {}).items() if n in self._inputs
         )
-        self._output_windows = dict(output_windows or {})
+        self._out_windows = dict(output_windows or {})
         self._in_gains: tuple[tuple[str, float], ...] = ()
         self._out_gains: tuple[tuple[str, float], ...] = ()
         self._from_model: tuple[str, ...] = ()
         self._time_factor = 1.0
         self._cmd_limits: tuple[tuple[str, float, float], ...] = ()
         self._meas_limits: tuple[tuple[str, float, float], ...] = ()
+        self._plan()
 
     # -- configuration --------------------------------------------------------------------------
     def attach(self, hardware: Hardware, law: Any) -> None:
@@ -119,16 +154,9 @@ class Binding(Compensating):
         self._meas_limits = tuple(
             (n, lo, hi) for n, (lo, hi) in hardware.limits.items() if n in outputs
         )
+        self._plan()
         if self.state is State.OFFLINE:
             self._set(State.STANDBY)
-
-    def _set(self, new: State) -> None:
-        check(self.state, new)
-        self.state = new
-
-    @property
-    def source(self) -> Source:
-        return source_of(self.state)
 
     @property
     def on_hardware(self) -> bool:
@@ -143,283 +171,147 @@ class Binding(Compensating):
         """A new run of the sim host starts: its k may begin anywhere again (and its time: the
         hardware's last known state is dated at its start)."""
         self.last_k = -1
-        self._unit = (0.0, self._unit[1])
+        self._unit_t = 0.0
 
     # -- the step path --------------------------------------------------------------------------
-    def refuse_input(self, k: Any, t: Any, inputs: Mapping[str, Any]) -> str | None:
-        """Why step k's inputs must not be taken, or None."""
-        if type(k) is not int or not 0 <= k < K_LIMIT:
-            return f"step index {k!r} is not an integer in [0, 2^53)"
+    def take_input(self, k: Any, t: Any, inputs: Mapping[str, Any], now: float) -> int:
+        """Step k's prototype inputs arrived: check, step the shadow, then command or answer
+        (what the node must do, a `Did`)."""
         last = self.last_k
-        if last >= 0:
-            if k <= last:
-                return f"step {k} is not after step {last}"
-            if k - last > self._max_jump:
-                return f"step {k} jumps {k - last} steps ahead of step {last}"
-        if not isinstance(t, float | int) or not abs(t - k * self.dt) < 0.5 * self.dt:
-            return f"time {t!r} is not step {k} x {self.dt:g} s"
-        for name in self._inputs:
-            v = inputs.get(name)
-            if v is None:
-                return f"no input {name}"
-            if not -math.inf < v < math.inf:
-                return f"input {name} = {v!r} is not finite"
-        for name, lo, hi in self._input_windows:
-            v = inputs[name]
-            if not lo <= v <= hi:
-                return f"input {name} = {v:.6g} outside the prototype's [{lo:.6g}, {hi:.6g}]"
-        return None
-
-    def on_input(self, k: int, t: float, inputs: Mapping[str, float], now: float) -> Result:
-        """Step k's prototype inputs arrived: check, step the shadow, then command or answer."""
-        why = self.refuse_input(k, t, inputs)
-        if why is not None:
-            self.counters.refused += 1
-            return Result(refused=why)
-        before = self.shadow
-        after, model_out = self.model.step(before, inputs, self.dt)
-        diverged = shadow.plausible(model_out, self._output_windows)
-        if diverged is not None:
+        ok = (
+            type(k) is int
+            and 0 <= k < K_LIMIT
+            and (last < 0 or 0 < k - last <= self._max_jump)
+            and type(t) is float
+            and abs(t - k * self.dt) < 0.5 * self.dt
+        )
+        values = self.cmd_values
+        try:  # every input present, inside its window (or finite), and scaled, in one pass
+            for name, lo, hi, gain, i in self._in_plan:
+                v = inputs[name]
+                if not lo <= v <= hi:
+                    ok = False
+                    break
+                values[i] = v * gain
+        except (KeyError, TypeError):
+            ok = False
+        if not ok:  # the exact check decides, and says why
+            why = self.refuse_input(k, t, inputs)
+            if why is not None:
+                self.counters.refused += 1
+                self.refused = why
+                self.did = _REFUSED
+                return _REFUSED
+            for name, _, _, gain, i in self._in_plan:
+                values[i] = inputs[name] * gain
+        after, model_out = self.model.step(self.shadow, inputs, self.dt)
+        try:
+            ok = len(model_out) == len(self._shadow_plan)
+            for name, lo, hi in self._shadow_plan:
+                if not lo <= model_out[name] <= hi:
+                    ok = False
+                    break
+        except (KeyError, TypeError):
+            ok = False
+        if not ok and (diverged := shadow.plausible(model_out, self._out_windows)) is not None:
             # Never feed a diverged shadow to the vehicle: roll it back, latch, refuse the step.
             self.counters.refused += 1
             fault = self.trip(f"shadow model diverged at step {k}: {diverged}", t)
             fault.refused = f"shadow model diverged: {diverged}"
-            return fault
+            self.result = fault
+            self.did = _SLOW
+            return _SLOW
         self.shadow = after
-        self.counters.steps += 1
-        self.last_k, self.last_t = k, float(t)
-        if self.state is State.STANDBY and self.want_online and self.hardware is not None:
-            self.want_online = False
-            self._set(State.PRECONDITIONING)
-        if self.state is State.PRECONDITIONING:
-            # On-line sequence: hold the hardware at rest for one step, read its rest output,
-            # align the shadow to it; the step is answered from the model once the rest
-            # measurement is in (or at once on a fault), so lockstep runs exactly one such step.
-            rest = {name: 0.0 for name, _ in self._in_gains}
-            pending = self.pending[k] = Pending(k, t, model_out, now, inputs, rest=True)
-            self.counters.commands += 1
-            result = Result(command=rest, t_hw=t * self._time_factor, model_out=model_out)
-            if self.config.compensate:
-                # Real time across sites: the model answers the rest steps now, not a round
-                # trip later (every step of the sequence would miss its deadline).
-                self._answer(result, pending, model_out, "model")
-            return result
-        if self.state is State.ONLINE:
-            command: dict[str, float] = {}
-            for name, gain in self._in_gains:
-                command[name] = inputs[name] * gain
-            for name, lo, hi in self._cmd_limits:
-                v = command[name]
+        c = self.counters
+        c.steps += 1
+        self.last_k = k
+        self.last_t = t if type(t) is float else float(t)
+        self.model_out = model_out
+        state = self.state
+        if state is _ONLINE and not self.config.compensate:
+            for i, lo, hi in self._cmd_plan:  # held to the station's limits (counted)
+                v = values[i]
                 if v < lo or v > hi:
-                    command[name] = lo if v < lo else hi
-                    self.counters.clamped += 1
-            pending = self.pending[k] = Pending(k, t, model_out, now, inputs)
-            self.counters.commands += 1
-            result = Result(command=command, t_hw=t * self._time_factor, model_out=model_out)
-            if self.config.compensate:
-                # Answer now from the shadow and the residual the measurements taught.
-                self._answer(result, pending, self._predict(k, inputs, model_out), "predicted")
-            return result
-        self.counters.model_steps += 1
-        out = self._publishable(t, model_out, model_out)
-        return Result(model_out=model_out, outputs=[Output(k, t, out, "model")])
+                    values[i] = lo if v < lo else hi
+                    c.clamped += 1
+            if self._spare:  # a Pending of the hardware path, answered (rest, answered: False)
+                p = self._spare.pop()
+                p.k, p.t, p.model_out, p.sent, p.inputs = k, t, model_out, now, inputs
+            else:
+                p = Pending(k, t, model_out, now, inputs)
+            self.pending[k] = p
+            c.commands += 1
+            self.t_hw = t * self._time_factor
+            self.did = _COMMAND
+            return _COMMAND
+        if state is _ONLINE or state is _PRE or (state is _STANDBY and self.want_online):
+            self.result = self._sequence_or_compensated(k, t, inputs, model_out, now)
+            self.did = _SLOW
+            return _SLOW
+        c.model_steps += 1
+        self.out = self._publishable(t, model_out, model_out)
+        self.out_k, self.out_t = k, t
+        self.did = _MODEL
+        return _MODEL
 
-    def on_measurement(self, k: Any, meas: Mapping[str, float], now: float = 0.0) -> Result:
-        """The station's answer to step k: rescale, check, mix."""
-        p = self.pending.pop(k, None) if type(k) is int else None
+    def _clamp(self, values: list[float]) -> None:
+        """Hold the command to the station's limits (counted)."""
+        for i, lo, hi in self._cmd_plan:
+            v = values[i]
+            if v < lo or v > hi:
+                values[i] = lo if v < lo else hi
+                self.counters.clamped += 1
+
+    def take_measurement(self, k: int, meas: Mapping[str, Any]) -> int:
+        """The station's answer to step k: rescale, check, mix (what the node must do)."""
+        p = self.pending.pop(k, None)
         if p is None:
             self.counters.unmatched_meas += 1
-            return Result()
+            return Did.NOTHING
         if p.rest:
+            self.result = self._rest_measurement(p, meas)
+            return _SLOW
+        if self.state is not _ONLINE:
+            self.counters.unmatched_meas += 1
+            return Did.NOTHING
+        self.counters.measurements += 1
+        hw: dict[str, float] | None = {}
+        try:  # every measured output present, inside the station's window, rescaled: one pass
+            for name, gain, lo, hi in self._meas_plan:
+                v = meas[name]
+                if not lo <= v <= hi:
+                    hw = None
+                    break
+                hw[name] = v * gain  # type: ignore[index]
+        except (KeyError, TypeError):
+            hw = None
+        if hw is None:
             bad = self._bad_measurement(meas)
             if bad is not None:
-                self.pending[k] = p  # answered by the flush below
-                return self.trip(f"rest measurement {bad}", p.t)
-            result = Result()
-            if not p.answered:
-                self._answer(result, p, p.model_out, "model")
-            if self.state is State.PRECONDITIONING:
-                result.aligned = self.align(meas, p)
-                self._go_hardware()
-                result.online = True
-            return result
-        if self.state is not State.ONLINE:
-            self.counters.unmatched_meas += 1
-            return Result()
-        self.counters.measurements += 1
-        bad = self._bad_measurement(meas)
-        if bad is not None:
-            self.pending[k] = p
-            return self.trip(bad, p.t)
-        hw = {name: meas[name] * gain for name, gain in self._out_gains}
+                self.pending[k] = p
+                self.result = self.trip(bad, p.t)
+                return _SLOW
+            hw = {name: meas[name] * gain for name, gain in self._out_gains}
+        model_out = p.model_out
         for name in self._from_model:
-            hw[name] = p.model_out[name]
-        self.last_hw = hw
-        measured = {n: meas[n] / g for n, g in self._in_gains if n in meas and g != 0.0}
-        if measured:
-            self.shadow = shadow.correct(self.model, self.shadow, p.inputs, measured, self.dt)
-        self._unit = (p.t + self.dt, self.shadow)
-        if self._join:
-            # Model -> hardware at the first hardware measurement: the offset is taken at this
-            # step, against the model carried on from the vehicle's last output, so the step's
-            # own response (a current step) reaches the vehicle and a re-alignment does not.
-            self._join = False
-            old = xfer.continuation(self.last_out, self.last_ref, p.model_out)
-            self.transfer = xfer.start(
-                "hardware", p.t, old, hw, self.config.transfer_method, self.config.T_b
-            )
-        if p.answered:
-            return self._learned(p, hw)  # the step was answered by its prediction
+            hw[name] = model_out[name]
+        if self._in_meas:
+            measured = self._measured
+            measured.clear()
+            for name, gain in self._in_meas:
+                if name in meas:
+                    measured[name] = meas[name] / gain
+            if measured:
+                self.shadow = shadow.correct(self.model, self.shadow, p.inputs, measured, self.dt)
+        self._unit_t, self._unit_state = p.t + self.dt, self.shadow
+        if self._join or p.answered:
+            self.result = self._joined(p, hw)
+            return _SLOW
         self.counters.hardware_steps += 1
-        out = self._publishable(p.t, hw, p.model_out)
-        return Result(outputs=[Output(k, p.t, out, "hardware")])
-
-    def _bad_measurement(self, meas: Mapping[str, Any]) -> str | None:
-        for name, _ in self._out_gains:
-            v = meas.get(name)
-            if not isinstance(v, float | int) or not math.isfinite(v):
-                return f"measurement without a finite {name}"
-        for name, lo, hi in self._meas_limits:
-            v = meas[name]
-            if v < lo or v > hi:
-                return f"{name} = {v:.6g} outside the envelope [{lo:.6g}, {hi:.6g}]"
-        return None
-
-    def align(self, rest_hw: Mapping[str, float], p: Pending) -> dict[str, Any] | None:
-        """Re-initialise the shadow from the hardware's rest measurement (on-line sequence,
-        unless the binding says `align = "none"`); what changed, for the operator, or None.
-
-        The vehicle never sees the move: the last output's reference and the steps still in
-        flight are moved into the new basis, and a transfer carries the vehicle's output on."""
-        if self.config.align == "none":
-            return None
-        rest = {n: rest_hw[n] * g for n, g in self._out_gains if n in rest_hw}
-        t_unit, unit = self._unit
-        rested = p.t + self.dt - t_unit
-        r = shadow.realign(self.model, self.shadow, rest, p.inputs, self.dt, unit, rested)
-        self.shadow = r.state
-        if any(r.shift.values()):
-            for ref in (self.last_ref, *(q.model_out for q in self.pending.values())):
-                for n, d in r.shift.items():
-                    if n in ref:
-                        ref[n] += d
-            self.transfer = Transfer(
-                "model", p.t + self.dt, self.config.transfer_method, self.config.T_b, self._carry()
-            )
-        return {
-            "old": r.before,
-            "new": r.after,
-            "rest": rest,
-            "shift": r.shift,
-            "units": {n: self.spec.variable(n).unit for n in r.after if n in self._states},
-            "why": "on-line sequence: the shadow's state from the hardware's rest measurement "
-            '(align = "rest"; "none" keeps it)',
-        }
-
-    def expired(self, now: float, timeout: float) -> list[Pending]:
-        """Pending steps whose measurement is overdue (oldest first)."""
-        return sorted(
-            (p for p in self.pending.values() if now - p.sent > timeout), key=lambda p: p.k
-        )
-
-    # -- source changes -------------------------------------------------------------------------
-    def trip(self, reason: str, t: float) -> Result:
-        """Latch a fault and fall back to the model bumplessly; every pending step is answered
-        from the model. A binding already faulted (or without a station) only flushes."""
-        result = Result()
-        if self.state not in (State.FAULT, State.MODEL_ONLY):
-            was_hardware = self.state is State.ONLINE
-            self._set(State.FAULT)
-            self.fault = reason
-            self.want_online = False
-            self.counters.faults += 1
-            if was_hardware:
-                self._begin_model(t)
-            result.fault = reason
-        result.outputs = self.flush()
-        return result
-
-    def flush(self) -> list[Output]:
-        """Answer every pending step from the model (after a fault or an off-line switch)."""
-        out = []
-        for p in sorted(self.pending.values(), key=lambda p: p.k):
-            if p.answered:
-                continue  # a prediction answered it already
-            self.counters.model_steps += 1
-            out.append(Output(p.k, p.t, self._publishable(p.t, p.model_out, p.model_out), "model"))
-        self.pending.clear()
-        return out
-
-    def to_model(self, t: float) -> Result:
-        """Operator's switch to the model (or off line): STANDBY, pending answered by the model."""
-        self.want_online = False
-        if self.state in (State.ONLINE, State.PRECONDITIONING):
-            was_hardware = self.state is State.ONLINE
-            self._set(State.STANDBY)
-            if was_hardware:
-                self._begin_model(t)
-        return Result(outputs=self.flush())
-
-    def begin_online(self) -> None:
-        """Go on line at the next step (the station is armed): pre-condition at rest, align
-        the shadow to the rest measurement, then switch to hardware bumplessly."""
-        if self.hardware is None:
-            raise ValueError(f"binding {self.name!r} has no station")
-        if self.state is State.FAULT:
-            raise ValueError(
-                f"binding {self.name!r} has a latched fault ({self.fault}); reset first"
-            )
-        if self.state is State.STANDBY:
-            self.want_online = True
-
-    def _go_hardware(self) -> None:
-        """STANDBY or PRECONDITIONING -> ONLINE; the transfer starts at the first measurement."""
-        self._set(State.ONLINE)
-        self._join = True  # a transfer running goes on until the join replaces it
-        self.predictor = None  # a prediction learns anew in each on-line period
-        self.counters.transfers += 1
-
-    def switch(self, to: Source, t: float) -> None:
-        """Switch at once (no on-line sequence): for tests and in-process tools."""
-        if to == self.source:
-            return
-        if to == "hardware":
-            if self.hardware is None or self.state is State.FAULT:
-                raise ValueError("hardware is not available (no station or a latched fault)")
-            self._go_hardware()
-        else:
-            self.to_model(t)
-
-    def reset(self) -> bool:
-        """Clear a latched fault (to STANDBY, on the model); False if there was none."""
-        if self.state is not State.FAULT:
-            return False
-        self.fault = None
-        self._set(State.STANDBY)
-        return True
-
-    def end_run(self, t: float) -> Result:
-        """The sim host finished: back to the model, the station may go safe."""
-        result = self.to_model(t)
-        self.new_run()
-        return result
-
-    def _begin_model(self, t: float) -> None:
-        # The offset is the vehicle's last output less the model's output of that same step,
-        # applied in full to the first step the model answers (the oldest pending one not yet
-        # answered, else the next), so that step's own response passes: a fall-back on a
-        # current step carries the step, it does not hold the last value through it.
-        self._join = False
-        open_ = [p for p in self.pending.values() if not p.answered]
-        t0 = min(p.t for p in open_) if open_ else max(t, self.last_t) + self.dt
-        self.transfer = Transfer(
-            "model", t0, self.config.transfer_method, self.config.T_b, self._carry()
-        )
-        self.counters.transfers += 1
-
-    def _carry(self) -> dict[str, float]:
-        """The vehicle's last output less the shadow's output of the same step."""
-        return {n: v - self.last_ref[n] for n, v in self.last_out.items() if n in self.last_ref}
+        self.out = self._publishable(p.t, hw, model_out)
+        self.out_k, self.out_t = p.k, p.t
+        self._spare.append(p)
+        return _HARDWARE
 
     def _publishable(
         self, t: float, new: dict[str, float], ref: dict[str, float]
@@ -432,7 +324,7 @@ class Binding(Compensating):
                 self.transfer = None
             else:
                 new = xfer.mix(tr, t, new)
-        for name, (lo, hi) in self._output_windows.items():
+        for name, lo, hi in self._out_plan:
             # The last guard before the vehicle: a transfer offset can carry a value that
             # each source kept inside the prototype's envelope past its edge.
             v = new.get(name)
@@ -441,10 +333,43 @@ class Binding(Compensating):
                 new[name] = lo if v < lo else hi
                 self.counters.clamped_out += 1
         self.last_out = new
-        self.last_ref = dict(ref)
+        self.last_ref = ref if ref is not new else dict(ref)
         return new
 
-    # -- reporting ------------------------------------------------------------------------------
+    # -- the same path, answering with a Result (tests, tools) ----------------------------------
+    def on_input(self, k: Any, t: Any, inputs: Mapping[str, Any], now: float) -> Result:
+        """Step k's prototype inputs arrived: `take_input`, told as a Result."""
+        did = self.take_input(k, t, inputs, now)
+        if did == Did.COMMAND:
+            command = dict(zip(self._inputs, self.cmd_values, strict=True))
+            return Result(command=command, t_hw=self.t_hw, model_out=self.model_out)
+        if did == Did.MODEL:
+            out = Output(k, t, self.out, "model")
+            return Result(model_out=self.model_out, outputs=[out])
+        if did == Did.REFUSED:
+            return Result(refused=self.refused)
+        assert self.result is not None
+        return self.result
+
+    def on_measurement(self, k: Any, meas: Mapping[str, Any], now: float = 0.0) -> Result:
+        """The station's answer to step k: `take_measurement`, told as a Result."""
+        if type(k) is not int:
+            self.counters.unmatched_meas += 1
+            return Result()
+        did = self.take_measurement(k, meas)
+        if did == Did.HARDWARE:
+            return Result(outputs=[Output(self.out_k, self.out_t, self.out, "hardware")])
+        if did == Did.SLOW:
+            assert self.result is not None
+            return self.result
+        return Result()
+
+    def expired(self, now: float, timeout: float) -> list[Pending]:
+        """Pending steps whose measurement is overdue (oldest first)."""
+        return sorted(
+            (p for p in self.pending.values() if now - p.sent > timeout), key=lambda p: p.k
+        )
+
     def status(self) -> dict[str, Any]:
         """What `hilmesh ctl status` shows of this binding."""
         from hilmesh.coordinator.report import status

@@ -28,21 +28,23 @@ from typing import Any
 import zenoh
 
 from hilmesh.components import registry
-from hilmesh.coordinator.binding import Binding, Output, Result
+from hilmesh.coordinator import report
+from hilmesh.coordinator.binding import Binding, Did, Result
 from hilmesh.coordinator.events import EventStream
 from hilmesh.coordinator.groups import StationGroups
 from hilmesh.coordinator.heard import MeshHeard
 from hilmesh.coordinator.links import LinkStats
+from hilmesh.coordinator.published import Publishing
 from hilmesh.coordinator.runs import RunWatch, Todo
 from hilmesh.coordinator.states import State
 from hilmesh.coordinator.stationlink import StationQueries
 from hilmesh.mesh import presence
 from hilmesh.mesh.codec import (
     CodecError,
-    Message,
+    Layout,
     decode,
-    encode,
     encode_obj,
+    unpack_step,
 )
 from hilmesh.mesh.keys import InvalidKey, Keys, parse_key
 from hilmesh.mesh.node import Node
@@ -52,13 +54,23 @@ from hilmesh.rig import Rig, SyncMode
 from hilmesh.similitude.envelope import output_envelope, rating_windows
 
 NAME = "coordinator"
+_REFUSED, _COMMAND, _MODEL, _HARDWARE, _SLOW = (
+    Did.REFUSED,
+    Did.COMMAND,
+    Did.MODEL,
+    Did.HARDWARE,
+    Did.SLOW,
+)
 LOCKSTEP_STALE_S = 0.5
 """The least silence taken for a frozen station in lockstep (s)."""
+MAX_LAID_OUT = 64
+"""A station's measurement of at most this many signals is read by its layout, once learnt."""
 
-Listener = Callable[[str, Output], None]
+Listener = Callable[[str, int, float, dict[str, float], str], None]
+"""Told every output: (binding, k, t, signals, source)."""
 
 
-class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
+class CoordinatorNode(Publishing, RunWatch, StationQueries, StationGroups, MeshHeard, Node):
     """Owns the bindings of one rig and moves every step's signals between the two domains."""
 
     kind = NAME
@@ -74,6 +86,8 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
         self.links: dict[str, LinkStats] = {}
         self.malformed = 0
         self._pubs: dict[str, tuple[Any, Any, Any]] = {}  # binding -> (out, model, cmd|None)
+        self._layouts: dict[str, tuple[Layout, Layout, Layout]] = {}  # (cmd, model, hardware)
+        self._meas_layouts: dict[str, Layout] = {}  # station -> its measurement's, once seen
         self._session: zenoh.Session | None = None
         self._timeouts: dict[str, float] = {}  # binding -> staleness limit (s)
         self._listener: Listener | None = None
@@ -84,15 +98,12 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
         self.host: dict[str, Any] = {}  # the sim host's late-step counts, from its events
         self._state_pubs: dict[str, Any] = {}
         self._state_k: dict[str, int] = {}  # the step of each binding's last state put
-        self._trace = steptrace.TRACE
-        self._points: dict[str, tuple[int, int, int]] = {}  # binding -> (cmd, meas, out)
-        if self._trace is not None:
-            for name in rig.bindings:
-                self._points[name] = (
-                    self._trace.point(f"coordinator.{name}.cmd"),
-                    self._trace.point(f"coordinator.{name}.meas"),
-                    self._trace.point(f"coordinator.{name}.out"),
-                )
+        self._trace = trace = steptrace.tracer()
+        self._points = {  # binding -> (cmd, meas, out)
+            name: tuple(trace.point(f"coordinator.{name}.{p}") for p in ("cmd", "meas", "out"))
+            for name in rig.bindings
+        }
+        self._batches: dict[str, dict[str, bytes]] = {}  # this step's commands to groups
         for cfg in rig.bindings.values():
             spec = registry.spec(cfg.component)
             prototype = registry.rating(cfg.prototype, cfg.component)
@@ -110,6 +121,11 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
                 output_windows=outputs,
             )
             self.bindings[cfg.name] = b
+            self._layouts[cfg.name] = (  # the step path's messages, packed by precomputed layouts
+                Layout(spec.inputs, NAME),
+                Layout(spec.outputs, Source.MODEL),
+                Layout(spec.outputs, Source.HARDWARE),
+            )
             if cfg.station:
                 self.by_station[cfg.station] = b
                 st = rig.stations[cfg.station]
@@ -181,26 +197,53 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
         work in parallel, then the reference and immediate outputs are published. Returns the
         bindings whose input was refused, with why."""
         now = time.monotonic()
+        bindings, pubs, layouts = self.bindings, self._pubs, self._layouts
         with self._lock:
-            results = []
-            batches: dict[str, dict[str, bytes]] = {}
+            batches = self._batches
             for name, signals in inputs.items():
-                b = self.bindings[name]
-                r = b.on_input(k, t, signals, now)
-                self._command(b, k, r, batches)
-                results.append((b, r))
+                b = bindings[name]
+                did = b.take_input(k, t, signals, now)
+                if did == _COMMAND:
+                    self._command(b, k, batches)
+                elif did == _SLOW:
+                    self._command_of(b, k, b.result, batches)  # type: ignore[arg-type]
             if batches:
                 self._send_batches(batches)
+                batches.clear()
             refused: dict[str, str] = {}
-            for b, r in results:
-                if r.refused is not None:
-                    refused[b.name] = r.refused
-                    self.events.limited("refused", binding=b.name, k=k, reason=r.refused)
-                if r.model_out is not None:
-                    self._pubs[b.name][1].put(encode(Message(k, t, r.model_out, Source.MODEL)))
-                self._publish(b, r)
+            for name in inputs:
+                b = bindings[name]
+                did = b.did
+                if _COMMAND <= did <= _MODEL:  # the reference, and the model's answer
+                    model, pub = layouts[name][1], pubs[name]
+                    pub[1].put(model.pack_map(k, t, b.model_out))
+                    if did == _MODEL:
+                        self._answer(b, pub[0], model)
+                elif (why := self._after_input(b, k, t)) is not None:
+                    refused[name] = why
             self._check_stale(now)
             return refused
+
+    def _after_input(self, b: Binding, k: int, t: float) -> str | None:
+        """Step k's reference and immediate answer (after every command of the step is out);
+        why its input was refused, or None."""
+        did = b.did
+        if did == _REFUSED:
+            self.events.limited("refused", binding=b.name, k=k, reason=b.refused)
+            return b.refused
+        pubs, (_, model, _) = self._pubs[b.name], self._layouts[b.name]
+        if did == _SLOW:
+            r: Result = b.result  # type: ignore[assignment]
+            if r.refused is not None:
+                self.events.limited("refused", binding=b.name, k=k, reason=r.refused)
+            if r.model_out is not None:
+                pubs[1].put(model.pack_map(k, t, r.model_out))
+            self._publish(b, r)
+            return r.refused
+        pubs[1].put(model.pack_map(k, t, b.model_out))
+        if did == _MODEL:
+            self._answer(b, pubs[0], model)
+        return None
 
     def _on_input(self, smp: Any) -> None:
         try:
@@ -220,37 +263,33 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
 
     def _step_input(self, b: Binding, k: int, t: float, inputs: dict[str, float]) -> None:
         """One binding's input from the mesh (under the lock): as `step`, for one binding."""
-        result = b.on_input(k, t, inputs, time.monotonic())
-        if result.refused is not None:
-            self.events.limited("refused", binding=b.name, k=k, reason=result.refused)
+        did = b.take_input(k, t, inputs, time.monotonic())
         # The command first: the station's round trip is the critical path, the rest overlaps it.
-        self._command(b, k, result)
-        if result.model_out is not None:
-            self._pubs[b.name][1].put(encode(Message(k, t, result.model_out, Source.MODEL)))
-        self._publish(b, result)
+        if did == _COMMAND:
+            self._command(b, k)
+        elif did == _SLOW:
+            self._command_of(b, k, b.result)  # type: ignore[arg-type]
+        self._after_input(b, k, t)
         self._check_stale(time.monotonic())
 
     def _command(
-        self, b: Binding, k: int, result: Result, batches: dict[str, dict[str, bytes]] | None = None
+        self, b: Binding, k: int, batches: dict[str, dict[str, bytes]] | None = None
     ) -> None:
-        """The binding's command on its station's key, or into `batches` when its station
-        takes it with the rest of its process's stations (sent once every binding is done)."""
+        """The binding's command (`cmd_values` at `t_hw`) on its station's key, or into
+        `batches` when its station takes it with the rest of its process's stations (sent
+        once every binding is done)."""
         cmd_pub = self._pubs[b.name][2]
-        if result.command is not None and cmd_pub is not None:
-            payload = encode(Message(k, result.t_hw, result.command, NAME))
-            if self._trace is not None:
-                self._trace.mark(k, self._points[b.name][0])
-            group = self._group(b.config.station) if batches is not None else None
-            if group is None:
-                cmd_pub.put(payload)
-            else:
-                batches.setdefault(group, {})[b.config.station] = payload  # type: ignore[union-attr,index]
-
-    def _arrival(self) -> int:
-        return time.monotonic_ns() if self._trace is not None else 0
+        if cmd_pub is None:
+            return
+        payload = self._layouts[b.name][0].pack(k, b.t_hw, b.cmd_values)
+        self._trace.mark(k, self._points[b.name][0])
+        if batches is None or not self._group_of:
+            cmd_pub.put(payload)
+        else:
+            self._send(b, cmd_pub, payload, batches)
 
     def _on_meas(self, smp: Any) -> None:
-        arrived = self._arrival()
+        arrived = self._trace.now()
         try:
             station = parse_key(smp.key_expr).name
         except InvalidKey:
@@ -265,60 +304,40 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
         link = self.links.get(station)
         if link is not None and stamp is not None:
             link.add(time.time() - stamp.get_time().timestamp())
-        try:
-            msg = decode(payload)
-        except CodecError as exc:
-            b.counters.malformed += 1
-            if b.pending:
-                self._publish(b, b.trip(f"garbage measurement ({exc})", b.last_t))
-            return
-        if self._trace is not None and type(msg.k) is int:
-            self._trace.mark(msg.k, self._points[b.name][1], arrived)
-        self._publish(b, b.on_measurement(msg.k, msg.signals, time.monotonic()))
+        layout = self._meas_layouts.get(station)
+        got = layout.unpack(payload) if layout is not None else None
+        if got is not None:  # the station's layout, as it sends every step: read by struct
+            k, meas = got[0], dict(zip(layout.names, got[2:], strict=True))  # type: ignore[union-attr]
+        else:
+            try:
+                body = unpack_step(payload)
+            except CodecError as exc:
+                b.counters.malformed += 1
+                if b.pending:
+                    self._publish(b, b.trip(f"garbage measurement ({exc})", b.last_t))
+                return
+            k, meas = body["k"], body["s"]
+            if layout is None and len(meas) <= MAX_LAID_OUT:  # learnt once, from a good one
+                self._meas_layouts[station] = Layout(tuple(meas), body.get("src", ""))
+        self._trace.mark(k, self._points[b.name][1], arrived)
+        did = b.take_measurement(k, meas)
+        if did == _HARDWARE:
+            out, pub, lay = b.out, self._pubs[b.name][0], self._layouts[b.name][2]
+            self._trace.mark(b.out_k, self._points[b.name][2])
+            if self._listener is not None:  # the sim host goes on while the output is put
+                self._listener(b.name, b.out_k, b.out_t, out, lay.source)
+            pub.put(lay.pack_map(b.out_k, b.out_t, out))
+        elif did == _SLOW:
+            self._publish(b, b.result)  # type: ignore[arg-type]
 
-    def _publish(self, b: Binding, result: Result) -> None:
-        """Outputs to the vehicle (network and local sink); a fault's events and safe command."""
-        if result.aligned is not None:
-            self.events.emit("shadow_aligned", binding=b.name, k=b.last_k, **result.aligned)
-        for kind, detail in result.events:
-            self.events.emit(kind, binding=b.name, **detail)
-        if result.online:
-            tr = b.transfer
-            self.events.emit(
-                "online",
-                binding=b.name,
-                station=b.config.station,
-                k=b.last_k,
-                shadow=b.model.observe(b.shadow),
-                offset=dict(tr.offset) if tr else {},
-            )
-        out_pub = self._pubs[b.name][0]
+    def _answer(self, b: Binding, pub: Any, layout: Layout) -> None:
+        """The step path's answer (`out` of step `out_k`) to the vehicle: network and sink."""
+        k, t, out = b.out_k, b.out_t, b.out
+        self._trace.mark(k, self._points[b.name][2])
         listener = self._listener
-        if self._trace is not None:
-            for out in result.outputs:
-                self._trace.mark(out.k, self._points[b.name][2])
-        for out in result.outputs:
-            if listener is not None:
-                listener(b.name, out)  # the local sim host goes on while the output is published
-            out_pub.put(encode(out))
-        if result.fault is not None:
-            self._after_trip(b)
-
-    # -- faults ---------------------------------------------------------------------------------
-    def _after_trip(self, b: Binding) -> None:
-        self.events.emit(
-            "fault", binding=b.name, station=b.config.station, reason=b.fault, k=b.last_k
-        )
-        self.events.emit(
-            "transfer",
-            binding=b.name,
-            to=Source.MODEL,
-            reason="fault",
-            k=b.last_k,
-            offset=dict(b.transfer.offset) if b.transfer else {},
-        )
-        if b.hardware is not None:
-            self._station_ctl_async(b.hardware.station, {"op": "safe", "why": "binding fault"})
+        if listener is not None:
+            listener(b.name, k, t, out, layout.source)  # the sim host goes on meanwhile
+        pub.put(layout.pack_map(k, t, out))
 
     # -- control (hilmesh.coordinator.control holds the verbs) ----------------------------------
     def _on_ctl(self, query: Any) -> None:
@@ -336,32 +355,10 @@ class CoordinatorNode(RunWatch, StationQueries, StationGroups, MeshHeard, Node):
             query.drop()
 
     def status(self) -> dict[str, Any]:
-        return {
-            "rig": self.rig.name,
-            "sync": self.rig.sync,
-            "step": self.rig.step,
-            "malformed": self.malformed,
-            "run": dict(self.host),
-            "bindings": {
-                n: {**b.status(), "late": self.host.get("late_by_binding", {}).get(n, 0)}
-                for n, b in self.bindings.items()
-            },
-            "links": {n: link.summary() for n, link in self.links.items()},
-        }
+        return report.node_status(self)
 
     def summary(self) -> dict[str, Any]:
-        return {
-            "bindings": {
-                n: {
-                    "state": b.state.value,
-                    "fault": b.fault,
-                    "hardware_steps": b.counters.hardware_steps,
-                    "model_steps": b.counters.model_steps,
-                    "refused": b.counters.refused,
-                }
-                for n, b in self.bindings.items()
-            }
-        }
+        return report.node_summary(self)
 
     # -- deactivation ---------------------------------------------------------------------------
     def on_close(self) -> list[str]:

@@ -1,4 +1,5 @@
-"""A Binding's status as `hilmesh ctl status` and the view show it: plain values."""
+"""A Binding's and the coordinator's status as `hilmesh ctl status` and the view show it:
+plain values."""
 
 from __future__ import annotations
 
@@ -33,4 +34,36 @@ def status(b: Any) -> dict[str, Any]:
             "T_b": b.transfer.T_b,
             "offset": dict(b.transfer.offset),
         },
+    }
+
+
+def node_status(node: Any) -> dict[str, Any]:
+    """What `hilmesh ctl status` shows of a CoordinatorNode: the rig, the run, every binding."""
+    return {
+        "rig": node.rig.name,
+        "sync": node.rig.sync,
+        "step": node.rig.step,
+        "malformed": node.malformed,
+        "run": dict(node.host),
+        "bindings": {
+            n: {**b.status(), "late": node.host.get("late_by_binding", {}).get(n, 0)}
+            for n, b in node.bindings.items()
+        },
+        "links": {n: link.summary() for n, link in node.links.items()},
+    }
+
+
+def node_summary(node: Any) -> dict[str, Any]:
+    """The run summary's part of a CoordinatorNode: each binding's state and counts."""
+    return {
+        "bindings": {
+            n: {
+                "state": b.state.value,
+                "fault": b.fault,
+                "hardware_steps": b.counters.hardware_steps,
+                "model_steps": b.counters.model_steps,
+                "refused": b.counters.refused,
+            }
+            for n, b in node.bindings.items()
+        }
     }

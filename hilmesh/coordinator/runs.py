@@ -119,7 +119,10 @@ class RunWatch:
             limit = self._timeouts[b.name]
             if b.counters.measurements < 3:
                 limit = max(limit, 1.0)  # the first commands also pay the station's warm-up
-            if all(now - p.sent <= limit for p in b.pending.values()):
+            for p in b.pending.values():
+                if now - p.sent > limit:
+                    break
+            else:
                 continue  # the common case, on every step: nothing overdue
             if b.expired(now, limit):
                 self._publish(

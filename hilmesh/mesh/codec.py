@@ -11,9 +11,11 @@ from __future__ import annotations
 import functools
 import math
 import numbers
+import operator
+import struct
 import threading
 import time
-from collections.abc import Collection, Mapping
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import msgpack
@@ -191,6 +193,18 @@ def decode(
     `signals`: the names allowed (others raise); `required`: names that must be present.
     Accepts bytes, bytearray, memoryview or a zenoh.ZBytes.
     """
+    body = unpack_step(payload, signals, required)
+    return Message(body["k"], body["t"], body["s"], body.get("src", ""))
+
+
+def unpack_step(
+    payload: object,
+    signals: Collection[str] | None = None,
+    required: Collection[str] | None = None,
+) -> dict[str, Any]:
+    """`decode` without the Message: the unpacked map itself, checked as `decode` checks it
+    (its "k" an int >= 0, "t" a finite float, "s" finite floats under plain names, "src" a
+    string if there), for the step path that reads three fields and keeps none of the rest."""
     body = _unpack(payload)
     if type(body) is not dict:
         raise CodecError(f"message must be a map, got {type(body).__name__}")
@@ -203,19 +217,110 @@ def decode(
         raw = body["s"]
     except KeyError as exc:
         raise CodecError(f"message has no {exc.args[0]!r} field") from None
-    out = raw if _plain(raw, signals) else _signals(raw, signals)  # raw: just unpacked, ours
+    if not _plain(raw, signals):  # raw: just unpacked, ours
+        body["s"] = raw = _signals(raw, signals)
     if required is not None:
         for name in required:
-            if name not in out:
-                _check_required(out, required)
+            if name not in raw:
+                _check_required(raw, required)
     source = body.get("src", "")
     if type(source) is not str or len(source) > MAX_NAME:
         raise CodecError(f"source 'src' must be a string of <= {MAX_NAME} chars")
     if type(k) is not int or k < 0:
-        k = _step(k)
+        body["k"] = _step(k)
     if type(t) is not float or t - t != 0.0:
-        t = _finite(t, "time t")
-    return Message(k, t, out, source)
+        body["t"] = _finite(t, "time t")
+    return body
+
+
+_K_FORMS = ((7, b"", "B"), (8, b"\xcc", "B"), (16, b"\xcd", "H"), (32, b"\xce", "I"))
+_K_FORMS += ((64, b"\xcf", "Q"),)
+"""How msgpack packs an int k >= 0: (bits, marker, struct code), the first with bits enough."""
+
+
+class Layout:
+    """Step messages of fixed signal names and source, packed by one precomputed struct.
+
+    The bytes are those `encode` makes of the same message, map for map (k, t, s, src in that
+    order, the signals in `names` order, every number a float64): a recording or a decoder
+    cannot tell them apart. What it saves on the step path is the maps, the Message and a
+    second pass of checks: `pack` trusts its caller, whose own single pass proved k an int in
+    [0, 2^64), t a finite number and every value a finite float (the binding's checks of its
+    inputs and measurements, its gains and clamps); `encode` checks what it is given."""
+
+    __slots__ = ("_args", "_by_bits", "_by_size", "_get", "_n", "_values", "names", "source")
+
+    def __init__(self, names: Sequence[str], source: str = "") -> None:
+        self.names = tuple(names)
+        self.source = source = str(source) if isinstance(source, str) else source  # a Source
+        _signals(dict.fromkeys(self.names, 0.0), None)  # the names `encode` would refuse
+        if len(set(self.names)) != len(self.names):
+            raise CodecError(f"signal names repeat in {self.names}")
+        if type(source) is not str or len(source) > MAX_NAME:
+            raise CodecError(f"source must be a string of <= {MAX_NAME} chars")
+        pack = msgpack.Packer(use_bin_type=True).pack
+        header = msgpack.Packer().pack_map_header
+        # Constant bytes, with None where a value goes: k, t, then one per signal.
+        parts: list[bytes | None] = [header(4 if source else 3) + pack("k"), None]
+        parts += [pack("t") + b"\xcb", None, pack("s") + header(len(self.names))]
+        for name in self.names:
+            parts += [pack(name) + b"\xcb", None]
+        parts.append(pack("src") + pack(source) if source else b"")
+        merged: list[bytes | None] = []
+        for part in parts:  # adjacent constants as one: head, k, c, t, c, v, c, v, ..., tail
+            if part is not None and merged and merged[-1] is not None:
+                merged[-1] += part  # type: ignore[operator]
+            else:
+                merged.append(part)
+        head = merged[0] or b""
+        forms: list[tuple[bytes, Any]] = []
+        self._by_size: dict[int, tuple[tuple[bytes, ...], Any]] = {}
+        for bits, marker, code in _K_FORMS:
+            sizes = [f"{len(part)}s" if part is not None else "d" for part in merged[1:]]
+            form = struct.Struct(f">{len(head) + len(marker)}s{code}" + "".join(sizes[1:]))
+            forms += [(head + marker, form.pack)] * (bits + 1 - len(forms))
+            consts = (head + marker, *(part for part in merged[2:] if part is not None))
+            self._by_size[form.size] = (consts, form.unpack)
+        self._by_bits = tuple(forms)  # by k.bit_length()
+        self._args: list[Any] = merged
+        self._values = slice(5, 5 + 2 * len(self.names), 2)
+        self._n = len(self.names)
+        get = operator.itemgetter(*self.names) if self.names else (lambda _: ())
+        self._get = get if len(self.names) != 1 else (lambda s, get=get: (get(s),))
+
+    def pack(self, k: int, t: float, values: Iterable[float]) -> bytes:
+        """The message of step k at time t with `values` in `names` order (see the class)."""
+        args = self._args
+        args[self._values] = values
+        args[0], pack = self._by_bits[k.bit_length()]
+        args[1] = k
+        args[3] = t
+        return pack(*args)  # type: ignore[no-any-return]
+
+    def unpack(self, payload: bytes) -> tuple[Any, ...] | None:
+        """(k, t, *values) of a message of this layout, exactly as `decode` reads it; None if
+        `payload` is not one (another layout, a value not finite, not msgpack...: `decode`
+        then says what it is). Each constant byte is compared, every value proven finite."""
+        form = self._by_size.get(len(payload))
+        if form is None:
+            return None
+        consts, unpack = form
+        got = unpack(payload)
+        if got[::2] != consts:
+            return None
+        values = got[1::2]
+        total = sum(values)  # k an unsigned int; a NaN or an infinity makes the sum one
+        return values if total - total == 0.0 else None
+
+    def pack_map(self, k: int, t: float, signals: Mapping[str, float]) -> bytes:
+        """As `pack`, the values taken by name from `signals`; a map of other names than
+        this layout's goes through `encode` (as it is, its values checked there)."""
+        if len(signals) == self._n:
+            try:
+                return self.pack(k, t, self._get(signals))
+            except KeyError:
+                pass
+        return encode(Message(k, t, dict(signals), self.source))
 
 
 def encode_obj(obj: Mapping[str, Any]) -> bytes:

@@ -5,7 +5,8 @@ each step (the sim host's start, the command's put, the station's callback, its 
 the measurement's arrival, ...) in memory and writes them at exit to `DIR/steptrace-PID.csv`
 (`k,point,ns`). All processes of one machine share CLOCK_MONOTONIC, so the files of one run line
 up step by step; `segments()` turns them into the time between consecutive points. Unset, the
-step path pays one `is None` test per point.
+tracer is `NULL`, whose `mark`, `point` and `now` do nothing: a step path takes `tracer()` once,
+at construction, and calls it unconditionally (an empty call, no test per point).
 
 A microbenchmark times each piece on a warm CPU; a trace times them as they happen, on CPUs
 that sleep between the steps of a real-time run.
@@ -49,6 +50,11 @@ class StepTrace:
                 self._names.append(name)
             return self._ids[name]
 
+    @staticmethod
+    def now() -> int:
+        """A time to mark with later (`time.monotonic_ns()`)."""
+        return time.monotonic_ns()
+
     def mark(self, k: int, point: int, ns: int | None = None) -> None:
         """Step k reached `point` now (or at `ns`, a `time.monotonic_ns()` taken earlier)."""
         if len(self._ns) >= MAX_MARKS:
@@ -73,6 +79,23 @@ class StepTrace:
         return path
 
 
+class NullTrace:
+    """The tracer when tracing is off: every call does nothing (and `now` is 0)."""
+
+    def point(self, name: str) -> int:
+        return 0
+
+    def mark(self, k: int, point: int, ns: int | None = None) -> None:
+        pass
+
+    def now(self) -> int:
+        return 0
+
+
+NULL = NullTrace()
+Tracer = StepTrace | NullTrace
+
+
 def _from_env() -> StepTrace | None:
     where = os.environ.get(ENV)
     if not where:
@@ -84,6 +107,11 @@ def _from_env() -> StepTrace | None:
 
 TRACE: StepTrace | None = _from_env()
 """This process's trace, or None when HILMESH_STEP_TRACE is not set."""
+
+
+def tracer() -> Tracer:
+    """This process's trace, or `NULL` when HILMESH_STEP_TRACE is not set."""
+    return NULL if TRACE is None else TRACE
 
 
 def step_path(binding: str, station: str) -> tuple[str, ...]:
