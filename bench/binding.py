@@ -43,7 +43,9 @@ class _Null:
         pass
 
 
-def _node(steps: int) -> tuple[CoordinatorNode, dict[str, dict[str, float]]]:
+def bound_node() -> tuple[CoordinatorNode, dict[str, dict[str, float]]]:
+    """The series vehicle's coordinator, every binding attached and on line, its publishers
+    no-ops (and no listener); with an input per binding, 5 % of its prototype's range."""
     work = Path(tempfile.mkdtemp())
     path = work / "bind.toml"
     path.write_text(rig_text("bind", "lockstep", 0.01, three=True))
@@ -64,7 +66,6 @@ def _node(steps: int) -> tuple[CoordinatorNode, dict[str, dict[str, float]]]:
         windows = rating_windows(b.prototype.limits)
         inputs[name] = {n: 0.05 * windows[n][1] if n in windows else 0.0 for n in b.spec.inputs}
     node._state_pubs = {}
-    node.listen(lambda name, k, t, signals, source: None)
     return node, inputs
 
 
@@ -72,7 +73,7 @@ def _rating_of(driver: str) -> str:
     return driver.split("rating=", 1)[1].split("&", 1)[0]
 
 
-def _meas_for(
+def meas_for(
     node: CoordinatorNode, inputs: dict[str, dict[str, float]]
 ) -> dict[str, dict[str, float]]:
     """A plausible measurement per binding: its model's output in the hardware domain."""
@@ -85,8 +86,9 @@ def _meas_for(
 
 
 def run(steps: int) -> dict[str, float]:
-    node, inputs = _node(steps)
-    meas = _meas_for(node, inputs)
+    node, inputs = bound_node()
+    node.listen(lambda name, k, t, signals, source: None)
+    meas = meas_for(node, inputs)
     stations = {name: b.config.station or "" for name, b in node.bindings.items()}
     n = len(node.bindings)
     gc.collect()

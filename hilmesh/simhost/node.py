@@ -57,6 +57,8 @@ SOURCES = frozenset(Source)
 ON_HARDWARE = frozenset({Source.HARDWARE, Source.PREDICTED})
 """Sources that count as a step on the hardware (a prediction stands for a late measurement)."""
 
+STEP_POINTS = ("start", "sent", "answered")
+"""The points of a step the sim host marks in a step trace (`simhost.<point>`)."""
 Trace = list[tuple[int, dict[str, dict[str, float]]]]
 
 
@@ -197,93 +199,93 @@ class SimHostNode(Node):
             self.decls.drop(token)  # the run is over: the coordinator ends it at once
 
     def _steps(self, stop: threading.Event) -> dict[str, Any]:
-        kinds = tuple(self.bound)
-        names, by_name = self.bound, {name: kind for kind, name in self.bound.items()}
+        kinds, names = tuple(self.bound), self.bound
         lockstep = self.rig.sync == SyncMode.LOCKSTEP
         dt, n, first = self.rig.step, self.n_steps, self.first
-        stats, step_stats, local = self.stats, self.step_stats, self.local
-        feedback, answers, link, alive = self.feedback, self.answers, self.link, self._coord_alive
+        stats, feedback, link, alive = self.stats, self.feedback, self.link, self._coord_alive
         spin = self.realtime.spin_s if self.realtime.enabled else 0.0
-        t_start = time.monotonic()
-        self._t_start = t_start
-        last_progress = t_start
+        t_start = last_progress = self._t_start = time.monotonic()
         received = dict.fromkeys(kinds, -1)
-        trace = steptrace.TRACE
-        if trace is not None:
-            at_start, at_sent, at_answered = (
-                trace.point(f"simhost.{p}") for p in ("start", "sent", "answered")
-            )
+        trace = steptrace.tracer()
+        at_start, at_sent, at_answered = (trace.point(f"simhost.{p}") for p in STEP_POINTS)
         for k in range(first, first + n):
             if stop.is_set():
                 self.stopped_by_signal = True
                 break
             started = time.monotonic()
-            if trace is not None:
-                trace.mark(k, at_start)
+            trace.mark(k, at_start)
             t = k * dt
             if self.trace is not None:
                 self.trace.append((k, {c: dict(v) for c, v in feedback.items()}))
             demands = self.vsim.demands(k, feedback)
             sent = time.monotonic()
-            if trace is not None:
-                trace.mark(k, at_sent)
+            trace.mark(k, at_sent)
             up = alive.is_set()
             waiting = set(kinds)
             inputs = {names[c]: demands[c] for c in kinds}
             refused = link.send(k, t, inputs, NAME) if up else link.publish(k, t, inputs, NAME)
-            # The local models step while the stations work (their answer, if it is needed,
-            # is the step's when the mesh does not give one).
-            local_out: dict[str, dict[str, float]] = {}
-            for kind, (model, state) in local.items():
-                state, local_out[kind] = model.step(state, demands[kind], dt)
-                local[kind] = (model, state)
-            for name in refused:
-                # Refused (outside the prototype's envelope): never answered by the mesh, so
-                # the local model answers at once rather than after a wait.
-                kind = by_name[name]
-                waiting.discard(kind)
-                answers[name]["refused"] += 1
-                answers[name]["local"] += 1
-                feedback[kind] = local_out[kind]
+            local_out = self._step_local(demands, refused, waiting)  # while the stations work
             slot = t_start + (k - first + 1) * dt  # the step's deadline on the absolute clock
             deadline = self._deadline(k, sent, slot, up, lockstep)
             if waiting and not self._collect(k, deadline, waiting, received, lockstep):
                 up = False
             done = time.monotonic()
             if not waiting:
-                stats.round_trips.append(done - sent)
-                if trace is not None:
-                    trace.mark(k, at_answered)
-                if self.gaps.open is not None:
-                    self._outage_over(k, done)
-            elif lockstep or not up:
-                for kind in waiting:
-                    feedback[kind] = local_out[kind]
-                    answers[names[kind]]["local"] += 1
-                stats.local_steps += 1
-                if self.gaps.open is None:
-                    self._outage_begins(k, done, waiting, up)
-            if lockstep:
-                step_stats.step(k, round((done - started) * 1e9), 0, ())
-            else:
-                late_ns = max(0, round((done - slot) * 1e9))
-                missed = [names[c] for c in waiting] if up else []
-                for name in step_stats.step(k, round((done - started) * 1e9), late_ns, missed):
-                    self._overrun(k, name)
-            self._put_stats()
-            if not lockstep:
-                collect_in_slack(slot, dt, step_stats)
-                wait_until(slot, spin)
+                trace.mark(k, at_answered)
+            self._settle(k, sent, done, waiting, local_out, up, lockstep)
+            self._account(k, done - started, done - slot, waiting if up else (), lockstep, spin)
             stats.steps = k - first + 1
-            now = time.monotonic()
-            if now - last_progress >= PROGRESS_S:
+            if (now := time.monotonic()) - last_progress >= PROGRESS_S:
                 last_progress = now
-                self._event("progress", k=k - first, n=n, **step_stats.counters())
+                self._event("progress", k=k - first, n=n, **self.step_stats.counters())
                 if self.progress is not None:
                     self.progress(k - first + 1, n)
         stats.wall = time.monotonic() - t_start
         self._put_stats(final=True)
         return self._end_run(n)
+
+    def _step_local(self, demands: Any, refused: Any, waiting: set[str]) -> dict[str, Any]:
+        """The local models' step, which answers when the mesh does not; a binding refused
+        (outside the prototype's envelope) never is by the mesh: its local model answers now."""
+        local_out: dict[str, dict[str, float]] = {}
+        for kind, (model, state) in self.local.items():
+            state, local_out[kind] = model.step(state, demands[kind], self.rig.step)
+            self.local[kind] = (model, state)
+        for name in refused:
+            kind = self._by_name[name]
+            waiting.discard(kind)
+            self.answers[name]["refused"] += 1
+            self.answers[name]["local"] += 1
+            self.feedback[kind] = local_out[kind]
+        return local_out
+
+    def _settle(self, k: int, sent: float, done: float, waiting: set[str], *how: Any) -> None:
+        """Step k answered in full, or the kinds still `waiting` by the local models."""
+        local, up, lockstep = how
+        if not waiting:
+            self.stats.round_trips.append(done - sent)
+            if self.gaps.open is not None:
+                self._outage_over(k, done)
+        elif lockstep or not up:
+            for kind in waiting:
+                self.feedback[kind] = local[kind]
+                self.answers[self.bound[kind]]["local"] += 1
+            self.stats.local_steps += 1
+            if self.gaps.open is None:
+                self._outage_begins(k, done, waiting, up)
+
+    def _account(self, k: int, tet: float, late: float, missed: Any, *how: Any) -> None:
+        """Step k's task execution time and lateness (overruns said); in real time, the wait."""
+        lockstep, spin = how
+        missing = () if lockstep else [self.bound[c] for c in missed]
+        late_ns = 0 if lockstep else round(max(0.0, late) * 1e9)
+        for name in self.step_stats.step(k, round(tet * 1e9), late_ns, missing):
+            self._overrun(k, name)  # none in lockstep: nothing is late there
+        self._put_stats()
+        if not lockstep:
+            slot = self._t_start + (k - self.first + 1) * self.rig.step
+            collect_in_slack(slot, self.rig.step, self.step_stats)
+            wait_until(slot, spin)
 
     def _deadline(self, k: int, sent: float, slot: float, up: bool, lockstep: bool) -> float:
         """How long step k waits for its answers (`hilmesh.simhost.host.deadline`)."""

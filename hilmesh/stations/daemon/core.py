@@ -127,11 +127,9 @@ class StationCore:
         self._last_cmd: float | None = None  # station time of the last command applied since arm
         self._last_io = clock()  # station time the instrument was last talked to
         self.faults = FaultTable(driver, signal_units(component), self.outputs, self._event)
-        self._trace = steptrace.TRACE
-        self._points = (
-            tuple(self._trace.point(f"station.{name}.{p}") for p in ("cmd", "driver", "sent"))
-            if self._trace is not None
-            else ()
+        self._trace = steptrace.tracer()
+        self._points = tuple(
+            self._trace.point(f"station.{name}.{p}") for p in ("cmd", "driver", "sent")
         )
 
     # -- step path ------------------------------------------------------------------------------
@@ -140,7 +138,7 @@ class StationCore:
         counters = self.counters
         counters["commands"] += 1
         trace = self._trace
-        arrived = time.monotonic_ns() if trace is not None else 0
+        arrived = trace.now()
         try:
             msg = decode(payload, signals=self._allowed)
         except CodecError as exc:
@@ -165,9 +163,8 @@ class StationCore:
         if clamps:
             counters["clamped"] += 1
             self._limited("clamp", msg.k, signals=clamp_detail(clamps, self.envelope))
-        if trace is not None:
-            trace.mark(msg.k, self._points[0], arrived)
-            trace.mark(msg.k, self._points[1])
+        trace.mark(msg.k, self._points[0], arrived)
+        trace.mark(msg.k, self._points[1])
         try:
             measured = self.driver.exchange(setpoints, verdict.t)
         except Exception as exc:  # any driver failure latches a fault, whatever its type
@@ -188,8 +185,7 @@ class StationCore:
         except CodecError as exc:
             self.latch(f"driver measurement not encodable: {exc}", msg.k)
             return
-        if trace is not None:
-            trace.mark(msg.k, self._points[2])
+        trace.mark(msg.k, self._points[2])
         if delay:
             faults.hold(now + delay, payload, counters)
         else:
