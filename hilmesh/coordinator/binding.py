@@ -121,6 +121,7 @@ class Binding(Checks, Switching, Compensating):
         self._spare: list[Pending] = []  # answered Pending records, to be reused
         self._measured: dict[str, float] = {}  # the measured inputs, for the shadow's correction
         self._max_jump = max(1, round(MAX_JUMP_S / step))
+        self._half_dt = 0.5 * step
         self._inputs = tuple(spec.inputs)
         self._states = frozenset(spec.names("state"))
         self._in_windows = tuple(
@@ -183,7 +184,7 @@ class Binding(Checks, Switching, Compensating):
             and 0 <= k < K_LIMIT
             and (last < 0 or 0 < k - last <= self._max_jump)
             and type(t) is float
-            and abs(t - k * self.dt) < 0.5 * self.dt
+            and abs(t - k * self.dt) < self._half_dt
         )
         values = self.cmd_values
         try:  # every input present, inside its window (or finite), and scaled, in one pass

@@ -99,6 +99,7 @@ class CoordinatorNode(Publishing, RunWatch, StationQueries, StationGroups, MeshH
         self._state_pubs: dict[str, Any] = {}
         self._state_k: dict[str, int] = {}  # the step of each binding's last state put
         self._trace = trace = steptrace.tracer()
+        self._mark = trace.mark  # bound once: the step path calls it at every point
         self._points = {  # binding -> (cmd, meas, out)
             name: tuple(trace.point(f"coordinator.{name}.{p}") for p in ("cmd", "meas", "out"))
             for name in rig.bindings
@@ -282,7 +283,7 @@ class CoordinatorNode(Publishing, RunWatch, StationQueries, StationGroups, MeshH
         if cmd_pub is None:
             return
         payload = self._layouts[b.name][0].pack(k, b.t_hw, b.cmd_values)
-        self._trace.mark(k, self._points[b.name][0])
+        self._mark(k, self._points[b.name][0])
         if batches is None or not self._group_of:
             cmd_pub.put(payload)
         else:
@@ -306,8 +307,8 @@ class CoordinatorNode(Publishing, RunWatch, StationQueries, StationGroups, MeshH
             link.add(time.time() - stamp.get_time().timestamp())
         layout = self._meas_layouts.get(station)
         got = layout.unpack(payload) if layout is not None else None
-        if got is not None:  # the station's layout, as it sends every step: read by struct
-            k, meas = got[0], dict(zip(layout.names, got[2:], strict=True))  # type: ignore[union-attr]
+        if layout is not None and got is not None:  # the station's layout, read by struct
+            k, meas = got[0], dict(zip(layout.names, got[2:], strict=False))
         else:
             try:
                 body = unpack_step(payload)
@@ -319,11 +320,11 @@ class CoordinatorNode(Publishing, RunWatch, StationQueries, StationGroups, MeshH
             k, meas = body["k"], body["s"]
             if layout is None and len(meas) <= MAX_LAID_OUT:  # learnt once, from a good one
                 self._meas_layouts[station] = Layout(tuple(meas), body.get("src", ""))
-        self._trace.mark(k, self._points[b.name][1], arrived)
+        self._mark(k, self._points[b.name][1], arrived)
         did = b.take_measurement(k, meas)
         if did == _HARDWARE:
             out, pub, lay = b.out, self._pubs[b.name][0], self._layouts[b.name][2]
-            self._trace.mark(b.out_k, self._points[b.name][2])
+            self._mark(b.out_k, self._points[b.name][2])
             if self._listener is not None:  # the sim host goes on while the output is put
                 self._listener(b.name, b.out_k, b.out_t, out, lay.source)
             pub.put(lay.pack_map(b.out_k, b.out_t, out))
@@ -333,7 +334,7 @@ class CoordinatorNode(Publishing, RunWatch, StationQueries, StationGroups, MeshH
     def _answer(self, b: Binding, pub: Any, layout: Layout) -> None:
         """The step path's answer (`out` of step `out_k`) to the vehicle: network and sink."""
         k, t, out = b.out_k, b.out_t, b.out
-        self._trace.mark(k, self._points[b.name][2])
+        self._mark(k, self._points[b.name][2])
         listener = self._listener
         if listener is not None:
             listener(b.name, k, t, out, layout.source)  # the sim host goes on meanwhile

@@ -27,7 +27,7 @@ class Publishing:
         events: Any
         _pubs: dict[str, tuple[Any, Any, Any]]
         _points: dict[str, tuple[int, ...]]
-        _trace: Any
+        _mark: Any
         _listener: Callable[[str, int, float, dict[str, float], str], None] | None
 
         def _group(self, station: str | None) -> str | None: ...
@@ -41,7 +41,7 @@ class Publishing:
         cmd_pub = self._pubs[b.name][2]
         if result.command is not None and cmd_pub is not None:
             payload = encode(Message(k, result.t_hw, result.command, NAME))
-            self._trace.mark(k, self._points[b.name][0])
+            self._mark(k, self._points[b.name][0])
             self._send(b, cmd_pub, payload, batches)
 
     def _send(self, b: Binding, pub: Any, payload: bytes, batches: dict[str, Any] | None) -> None:
@@ -71,7 +71,7 @@ class Publishing:
         listener = self._listener
         point = self._points[b.name][2]
         for out in result.outputs:
-            self._trace.mark(out.k, point)
+            self._mark(out.k, point)
         for out in result.outputs:
             if listener is not None:
                 listener(b.name, out.k, out.t, out.signals, out.source)

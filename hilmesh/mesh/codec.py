@@ -233,8 +233,13 @@ def unpack_step(
     return body
 
 
-_K_FORMS = ((7, b"", "B"), (8, b"\xcc", "B"), (16, b"\xcd", "H"), (32, b"\xce", "I"))
-_K_FORMS += ((64, b"\xcf", "Q"),)
+_K_FORMS: tuple[tuple[int, bytes, str], ...] = (
+    (7, b"", "B"),
+    (8, b"\xcc", "B"),
+    (16, b"\xcd", "H"),
+    (32, b"\xce", "I"),
+    (64, b"\xcf", "Q"),
+)
 """How msgpack packs an int k >= 0: (bits, marker, struct code), the first with bits enough."""
 
 
@@ -248,7 +253,17 @@ class Layout:
     [0, 2^64), t a finite number and every value a finite float (the binding's checks of its
     inputs and measurements, its gains and clamps); `encode` checks what it is given."""
 
-    __slots__ = ("_args", "_by_bits", "_by_size", "_get", "_n", "_values", "names", "source")
+    __slots__ = (
+        "_args",
+        "_by_bits",
+        "_by_size",
+        "_get",
+        "_n",
+        "_one",
+        "_values",
+        "names",
+        "source",
+    )
 
     def __init__(self, names: Sequence[str], source: str = "") -> None:
         self.names = tuple(names)
@@ -269,7 +284,7 @@ class Layout:
         merged: list[bytes | None] = []
         for part in parts:  # adjacent constants as one: head, k, c, t, c, v, c, v, ..., tail
             if part is not None and merged and merged[-1] is not None:
-                merged[-1] += part  # type: ignore[operator]
+                merged[-1] += part
             else:
                 merged.append(part)
         head = merged[0] or b""
@@ -285,8 +300,8 @@ class Layout:
         self._args: list[Any] = merged
         self._values = slice(5, 5 + 2 * len(self.names), 2)
         self._n = len(self.names)
-        get = operator.itemgetter(*self.names) if self.names else (lambda _: ())
-        self._get = get if len(self.names) != 1 else (lambda s, get=get: (get(s),))
+        self._get = operator.itemgetter(*self.names) if self.names else (lambda _: ())
+        self._one = self.names[0] if self._n == 1 else None  # itemgetter of one is no tuple
 
     def pack(self, k: int, t: float, values: Iterable[float]) -> bytes:
         """The message of step k at time t with `values` in `names` order (see the class)."""
@@ -295,7 +310,7 @@ class Layout:
         args[0], pack = self._by_bits[k.bit_length()]
         args[1] = k
         args[3] = t
-        return pack(*args)  # type: ignore[no-any-return]
+        return pack(*args)
 
     def unpack(self, payload: bytes) -> tuple[Any, ...] | None:
         """(k, t, *values) of a message of this layout, exactly as `decode` reads it; None if
@@ -316,10 +331,19 @@ class Layout:
         """As `pack`, the values taken by name from `signals`; a map of other names than
         this layout's goes through `encode` (as it is, its values checked there)."""
         if len(signals) == self._n:
+            args = self._args
             try:
-                return self.pack(k, t, self._get(signals))
+                if self._one is not None:
+                    args[5] = signals[self._one]
+                else:
+                    args[self._values] = self._get(signals)
             except KeyError:
                 pass
+            else:
+                args[0], pack = self._by_bits[k.bit_length()]
+                args[1] = k
+                args[3] = t
+                return pack(*args)
         return encode(Message(k, t, dict(signals), self.source))
 
 

@@ -1,0 +1,78 @@
+"""Precomputed step-message layouts: the bytes `encode` makes, read back as `decode` reads them."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from hilmesh.mesh.codec import CodecError, Layout, Message, decode, encode
+
+names = st.lists(
+    st.from_regex(r"[A-Za-z][A-Za-z0-9_]{0,40}", fullmatch=True), max_size=20, unique=True
+)
+finite = st.floats(allow_nan=False, allow_infinity=False)
+steps = st.integers(min_value=0, max_value=2**64 - 1)
+sources = st.one_of(st.just(""), st.from_regex(r"[a-z][a-z0-9_-]{0,63}", fullmatch=True))
+
+
+@given(names, steps, finite, sources, st.data())
+def test_a_layout_packs_what_encode_makes_and_reads_what_decode_reads(
+    signals: list[str], k: int, t: float, source: str, data: st.DataObject
+) -> None:
+    values = [data.draw(finite) for _ in signals]
+    layout = Layout(signals, source)
+    payload = layout.pack(k, t, values)
+    message = Message(k, t, dict(zip(signals, values, strict=True)), source)
+    assert payload == encode(message)
+    assert layout.pack_map(k, t, message.signals) == payload
+    assert decode(payload) == message
+    assert layout.unpack(payload) == (k, t, *values)
+
+
+@given(names, steps, finite, sources)
+def test_a_layout_reads_no_other_layout(signals: list[str], k: int, t: float, source: str) -> None:
+    layout = Layout(signals, source)
+    others = [
+        Message(k, t, dict.fromkeys([*signals, "extra"], 1.0), source),
+        Message(k, t, dict.fromkeys(signals, 1.0), source + "x"),
+        Message(k, t, dict.fromkeys(reversed(signals), 1.0), source),
+    ]
+    for other in others:
+        payload = encode(other)
+        got = layout.unpack(payload)
+        assert got is None or (
+            list(other.signals) == signals and got == (k, t, *[1.0] * len(signals))
+        )
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_value_not_finite_is_not_read(bad: float) -> None:
+    layout = Layout(("V", "I"), "cycler")
+    for body in (
+        {"k": 1, "t": 0.01, "s": {"V": bad, "I": 1.0}, "src": "cycler"},
+        {"k": 1, "t": bad, "s": {"V": 1.0, "I": 1.0}, "src": "cycler"},
+    ):
+        payload = msgpack.packb(body)
+        assert layout.unpack(payload) is None
+        with pytest.raises(CodecError):
+            decode(payload)
+
+
+def test_a_map_of_other_names_goes_through_encode_and_its_checks() -> None:
+    layout = Layout(("V",), "model")
+    assert decode(layout.pack_map(3, 0.03, {"V": 1.0, "SOC": 0.5})).signals == {
+        "V": 1.0,
+        "SOC": 0.5,
+    }
+    with pytest.raises(CodecError, match="not a finite number"):
+        layout.pack_map(3, 0.03, {"W": math.nan})
+
+
+def test_a_layout_refuses_names_and_sources_encode_refuses() -> None:
+    for signals, source in ((("",), ""), (("x" * 65,), ""), (("a", "a"), ""), (("V",), "s" * 65)):
+        with pytest.raises(CodecError):
+            Layout(signals, source)
