@@ -9,13 +9,19 @@ the same run: plain msgpack packing and unpacking the same messages (one command
 measurement and one output a binding). Times are this thread's CPU time (`time.thread_time`),
 so a busy machine's preemptions do not count, only its caches do.
 
-    python -m bench.binding [--steps 20000]
+Each measure is the least of `--repeat` runs (a shared machine's other work only ever adds).
+`--pieces` also says where the step path's microseconds go: the binding's own step (checks,
+scaling, limits, the shadow's bookkeeping), the codec's three packs and one read, the node's
+rest (lookups, calls, the puts, staleness, the trace's calls).
+
+    python -m bench.binding [--steps 20000] [--repeat 5] [--pieces]
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -27,7 +33,7 @@ from bench.loop import rig_text
 from hilmesh.components import registry
 from hilmesh.coordinator.node import CoordinatorNode
 from hilmesh.coordinator.results import Hardware
-from hilmesh.mesh.codec import Message, encode
+from hilmesh.mesh.codec import Layout, Message, encode
 from hilmesh.rig import load_rig
 from hilmesh.similitude.envelope import rating_windows
 from hilmesh.similitude.law import ScalingLaw
@@ -85,7 +91,68 @@ def meas_for(
     return out
 
 
-def run(steps: int) -> dict[str, float]:
+def run(steps: int, repeat: int = 1) -> dict[str, float]:
+    """The step path's measures, each the least of `repeat` runs."""
+    runs = [_run(steps) for _ in range(repeat)]
+    best = {key: min(r[key] for r in runs) for key in runs[0]}
+    best["overhead_us"] = min(r["overhead_us"] for r in runs)
+    return best
+
+
+def pieces(steps: int, repeat: int = 5) -> dict[str, float]:
+    """us a binding a step of the binding's step, the codec's packs and read (the least of
+    `repeat` runs of each, alone, on the same messages as `run`)."""
+    node, inputs = bound_node()
+    meas = meas_for(node, inputs)
+    n = len(node.bindings)
+    payloads = {
+        name: encode(Message(0, 0.0, meas[name], b.config.station or ""))
+        for name, b in node.bindings.items()
+    }
+    for name, b in node.bindings.items():  # the node learns each station's layout
+        node._meas_layouts[b.config.station or ""] = Layout(
+            tuple(meas[name]), b.config.station or ""
+        )
+
+    def binding(k0: int) -> None:
+        for k in range(k0, k0 + steps):
+            for name, b in node.bindings.items():
+                b.take_input(k, k * 0.01, inputs[name], 0.0)
+                b.take_measurement(k, dict(meas[name]))
+
+    def physics(k0: int) -> None:
+        for _ in range(steps):
+            for b in node.bindings.values():
+                b.model.step(b.shadow, inputs[b.name], b.dt)
+
+    def codec(k0: int) -> None:
+        for k in range(k0, k0 + steps):
+            for name, b in node.bindings.items():
+                cmd, model, hardware = node._layouts[name]
+                cmd.pack(k, 0.01, b.cmd_values)
+                model.pack_map(k, 0.01, b.model_out)
+                hardware.pack_map(k, 0.01, b.out)
+                layout = node._meas_layouts[b.config.station or ""]
+                dict(zip(layout.names, layout.unpack(payloads[name])[2:], strict=False))  # type: ignore[index]
+
+    def least(f: Any) -> float:
+        best = math.inf
+        for _ in range(repeat):
+            k0 = next(iter(node.bindings.values())).last_k + 1  # the steps go on in order
+            t0 = time.thread_time()
+            f(k0)
+            best = min(best, time.thread_time() - t0)
+        return best * 1e6 / (steps * n)
+
+    gc.collect()
+    gc.disable()
+    try:
+        return {"binding_us": least(binding) - least(physics), "codec_us": least(codec)}
+    finally:
+        gc.enable()
+
+
+def _run(steps: int) -> dict[str, float]:
     node, inputs = bound_node()
     node.listen(lambda name, k, t, signals, source: None)
     meas = meas_for(node, inputs)
@@ -137,8 +204,10 @@ def run(steps: int) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.binding", description=__doc__.split("\n")[0])
     p.add_argument("--steps", type=int, default=20000)
+    p.add_argument("--repeat", type=int, default=5)
+    p.add_argument("--pieces", action="store_true")
     args = p.parse_args(argv)
-    r = run(args.steps)
+    r = run(args.steps, args.repeat)
     verdict = "within" if r["overhead_us"] <= BOUND_US else "over"
     print(
         f"coordinator step path, {r['bindings']} bindings on the hardware "
@@ -148,6 +217,14 @@ def main(argv: list[str] | None = None) -> int:
         f"same three messages {r['raw_msgpack_us']:.1f} us "
         f"(x{r['overhead_us'] / r['raw_msgpack_us']:.1f})"
     )
+    if args.pieces:
+        q = pieces(args.steps // 4, args.repeat)
+        rest = r["overhead_us"] - q["binding_us"] - q["codec_us"]
+        print(
+            f"of the rest: the binding's step {q['binding_us']:.1f} us, the codec's three packs "
+            f"and one read {q['codec_us']:.1f} us, the node's calls, lookups and no-op puts "
+            f"{rest:.1f} us"
+        )
     return 0
 
 

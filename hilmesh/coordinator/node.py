@@ -14,8 +14,14 @@ measurements (frozen process or link), its own fault events (driver errors, enve
 down), garbage or out-of-envelope measurements, and a diverged shadow model; each latches,
 falls back to the model bumplessly and commands the station safe.
 
+The common step makes no object of its own: each binding leaves its command's values and its
+answer in place (`Binding.take_input`, `take_measurement`), packed here by precomputed layouts
+(`codec.Layout`, the bytes `encode` makes); a station's measurement is read by the layout learnt
+from its first one. A Result (faults, the on-line sequence, compensation) goes to `published`.
+
 Beside this module: `stationlink` (its queries to stations), `runs` (runs and the watchdog),
-`groups` (one batch a step to a process of several stations), `heard` (events and liveliness).
+`groups` (one batch a step to a process of several stations), `heard` (events and liveliness),
+`published` (a Result's command, outputs and events), `report` (status and summary).
 """
 
 from __future__ import annotations
@@ -42,7 +48,6 @@ from hilmesh.mesh import presence
 from hilmesh.mesh.codec import (
     CodecError,
     Layout,
-    decode,
     encode_obj,
     unpack_step,
 )
@@ -88,6 +93,7 @@ class CoordinatorNode(Publishing, RunWatch, StationQueries, StationGroups, MeshH
         self._pubs: dict[str, tuple[Any, Any, Any]] = {}  # binding -> (out, model, cmd|None)
         self._layouts: dict[str, tuple[Layout, Layout, Layout]] = {}  # (cmd, model, hardware)
         self._meas_layouts: dict[str, Layout] = {}  # station -> its measurement's, once seen
+        self._in_layouts: dict[str, Layout] = {}  # binding -> its inputs', once seen
         self._session: zenoh.Session | None = None
         self._timeouts: dict[str, float] = {}  # binding -> staleness limit (s)
         self._listener: Listener | None = None
@@ -254,13 +260,21 @@ class CoordinatorNode(Publishing, RunWatch, StationQueries, StationGroups, MeshH
         b = self.bindings.get(name)
         if b is None:
             return
+        payload = smp.payload.to_bytes()
+        layout = self._in_layouts.get(name)  # as for a measurement: learnt from a good one
+        got = layout.unpack(payload) if layout is not None else None
+        if layout is not None and got is not None:
+            self._step_input(b, got[0], got[1], dict(zip(layout.names, got[2:], strict=False)))
+            return
         try:
-            msg = decode(smp.payload.to_bytes(), b.spec.inputs, b.spec.inputs)
+            body = unpack_step(payload, b.spec.inputs, b.spec.inputs)
         except CodecError as exc:
             b.counters.malformed += 1
             self.events.limited("malformed", binding=name, key=str(smp.key_expr), error=str(exc))
             return
-        self._step_input(b, msg.k, msg.t, msg.signals)
+        if layout is None:
+            self._in_layouts[name] = Layout(tuple(body["s"]), body.get("src", ""))
+        self._step_input(b, body["k"], body["t"], body["s"])
 
     def _step_input(self, b: Binding, k: int, t: float, inputs: dict[str, float]) -> None:
         """One binding's input from the mesh (under the lock): as `step`, for one binding."""

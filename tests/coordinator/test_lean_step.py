@@ -138,10 +138,9 @@ def test_a_measurement_outside_the_stations_envelope_falls_back_bumplessly() -> 
     b = node.bindings["battery"]
     station = b.config.station or ""
     node.step(3, 3 * DT, inputs)
-    name, (lo, hi) = next(iter(b.hardware.limits.items()))  # type: ignore[union-attr]
+    assert b.hardware is not None
+    name, (lo, hi) = next((n, w) for n, w in b.hardware.limits.items() if n in b.spec.outputs)
     far = {n: (hi + (hi - lo) if n == name else v) for n, v in meas["battery"].items()}
-    if name not in far:
-        pytest.skip("the station's first limit is on an input")
     node._meas(station, encode(Message(3, 3 * DT, far, station)), None, 0)
     assert b.state is State.FAULT and "outside the envelope" in (b.fault or "")
     assert node.safe_asked == [station]  # type: ignore[attr-defined]
@@ -184,3 +183,34 @@ def test_the_common_step_makes_no_result_pending_or_message(
     steps(range(10, 60))
     assert made == []
     assert all(len(p[0].payloads) == 60 for p in pubs.values())
+
+
+class Sample:
+    """What a Zenoh subscriber hands the node: a key and a payload."""
+
+    def __init__(self, key: str, payload: bytes) -> None:
+        self.key_expr = key
+        self.payload = self
+        self._bytes = payload
+
+    def to_bytes(self) -> bytes:
+        return self._bytes
+
+
+def test_inputs_from_the_mesh_are_read_by_their_layout_and_still_checked() -> None:
+    node, inputs, pubs = captured()
+    b = node.bindings["battery"]
+    key = str(node.keys.sim_in("battery"))
+    for k in range(3):
+        node._on_input(Sample(key, encode(Message(k, k * DT, inputs["battery"], "simhost"))))
+    assert "battery" in node._in_layouts and len(pubs["battery"][2].payloads) == 3
+    nan = msgpack.packb(
+        {"k": 3, "t": 3 * DT, "s": dict.fromkeys(inputs["battery"], math.nan), "src": "simhost"}
+    )
+    node._on_input(Sample(key, nan))
+    assert b.counters.malformed == 1 and len(pubs["battery"][2].payloads) == 3
+    node._on_input(Sample(key, encode(Message(2, 2 * DT, inputs["battery"], "simhost"))))
+    assert b.counters.refused == 1, "a step again: refused by the binding"
+    node._on_input(Sample(key, encode(Message(3, 3 * DT, inputs["battery"], "simhost"))))
+    cmd = decode(pubs["battery"][2].payloads[-1])
+    assert cmd.k == 3 and b.counters.commands == 4
