@@ -73,7 +73,7 @@ class StationGroups:
             self._group_live.discard(process)
 
     def _on_group_meas(self, smp: Any) -> None:
-        arrived = self._arrival()  # type: ignore[attr-defined]
+        arrived = self._trace.now()  # type: ignore[attr-defined]
         try:
             parts = decode_batch(smp.payload.to_bytes())
         except CodecError as exc:
