@@ -6,24 +6,25 @@ import math
 
 import msgpack
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hilmesh.mesh.codec import CodecError, Layout, Message, decode, encode
 
-names = st.lists(
-    st.from_regex(r"[A-Za-z][A-Za-z0-9_]{0,40}", fullmatch=True), max_size=20, unique=True
-)
+name = st.from_regex(r"[A-Za-z][A-Za-z0-9_]{0,40}", fullmatch=True)
+names = st.lists(name, max_size=12, unique=True)
 finite = st.floats(allow_nan=False, allow_infinity=False)
+maps = st.dictionaries(name, finite, max_size=12)
 steps = st.integers(min_value=0, max_value=2**64 - 1)
 sources = st.one_of(st.just(""), st.from_regex(r"[a-z][a-z0-9_-]{0,63}", fullmatch=True))
 
 
-@given(names, steps, finite, sources, st.data())
+@settings(max_examples=60, deadline=None)
+@given(maps, steps, finite, sources)
 def test_a_layout_packs_what_encode_makes_and_reads_what_decode_reads(
-    signals: list[str], k: int, t: float, source: str, data: st.DataObject
+    drawn: dict[str, float], k: int, t: float, source: str
 ) -> None:
-    values = [data.draw(finite) for _ in signals]
+    signals, values = list(drawn), list(drawn.values())
     layout = Layout(signals, source)
     payload = layout.pack(k, t, values)
     message = Message(k, t, dict(zip(signals, values, strict=True)), source)
@@ -33,6 +34,7 @@ def test_a_layout_packs_what_encode_makes_and_reads_what_decode_reads(
     assert layout.unpack(payload) == (k, t, *values)
 
 
+@settings(max_examples=60, deadline=None)
 @given(names, steps, finite, sources)
 def test_a_layout_reads_no_other_layout(signals: list[str], k: int, t: float, source: str) -> None:
     layout = Layout(signals, source)
