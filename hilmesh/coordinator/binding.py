@@ -30,7 +30,7 @@ from typing import Any
 from hilmesh.components.base import Model
 from hilmesh.coordinator import shadow
 from hilmesh.coordinator import transfer as xfer
-from hilmesh.coordinator.checks import K_LIMIT, Checks
+from hilmesh.coordinator.checks import BIG, K_LIMIT, Checks
 from hilmesh.coordinator.predict import Compensating, Predictor
 from hilmesh.coordinator.results import Counters, Hardware, Output, Pending, Result, Window
 from hilmesh.coordinator.states import ATTACHED, State
@@ -175,6 +175,16 @@ class Binding(Checks, Switching, Compensating):
         self._unit_t = 0.0
 
     # -- the step path --------------------------------------------------------------------------
+    def _overflow(self, inputs: Mapping[str, Any]) -> str | None:
+        """Scale the inputs into the command; why not, if one overflows a float."""
+        values = self.cmd_values
+        for name, _, _, gain, i in self._in_plan:
+            v = inputs[name] * gain
+            if not -BIG <= v <= BIG:
+                return f"{name} = {inputs[name]:.6g} scales to a command that is not finite"
+            values[i] = v
+        return None
+
     def take_input(self, k: Any, t: Any, inputs: Mapping[str, Any], now: float) -> int:
         """Step k's prototype inputs arrived: check, step the shadow, then command or answer
         (what the node must do, a `Did`)."""
@@ -189,22 +199,20 @@ class Binding(Checks, Switching, Compensating):
         values = self.cmd_values
         try:  # every input present, inside its window (or finite), and scaled, in one pass
             for name, lo, hi, gain, i in self._in_plan:
-                v = inputs[name]
-                if not lo <= v <= hi:
+                v = inputs[name]  # (a command that overflows a float never goes out)
+                if not lo <= v <= hi or not -BIG <= (v := v * gain) <= BIG:
                     ok = False
                     break
-                values[i] = v * gain
+                values[i] = v
         except (KeyError, TypeError):
             ok = False
         if not ok:  # the exact check decides, and says why
-            why = self.refuse_input(k, t, inputs)
+            why = self.refuse_input(k, t, inputs) or self._overflow(inputs)
             if why is not None:
                 self.counters.refused += 1
                 self.refused = why
                 self.did = _REFUSED
                 return _REFUSED
-            for name, _, _, gain, i in self._in_plan:
-                values[i] = inputs[name] * gain
         after, model_out = self.model.step(self.shadow, inputs, self.dt)
         try:
             ok = len(model_out) == len(self._shadow_plan)

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 
 K_LIMIT = 2**53
 """Step indices at or beyond this are not exact in a float time base: refused."""
-_BIG = sys.float_info.max  # [-_BIG, _BIG] holds every finite float: "no window" is "finite"
+BIG = sys.float_info.max  # [-BIG, BIG] holds every finite float: "no window" is "finite"
 
 
 class Checks:
@@ -48,7 +48,7 @@ class Checks:
         gains = dict(self._in_gains)
         # per input: its window (or "finite"), its gain, its slot in the command
         self._in_plan = tuple(
-            (n, *windows.get(n, (-_BIG, _BIG)), gains.get(n, 0.0), i)
+            (n, *windows.get(n, (-BIG, BIG)), gains.get(n, 0.0), i)
             for i, n in enumerate(self._inputs)
         )
         self.cmd_values = [0.0] * len(self._inputs)
@@ -56,11 +56,11 @@ class Checks:
         self._cmd_plan = tuple((at[n], lo, hi) for n, lo, hi in self._cmd_limits if n in at)
         limits = {n: (lo, hi) for n, lo, hi in self._meas_limits}
         # per measured output: its gain and the station's window (or "finite")
-        self._meas_plan = tuple((n, g, *limits.get(n, (-_BIG, _BIG))) for n, g in self._out_gains)
+        self._meas_plan = tuple((n, g, *limits.get(n, (-BIG, BIG))) for n, g in self._out_gains)
         self._in_meas = tuple((n, g) for n, g in self._in_gains if g != 0.0)
         self._out_plan = tuple((n, lo, hi) for n, (lo, hi) in self._out_windows.items())
         self._shadow_plan = tuple(
-            (n, *self._out_windows.get(n, (-_BIG, _BIG))) for n in self.spec.outputs
+            (n, *self._out_windows.get(n, (-BIG, BIG))) for n in self.spec.outputs
         )
 
     @property

@@ -47,6 +47,7 @@ from hilmesh.simhost.host import (
     sized_by_bindings,
 )
 from hilmesh.simhost.link import GONE, MALFORMED, Answers, MeshLink, StepLink
+from hilmesh.simhost.told import RunTold
 from hilmesh.similitude.envelope import outside
 from hilmesh.vehicle.cycles import load_cycle
 from hilmesh.vehicle.powertrain import VehicleSim
@@ -63,7 +64,7 @@ STEP_POINTS = ("start", "sent", "answered")
 Trace = list[tuple[int, dict[str, dict[str, float]]]]
 
 
-class SimHostNode(Node):
+class SimHostNode(RunTold, Node):
     """One vehicle on one cycle; the bound components answer through the coordinator."""
 
     kind = NAME
@@ -257,9 +258,17 @@ class SimHostNode(Node):
             self.feedback[kind] = local_out[kind]
         return local_out
 
-    def _settle(self, k: int, sent: float, done: float, waiting: set[str], *how: Any) -> None:
+    def _settle(
+        self,
+        k: int,
+        sent: float,
+        done: float,
+        waiting: set[str],
+        local: dict[str, dict[str, float]],
+        up: bool,
+        lockstep: bool,
+    ) -> None:
         """Step k answered in full, or the kinds still `waiting` by the local models."""
-        local, up, lockstep = how
         if not waiting:
             self.stats.round_trips.append(done - sent)
             if self.gaps.open is not None:
@@ -272,9 +281,10 @@ class SimHostNode(Node):
             if self.gaps.open is None:
                 self._outage_begins(k, done, waiting, up)
 
-    def _account(self, k: int, tet: float, late: float, missed: Any, *how: Any) -> None:
+    def _account(
+        self, k: int, tet: float, late: float, missed: Any, lockstep: bool, spin: float
+    ) -> None:
         """Step k's task execution time and lateness (overruns said); in real time, the wait."""
-        lockstep, spin = how
         missing = () if lockstep else [self.bound[c] for c in missed]
         late_ns = 0 if lockstep else round(max(0.0, late) * 1e9)
         for name in self.step_stats.step(k, round(tet * 1e9), late_ns, missing):
@@ -330,68 +340,9 @@ class SimHostNode(Node):
                 self.step_stats.answered_late(round((time.monotonic() - slot) * 1e9))
         return True
 
-    def _outage_begins(self, k: int, now: float, waiting: set[str], up: bool) -> None:
-        """Step k is answered by the local model: an outage of the mesh (or the coordinator)
-        begins, said once, until the mesh answers again."""
-        self.gaps.begin(k, now)
-        self.stats.outages += 1
-        why = "the coordinator is gone" if not up else f"no outputs within {self.patience:g} s"
-        self.log(
-            f"hilmesh simhost: step {k}: {why}; answering from the local model until the mesh "
-            "is back"
-        )
-        self._event("mesh_lost", k=k, missing=sorted(waiting), why=why)
-
-    def _outage_over(self, k: int, now: float) -> None:
-        self._event("mesh_back", k=k, **self.gaps.end(k, now))
-
-    def _end_run(self, n: int) -> dict[str, Any]:
-        """The run's end: an outage still open is closed in the list, every outage said again
-        (a recorder cut off by it hears it), the summary in the `done` event."""
-        stats = self.stats
-        self.gaps.close(self.first + stats.steps - 1, time.monotonic())
-        for past in self.outages:
-            self._event("outage", None, **past)
-        summary = self.run_summary()
-        self._event("done", k=stats.steps, n=n, **summary)
-        self.events.sync()  # `done` on the wire before the run's end is told otherwise
-        if self.progress is not None:
-            self.progress(stats.steps, n)
-        return summary
-
-    def _overrun(self, k: int, binding: str) -> None:
-        """`binding` missed `max_overruns` deadlines in a row: the coordinator falls it back."""
-        st = self.step_stats
-        limit = self.realtime.max_overruns
-        self.log(
-            f"hilmesh simhost: step {k}: binding {binding} missed {limit} deadlines in a row "
-            f"({st.per_binding[binding]} in all, worst {st.late_max_ns / 1e6:.2f} ms late); "
-            "falling back to its model"
-        )
-        self._event(
-            "overrun",
-            k=k,
-            binding=binding,
-            consecutive=limit,
-            late=st.per_binding[binding],
-            late_max_ms=round(st.late_max_ns / 1e6, 3),
-        )
-
     def on_close(self) -> list[str]:
         self.events.close()  # the last events (outages, `done`) out before the publisher goes
         return []
-
-    def run_summary(self) -> dict[str, Any]:
-        summary = self.step_stats.summary()
-        summary.update(self.stats.summary())
-        summary["sync"] = self.rig.sync
-        summary["bindings"] = {name: dict(c) for name, c in self.answers.items()}
-        for name, late in self.step_stats.per_binding.items():
-            summary["bindings"][name]["late"] = late
-        summary["gaps"] = list(self.outages)
-        # The sim host's own model answered: the mesh or the coordinator was gone for a while.
-        summary["fell_back"] = any(c["local"] for c in self.answers.values())
-        return summary
 
     def summary(self) -> dict[str, Any]:
         return self._result or self.run_summary()

@@ -107,6 +107,21 @@ def test_a_non_finite_or_out_of_envelope_input_is_refused_before_the_shadow_step
     assert len(pubs["battery"][2].payloads) == 2 and b.counters.refused == 3
 
 
+def test_an_input_whose_command_overflows_is_refused_and_never_put() -> None:
+    """A finite input, times a finite gain, can still make an infinite command:
+    refused with the reason, the shadow not stepped, nothing put to the station."""
+    node, inputs, pubs = captured()
+    run(node, inputs, range(2), meas_for(node, inputs))
+    b = node.bindings["battery"]
+    name, _, _, gain, i = b._in_plan[0]
+    assert gain != 0.0
+    b._in_plan = ((name, -math.inf, math.inf, 1e307, i), *b._in_plan[1:])
+    before = b.shadow
+    refused = node.step(2, 2 * DT, {"battery": {**inputs["battery"], name: 100.0}})
+    assert "battery" in refused and "not finite" in str(refused["battery"]), refused
+    assert b.shadow is before and len(pubs["battery"][2].payloads) == 2
+
+
 @pytest.mark.parametrize("broken", ["nan", "inf", "truncated"])
 def test_a_measurement_in_the_learnt_layout_but_broken_still_trips(broken: str) -> None:
     node, inputs, pubs = captured()

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
+from hilmesh.display import schemas
 from hilmesh.record.export import csv_name, export_csv, export_foxglove
 from hilmesh.record.info import format_info, log_info, sequence_gaps
 from hilmesh.record.reader import iter_messages
-from hilmesh.view import schemas
 from tests.record.synth import STEP_NS, T0, battery_run, step_payload, write_log
 
 

@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from hilmesh.components import registry
+from hilmesh.display import eventlog, schemas
 from hilmesh.mesh.keys import Keys
 from hilmesh.rig import load_rig
-from hilmesh.view import eventlog, schemas
 from hilmesh.view.services import RequestError, parse_request
 from hilmesh.view.status import build_status, status_lines
 from hilmesh.view.throttle import Shown
@@ -162,7 +162,7 @@ def test_service_requests_are_checked() -> None:
 
 
 def test_a_stats_block_becomes_one_row_per_step() -> None:
-    from hilmesh.view.schemas import schema_for, stats_rows
+    from hilmesh.display.schemas import schema_for, stats_rows
 
     rows = stats_rows({"k0": 10, "tet_us": [100.0, 250.5], "late_us": [0.0, 12.0], "late": 1})
     assert rows == [
