@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 from hilmesh.coordinator.results import Window
+from hilmesh.similitude.envelope import violation
 
 if TYPE_CHECKING:
     from hilmesh.similitude.spec import Spec
@@ -94,24 +95,25 @@ class Checks:
         if not isinstance(t, float | int) or not abs(t - k * self.dt) < 0.5 * self.dt:
             return f"time {t!r} is not step {k} x {self.dt:g} s"
         for name in self._inputs:
-            v = inputs.get(name)
-            if v is None:
+            if inputs.get(name) is None:
                 return f"no input {name}"
-            if not -math.inf < v < math.inf:
-                return f"input {name} = {v!r} is not finite"
-        for name, lo, hi in self._in_windows:
-            v = inputs[name]
-            if not lo <= v <= hi:
-                return f"input {name} = {v:.6g} outside the prototype's [{lo:.6g}, {hi:.6g}]"
-        return None
+        bad = violation(inputs, {n: (lo, hi) for n, lo, hi in self._in_windows}, self._inputs)
+        if bad is None:
+            return None
+        name, v, w = bad
+        if w is None or not math.isfinite(v):
+            return f"input {name} = {v!r} is not finite"
+        return f"input {name} = {v:.6g} outside the prototype's [{w[0]:.6g}, {w[1]:.6g}]"
 
     def _bad_measurement(self, meas: Mapping[str, Any]) -> str | None:
         for name, _ in self._out_gains:
-            v = meas.get(name)
-            if not isinstance(v, float | int) or not math.isfinite(v):
+            if not isinstance(meas.get(name), float | int):
                 return f"measurement without a finite {name}"
-        for name, lo, hi in self._meas_limits:
-            v = meas[name]
-            if v < lo or v > hi:
-                return f"{name} = {v:.6g} outside the envelope [{lo:.6g}, {hi:.6g}]"
-        return None
+        limits = {n: (lo, hi) for n, lo, hi in self._meas_limits}
+        bad = violation(meas, limits, [*(n for n, _ in self._out_gains), *limits])
+        if bad is None:
+            return None
+        name, v, w = bad
+        if w is None or not math.isfinite(v):
+            return f"measurement without a finite {name}"
+        return f"{name} = {v:.6g} outside the envelope [{w[0]:.6g}, {w[1]:.6g}]"

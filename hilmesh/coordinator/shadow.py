@@ -23,6 +23,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from hilmesh.similitude.envelope import violation
+
 Window = tuple[float, float]
 
 
@@ -94,10 +96,10 @@ def plausible(
     `windows` is the prototype's physical envelope per output (its rating's window widened by
     half its span on each side: a shadow outside it has diverged, it is not just loaded hard).
     """
-    for name, v in outputs.items():
-        if not math.isfinite(v):
-            return f"{name} = {v!r}"
-        w = windows.get(name)
-        if w is not None and not w[0] <= v <= w[1]:
-            return f"{name} = {v:.6g} outside [{w[0]:.6g}, {w[1]:.6g}]"
-    return None
+    bad = violation(outputs, windows)
+    if bad is None:
+        return None
+    name, v, w = bad
+    if w is None or not math.isfinite(v):
+        return f"{name} = {v!r}"
+    return f"{name} = {v:.6g} outside [{w[0]:.6g}, {w[1]:.6g}]"
