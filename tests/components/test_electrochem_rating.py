@@ -123,8 +123,10 @@ def hil_errors(config: str, hardware: str, seconds: float) -> dict[str, float]:
 @pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_the_prediction_falls_short_where_the_1rc_form_cannot_follow_the_plant() -> None:
-    par = hil_errors("PAR", "odyssey-pc680", 300.0)
-    ev = hil_errors("EV", "odyssey-pc680", 300.0)
+    # The first 100 s of US06 (its first highway burst) show it as the whole 300 s did: PAR
+    # predicted/measured 0.47 and EV 0.34 (0.52 and 0.33 over 300 s), EV form 9.5 V > 4.1 V.
+    par = hil_errors("PAR", "odyssey-pc680", 100.0)
+    ev = hil_errors("EV", "odyssey-pc680", 100.0)
     for e in (par, ev):
         assert 0.0 < e["predicted"] < e["measured"], e
     # Charge depleting at up to ~4 C asks more of the linear reading than charge sustaining...
