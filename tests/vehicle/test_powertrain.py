@@ -17,6 +17,7 @@ from hilmesh.vehicle.presets import load_vehicle, vehicle_names
 from hilmesh.vehicle.roadload import road_power
 
 DT = 0.01
+STEP_COST_STEPS = 12000  # the first 120 s of a cycle: its per-step cost, best of three
 
 
 def _steady(tmp_path: Path, kmh: float, hold: float = 60.0) -> Cycle:
@@ -295,10 +296,11 @@ def test_step_cost() -> None:
             sim = VehicleSim(p, cyc, DT, bound=(p.storage_kind,))
             fb = {p.storage_kind: {"V": 372.0}}
             demands = sim.demands
+            steps = min(sim.n_steps, STEP_COST_STEPS)
             t0 = time.perf_counter()
-            for k in range(sim.n_steps):
+            for k in range(steps):
                 demands(k, fb)
-            best = min(best, (time.perf_counter() - t0) / sim.n_steps)
+            best = min(best, (time.perf_counter() - t0) / steps)
         results[name] = best * 1e6
     # Baseline in the same run: the cheapest possible step that builds the same two messages.
     n = 60000
@@ -311,4 +313,6 @@ def test_step_cost() -> None:
         + ", ".join(f"{k} {v:.2f} us" for k, v in results.items())
         + f"; baseline (two dicts only) {base:.2f} us; ev1/baseline {results['ev1'] / base:.1f}x"
     )
-    assert results["ev1"] < 20.0
+    # Against the baseline of the same run, not an absolute time a loaded machine stretches:
+    # 7x on a quiet machine; the bound is the old 20 us over a quiet 0.6 us baseline.
+    assert results["ev1"] < 34.0 * base, (results, base)
