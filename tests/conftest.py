@@ -370,18 +370,6 @@ def pytest_configure(config: pytest.Config) -> None:
         _NEIGHBOURS = Neighbours(Path(basetemp).parent)
 
 
-def _long(item: pytest.Item) -> bool:
-    return any(item.get_closest_marker(name) for name in ("slow", "alone", "xdist_group"))
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Modules with long tests (`slow`, `alone`, a shared `xdist_group`) first, each module's
-    tests kept together and in order: xdist hands tests out in this order, so the long ones
-    start while there is still short work to fill the other worker, not at the end of the run."""
-    long_modules = {item.nodeid.split("::")[0] for item in items if _long(item)}
-    items.sort(key=lambda item: item.nodeid.split("::")[0] not in long_modules)
-
-
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Generator[None]:
     """In a parallel worker, run the test under the `Neighbours` lock (exclusive if `alone`)."""
