@@ -32,6 +32,12 @@ from hilmesh.mesh.config import session_config
 from hilmesh.mesh.session import open_session
 
 REPO = Path(__file__).resolve().parent.parent
+
+# The suite starts hundreds of daemons from this tree: where the environment says not to write
+# bytecode, each of them would compile every module it imports again (about 0.15 s a start), and
+# every worker would rewrite every test module's asserts again. Let the tree keep its bytecode.
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
 STOP_GRACE = 3.0  # seconds between SIGTERM and SIGKILL at teardown
 READY_TIMEOUT = 20.0  # generous: Python + zenoh start-up on a busy 2-core machine
 
