@@ -325,7 +325,10 @@ class Layout:
             return None
         values = got[1::2]
         total = sum(values)  # k an unsigned int; a NaN or an infinity makes the sum one
-        return values if total - total == 0.0 else None
+        if total - total == 0.0:
+            return values
+        # so do finite values whose sum overflows: then each is looked at
+        return values if all(v - v == 0.0 for v in values) else None
 
     def pack_map(self, k: int, t: float, signals: Mapping[str, float]) -> bytes:
         """As `pack`, the values taken by name from `signals`; a map of other names than

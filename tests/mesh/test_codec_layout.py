@@ -34,6 +34,16 @@ def test_a_layout_packs_what_encode_makes_and_reads_what_decode_reads(
     assert layout.unpack(payload) == (k, t, *values)
 
 
+def test_finite_values_whose_sum_overflows_are_read_and_an_infinity_is_not() -> None:
+    layout = Layout(["A"], "")
+    big = 8.98846567431158e307
+    assert layout.unpack(layout.pack(0, big, [big])) == (0, big, big)
+    nan_payload = encode(Message(0, 0.0, {"A": 1.0}, "")).replace(
+        msgpack.packb(1.0, use_single_float=False), b"\xcb\x7f\xf8" + bytes(6)
+    )
+    assert layout.unpack(nan_payload) is None
+
+
 @settings(max_examples=60, deadline=None)
 @given(names, steps, finite, sources)
 def test_a_layout_reads_no_other_layout(signals: list[str], k: int, t: float, source: str) -> None:
