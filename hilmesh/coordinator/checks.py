@@ -10,13 +10,12 @@ those of one function each (`refuse_input`, `_bad_measurement`).
 
 from __future__ import annotations
 
-import math
 import sys
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 from hilmesh.coordinator.results import Window
-from hilmesh.similitude.envelope import violation
+from hilmesh.similitude.envelope import violation, worded
 
 if TYPE_CHECKING:
     from hilmesh.similitude.spec import Spec
@@ -97,23 +96,20 @@ class Checks:
         for name in self._inputs:
             if inputs.get(name) is None:
                 return f"no input {name}"
-        bad = violation(inputs, {n: (lo, hi) for n, lo, hi in self._in_windows}, self._inputs)
-        if bad is None:
-            return None
-        name, v, w = bad
-        if w is None or not math.isfinite(v):
-            return f"input {name} = {v!r} is not finite"
-        return f"input {name} = {v:.6g} outside the prototype's [{w[0]:.6g}, {w[1]:.6g}]"
+        windows = {n: (lo, hi) for n, lo, hi in self._in_windows}
+        return worded(
+            violation(inputs, windows, self._inputs),
+            "input {name} = {v!r} is not finite",
+            "input {name} = {v:.6g} outside the prototype's [{lo:.6g}, {hi:.6g}]",
+        )
 
     def _bad_measurement(self, meas: Mapping[str, Any]) -> str | None:
         for name, _ in self._out_gains:
             if not isinstance(meas.get(name), float | int):
                 return f"measurement without a finite {name}"
         limits = {n: (lo, hi) for n, lo, hi in self._meas_limits}
-        bad = violation(meas, limits, [*(n for n, _ in self._out_gains), *limits])
-        if bad is None:
-            return None
-        name, v, w = bad
-        if w is None or not math.isfinite(v):
-            return f"measurement without a finite {name}"
-        return f"{name} = {v:.6g} outside the envelope [{w[0]:.6g}, {w[1]:.6g}]"
+        return worded(
+            violation(meas, limits, [*(n for n, _ in self._out_gains), *limits]),
+            "measurement without a finite {name}",
+            "{name} = {v:.6g} outside the envelope [{lo:.6g}, {hi:.6g}]",
+        )

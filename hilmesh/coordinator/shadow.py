@@ -18,12 +18,11 @@ Kinds without a state the hardware can reveal (motor, engine, fuel cell) pass th
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from hilmesh.similitude.envelope import violation
+from hilmesh.similitude.envelope import violation, worded
 
 Window = tuple[float, float]
 
@@ -96,10 +95,8 @@ def plausible(
     `windows` is the prototype's physical envelope per output (its rating's window widened by
     half its span on each side: a shadow outside it has diverged, it is not just loaded hard).
     """
-    bad = violation(outputs, windows)
-    if bad is None:
-        return None
-    name, v, w = bad
-    if w is None or not math.isfinite(v):
-        return f"{name} = {v!r}"
-    return f"{name} = {v:.6g} outside [{w[0]:.6g}, {w[1]:.6g}]"
+    return worded(
+        violation(outputs, windows),
+        "{name} = {v!r}",
+        "{name} = {v:.6g} outside [{lo:.6g}, {hi:.6g}]",
+    )

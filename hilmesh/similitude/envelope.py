@@ -84,6 +84,17 @@ def violation(
     return None
 
 
+def worded(bad: Violation | None, not_finite: str, out: str) -> str | None:
+    """A violation in a check's own words: `not_finite` or `out`, formatted with `name`, `v`
+    and (for `out`) the window's `lo` and `hi`; None for no violation."""
+    if bad is None:
+        return None
+    name, v, w = bad
+    if w is None or not math.isfinite(v):
+        return not_finite.format(name=name, v=v)
+    return out.format(name=name, v=v, lo=w[0], hi=w[1])
+
+
 def outside(signals: Mapping[str, float], windows: Mapping[str, Window]) -> str | None:
     """The first windowed signal outside its window (None when all are inside; NaN is
     outside)."""

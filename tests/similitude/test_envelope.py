@@ -5,7 +5,13 @@ from __future__ import annotations
 import math
 from types import SimpleNamespace
 
-from hilmesh.similitude.envelope import output_envelope, outside, rating_windows, violation
+from hilmesh.similitude.envelope import (
+    output_envelope,
+    outside,
+    rating_windows,
+    violation,
+    worded,
+)
 
 WINDOWS = {"V": (7.2, 14.7), "I": (-100.0, 100.0)}
 
@@ -45,3 +51,11 @@ def test_a_rating_read_as_windows_and_widened_into_the_physical_envelope() -> No
 
     proto = SimpleNamespace(limits={"V.lo": 10.0, "V.hi": 14.0})
     assert output_envelope(proto, ["V"]) == {"V": (8.0, 16.0)}
+
+
+def test_a_violation_worded_by_its_check() -> None:
+    words = ("{name} = {v!r} is not finite", "{name} = {v:.3g} outside [{lo:.3g}, {hi:.3g}]")
+    assert worded(violation({"V": 12.0}, WINDOWS), *words) is None
+    assert worded(violation({"V": 15.0}, WINDOWS), *words) == "V = 15 outside [7.2, 14.7]"
+    assert worded(violation({"V": math.inf}, WINDOWS), *words) == "V = inf is not finite"
+    assert worded(violation({"T": math.nan}, WINDOWS), *words) == "T = nan is not finite"
