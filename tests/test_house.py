@@ -10,8 +10,6 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
 PACKAGE = Path(__file__).resolve().parent.parent / "hilmesh"
 
 LAYERS: list[set[str]] = [
@@ -99,12 +97,11 @@ def test_every_import_runs_down_the_layers_and_the_nodes_do_not_import_each_othe
     assert not wrong, "\n".join(wrong)
 
 
-@pytest.mark.parametrize("limit", [MAX_MODULE_LINES])
-def test_no_module_is_over_400_lines(limit: int) -> None:
+def test_no_module_is_over_400_lines() -> None:
     long = [
         f"{path.relative_to(PACKAGE.parent)}: {n} lines"
         for _, path in _modules()
-        if (n := len(path.read_text().splitlines())) > limit
+        if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES
     ]
     assert not long, "\n".join(long)
 

@@ -144,14 +144,6 @@ def fifo_thread_count() -> int:
     return count
 
 
-_GRANTED: Granted | None = None
-
-
-def granted() -> Granted | None:
-    """What this process was granted (None: real time was not asked)."""
-    return _GRANTED
-
-
 CAP_ENV = "HILMESH_RT_PRIORITY_MAX"
 """The highest SCHED_FIFO priority any rig on this machine may take: a test run sets it low, so
 its rigs never compete with a benchmark or a bench's rig at the shipped priority."""
@@ -167,7 +159,6 @@ def priority(rt: RealtimeConfig, environ: Mapping[str, str] = os.environ) -> int
 
 def apply(rt: RealtimeConfig, process: str, sys_: Syscalls = SYSCALLS) -> Granted:
     """Ask for `rt` on the calling thread (the main one, before any session opens)."""
-    global _GRANTED
     g = Granted(process)
     if not rt.enabled:
         return g
@@ -229,7 +220,6 @@ def apply(rt: RealtimeConfig, process: str, sys_: Syscalls = SYSCALLS) -> Grante
         g.lines.append(f"hilmesh {process}: real time: {why}{tail}")
     if g.refused and rt.required:
         raise RealtimeRefused(f"real time required by the rig but refused: {'; '.join(g.refused)}")
-    _GRANTED = g
     return g
 
 
