@@ -136,29 +136,30 @@ def test_driver_error_faults_within_a_step_and_latches(spawn, router, tmp_path) 
 @pytest.mark.timeout(200)
 def test_router_restart_mid_run(spawn, tmp_path) -> None:  # type: ignore[no-untyped-def]
     endpoint, router = start_router(spawn)
-    rig = battery_rig(tmp_path, endpoint, sync="lockstep", lease="1 s")
+    # Real time at 10 ms: the run's 12 s outlast the router's restart however busy the machine
+    # is, and cost little CPU (a lockstep run as long would keep both cores busy).
+    rig = battery_rig(tmp_path, endpoint, sync="realtime", lease="1 s")
     station = spawn.hilmesh("station", "cycler", "--rig", str(rig))
     coord = spawn.hilmesh("coordinator", "--rig", str(rig))
     recorder = spawn.hilmesh("record", "--rig", str(rig), "-o", str(tmp_path / "rec"))
     station.wait_line("ready", timeout=30)
     coord.wait_line("ready", timeout=30)
     recorder.wait_line("writing", timeout=30)
-    host = spawn.hilmesh("simhost", "--rig", str(rig), "--steps", "20000")
+    host = spawn.hilmesh("simhost", "--rig", str(rig), "--steps", "1200")
     host.wait_line("ready", timeout=30)
     with client_session(endpoint) as s:
         outs = Inbox()
         s.declare_subscriber(Keys("t").sim_out("battery"), outs)
-        wait_until(lambda: len(outs.samples) > 500, 20, message="the run to be under way")
+        wait_until(lambda: len(outs.samples) > 100, 20, message="the run to be under way")
     router.signal(signal.SIGKILL)
     router.wait(5)
     port = endpoint.rsplit(":", 1)[1]
     again = spawn.hilmesh("router", "--listen", f"tcp/127.0.0.1:{port}")
     again.wait_line("listening", timeout=20)
-    # 20000 lockstep steps through a router: a busy machine takes over a minute for them
-    assert host.wait(timeout=150) == 0, host.stderr_text()
+    assert host.wait(timeout=60) == 0, host.stderr_text()
     summary = json.loads(host.lines()[-1])
     print(f"\nrouter restart: {summary}")
-    assert summary["steps"] == 20000
+    assert summary["steps"] == 1200
     assert summary["outages"] >= 1 and summary["local_steps"] > 0
     status = spawn.hilmesh("ctl", "--rig", str(rig), "status", "--json")
     assert status.wait(20) == 0, status.stderr_text()

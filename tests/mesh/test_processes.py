@@ -101,8 +101,13 @@ def test_liveliness_token_seen_and_lost(spawn: Spawner, router: str, how: str) -
         proc = spawn.python(*CHILD, "serve", router, "demo", "cycler")
         proc.wait_line("^ready$", timeout=20)
         seen.wait("put", key, timeout=10)
-        replies = list(session.liveliness().get(KEYS.alive_all(), timeout=5))
-        assert [str(r.ok.key_expr) for r in replies if r.ok is not None] == [key]
+
+        def queried() -> list[str]:
+            replies = session.liveliness().get(KEYS.alive_all(), timeout=5)
+            return [str(r.ok.key_expr) for r in replies if r.ok is not None]
+
+        # A query on a loaded machine can outlast its timeout once: ask again, never pass empty.
+        assert wait_until(queried, timeout=20, interval=0.1) == [key]
         start = time.monotonic()
         if how == "SIGKILL":
             proc.kill()

@@ -102,7 +102,10 @@ def bench(map_name: str, rating: str | None, **device: Any) -> Iterator[Bench]:
 
 @pytest.fixture
 def motor() -> Iterator[Bench]:
-    with bench("motor-inverter", MOTOR) as b:
+    # The inverter's command timeout at 1 s, not its 0.1 s default: on a loaded machine the
+    # driver's sending thread can pause longer than 0.1 s between two tests' steps, and a test
+    # that is not about the timeout would see it latch.
+    with bench("motor-inverter", MOTOR, cmd_timeout=1.0) as b:
         yield b
 
 
