@@ -98,10 +98,6 @@ def repeating_arg(text: str | None) -> tuple[str, ...] | None:
     return names
 
 
-def _is_path(text: str) -> bool:
-    return text.endswith(".toml") or "/" in text or "\\" in text
-
-
 def spec_arg(text: str) -> Spec:
     """A built-in kind or a spec TOML path (an unknown kind suggests the nearest)."""
     from hilmesh.components import registry
@@ -110,7 +106,7 @@ def spec_arg(text: str) -> Spec:
     try:
         return registry.spec(text)
     except ConfigError as exc:
-        if _is_path(text):
+        if registry.SPECS.is_path(text):
             raise
         raise ConfigError(
             "component", f"{exc.problem}{did_you_mean(text, registry.kinds())}", text
@@ -123,7 +119,7 @@ def rating_arg(text: str, spec: Spec) -> Rating:
     from hilmesh.similitude.load import load_rating
     from hilmesh.view.services import did_you_mean
 
-    if _is_path(text):
+    if registry.RATINGS.is_path(text):  # a file: checked against `spec`, which may be a file too
         return load_rating(Path(text), spec)
     try:
         found = registry.rating(text)
