@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 
 from hilmesh.coordinator import residual
 from hilmesh.coordinator.results import Counters, Output, Pending, Result
+from hilmesh.mesh.vocab import Source
 
 if TYPE_CHECKING:
     import numpy as np
@@ -308,10 +309,10 @@ class Compensating:
             self.predictor = Predictor(self._inputs, self.dt, scale)
         return self.predictor.predict(k, inputs, model_out)
 
-    def _answer(self, result: Result, p: Pending, out: dict[str, float], source: str) -> None:
+    def _answer(self, result: Result, p: Pending, out: dict[str, float], source: Source) -> None:
         """Answer pending step `p` now (its measurement is still to come)."""
         p.answered = True
-        if source == "model":
+        if source == Source.MODEL:
             self.counters.model_steps += 1
         else:
             self.counters.hardware_steps += 1

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from hilmesh.mesh.vocab import Source
 from hilmesh.record.columns import Column, read_columns
 from hilmesh.record.reader import decode_payload, open_log
 
@@ -63,7 +64,7 @@ class Recording:
             raise Missing(f"the recording has no sim/{binding}/out")
         ok = col.k >= 0
         names = np.array([*col.sources, ""], dtype=object)
-        hw = names[col.src[ok]] == "hardware"
+        hw = names[col.src[ok]] == Source.HARDWARE
         k, first = np.unique(col.k[ok][::-1], return_index=True)
         return k, hw[::-1][first]
 

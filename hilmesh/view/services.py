@@ -14,6 +14,7 @@ from typing import Any
 
 from hilmesh.display.schemas import request_schema
 from hilmesh.errors import HilmeshError
+from hilmesh.mesh.vocab import Source
 
 OPS: tuple[str, ...] = ("switch", "online", "offline", "arm", "reset")
 
@@ -55,8 +56,10 @@ def parse_request(op: str, payload: bytes, encoding: str, bindings: Sequence[str
     req: dict[str, Any] = {"op": op, "binding": binding}
     if op == "switch":
         to = body.get("to")
-        if to not in ("hardware", "model"):
-            raise RequestError(f'switch needs "to": "hardware" or "model", got {to!r}')
+        if to not in (Source.HARDWARE, Source.MODEL):
+            raise RequestError(
+                f'switch needs "to": "{Source.HARDWARE}" or "{Source.MODEL}", got {to!r}'
+            )
         req["to"] = to
     extra = sorted(set(body) - {"binding", "to"})
     if extra:
