@@ -370,6 +370,14 @@ def pytest_configure(config: pytest.Config) -> None:
         _NEIGHBOURS = Neighbours(Path(basetemp).parent)
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The `alone` tests not already in a group go to one worker together (`--dist loadgroup`):
+    one after the other there, none of them holds up another worker waiting for the lock."""
+    for item in items:
+        if item.get_closest_marker("alone") and not item.get_closest_marker("xdist_group"):
+            item.add_marker(pytest.mark.xdist_group("alone"))
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Generator[None]:
     """In a parallel worker, run an `alone` test under the `Neighbours` lock."""

@@ -126,7 +126,7 @@ def test_driver_and_device_in_two_processes(lab: Lab, spawn: Spawner, tmp_path: 
     gone = tmp_path / "gone"
     url = (
         "can+udp_multicast://239.74.163.2?map=motor-inverter&wait=next"
-        f"&bus_port={lab.port}&timeout=0.25"
+        f"&bus_port={lab.port}&timeout=1"  # a loaded machine can hold a process for 0.25 s
     )
     client = spawn(lab.argv("-c", DRIVER, url, str(gone)))
     steps = json.loads(client.wait_line(r"^steps ", timeout=60)[6:])
@@ -140,7 +140,7 @@ def test_driver_and_device_in_two_processes(lab: Lab, spawn: Spawner, tmp_path: 
     device.wait()
     gone.touch()
     after = client.wait_line(r"^after ", timeout=30)
-    assert re.search(r"no fresh INV_\w+ \(\w+\) within 250 ms \(measurement timeout\)", after)
+    assert re.search(r"no fresh INV_\w+ \(\w+\) within 1000 ms \(measurement timeout\)", after)
     info = json.loads(client.wait_line(r"^info ", timeout=30)[5:])
     assert info["counters"]["wrong checksum"] == 0 and info["counters"]["stale alive counter"] == 0
     assert info["safe_errors"]  # the standby read-back had nobody to answer it

@@ -267,10 +267,6 @@ class AkDriver(Driver):
             raise DriverError(f"{self.url}: garbage value from {code}: {data[:60]!r}")
         return value
 
-    def _safe_failed(self, problem: str) -> None:
-        log.error("%s: safe state incomplete: %s", self.url, problem)
-        self.safe_errors.append(problem)
-
     def _drop(self) -> None:
         if self.link is not None:
             self.link.close()

@@ -29,6 +29,7 @@ The station calls a driver in this order, from one thread:
 from __future__ import annotations
 
 import abc
+import logging
 from collections.abc import Mapping
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
@@ -39,6 +40,7 @@ if TYPE_CHECKING:
     from hilmesh.similitude.spec import Rating
 
 Window = tuple[float, float]
+log = logging.getLogger(__name__)
 
 
 class Driver(abc.ABC):
@@ -52,6 +54,10 @@ class Driver(abc.ABC):
     rating: Rating | None = None
     """The rating this driver embodies (a simulated unit): the station takes it when the rig
     names none, and refuses a rig that names another. None: the rig must name one."""
+    safe_errors: list[str]
+    """What went wrong while going safe, oldest first (a backend that can fail there sets it
+    to a list of its own in `__init__`; `info()` shows it): never raised, since going safe
+    must go on to the end."""
 
     def configure(self, limits: Mapping[str, Window], rating: Rating) -> None:
         """Take what the driver needs from the station's limits (SI windows by signal, the
@@ -120,6 +126,11 @@ class Driver(abc.ABC):
     def info(self) -> dict[str, Any]:
         """What the station reports about its instrument (identity, firmware, state)."""
         return {"url": self.url}
+
+    def _safe_failed(self, problem: str) -> None:
+        """Note a step of going safe that failed, and go on."""
+        log.error("%s: safe state incomplete: %s", self.url, problem)
+        self.safe_errors.append(problem)
 
     def close(self) -> None:
         """Release the instrument after putting it in its safe state."""

@@ -360,10 +360,6 @@ class ScpiDriver(ScpiFaults, Driver):
             raise DriverError(f"{self.url}: time went backwards ({last} -> {t})")
         return self.profile.command("step", t - last) if t > last else None
 
-    def _safe_failed(self, problem: str) -> None:
-        log.error("%s: safe state incomplete: %s", self.url, problem)
-        self.safe_errors.append(problem)
-
     def _drop_link(self) -> None:
         if self.link is not None:
             self.link.close()

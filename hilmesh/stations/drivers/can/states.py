@@ -4,7 +4,6 @@ A mixin of CanDriver, which owns the bus, the Inbox and the Outbox these methods
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
 from collections.abc import Callable
@@ -13,8 +12,6 @@ from typing import Any
 from hilmesh.stations.drivers import DriverError
 from hilmesh.stations.drivers.can.bus import Inbox, Outbox
 from hilmesh.stations.drivers.can.mapping import CanMap
-
-log = logging.getLogger(__name__)
 
 
 class DeviceStates:
@@ -32,6 +29,7 @@ class DeviceStates:
     interface: str
     channel: str | None
     safe_errors: list[str]
+    _safe_failed: Callable[[str], None]  # Driver's
 
     def _connect(self) -> None:
         raise NotImplementedError
@@ -144,7 +142,3 @@ class DeviceStates:
         finally:
             if not was_open:
                 self._shutdown()
-
-    def _safe_failed(self, problem: str) -> None:
-        log.error("%s: safe state incomplete: %s", self.url, problem)
-        self.safe_errors.append(problem)
