@@ -2,8 +2,10 @@
 
 Read from the sim host's summary (the `simhost` entry of each `hilmesh node --json` report):
 `steps`, `late` (late steps; `deadline_misses` before it had that name), `late_max_ms`,
-`rt_p99_us`, `tet_p99_us` and `bindings: {name: {hardware, model, local, refused}}`; every field
-is optional, so an older or newer sim host still gives a summary. The rig's expectations
+`rt_p99_us`, `tet_p99_us`, `late_in_grace` and `grace_steps` (the late steps in the `[realtime]`
+start-up grace, said apart from the rest, so a lab reads "0 after it") and
+`bindings: {name: {hardware, model, local, refused}}`; every field is optional, so an older or
+newer sim host still gives a summary. The rig's expectations
 (`[rig] max_late`, `[rig] require_hardware`) decide the exit status of `hilmesh up`.
 """
 
@@ -39,6 +41,14 @@ def binding_line(name: str, counts: Mapping[str, Any], steps: int, faults: int) 
     )
 
 
+def _grace(rig: Rig, result: Mapping[str, Any], late: int) -> str:
+    """How many of the late steps fell in the start-up grace, and how many after it."""
+    in_grace, steps = result.get("late_in_grace"), result.get("grace_steps")
+    if in_grace is None or not steps or result.get("sync", rig.sync) != "realtime":
+        return ""
+    return f": {in_grace} in the {steps * rig.step:g} s start-up grace, {late - in_grace} after it"
+
+
 def run_line(rig: Rig, result: Mapping[str, Any], faults: int) -> str:
     steps = result.get("steps")
     if steps is None:
@@ -48,7 +58,7 @@ def run_line(rig: Rig, result: Mapping[str, Any], faults: int) -> str:
     if late is not None:
         worst = result.get("late_max_ms")
         more = f", worst {float(worst):.2f} ms" if worst is not None and late else ""
-        parts.append(f"{late} late ({_pct(late, steps)}{more})")
+        parts.append(f"{late} late ({_pct(late, steps)}{more}){_grace(rig, result, late)}")
     times = [
         f"{what} p99 {_ms(result[key])}"
         for what, key in (("round trip", "rt_p99_us"), ("step time", "tet_p99_us"))

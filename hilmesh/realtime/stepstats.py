@@ -4,8 +4,12 @@ Per step: the task execution time (TET, from the step's start to its last answer
 moment it gave up) and the lateness (how far past its deadline the answer came, 0 when in time).
 A step is *late* when any bound binding's answer missed its deadline; per binding, consecutive
 misses are counted too, so a rig can fall a binding back after `max_overruns` of them (after a
-start-up grace). The values go out in blocks on `stats/simhost` (recorded with everything else)
-and sum up into the run's summary under the same names `ctl status` and `log info` use.
+start-up grace). The late steps inside the grace are counted apart (`late_in_grace`): a lab reads
+"0 late after the grace" off the summary, whatever the first steps cost. The first step of a
+real-time run is its priming step (the sim host waits for its answer and starts the clock
+there), so its time is kept apart too (`priming_ms`). The values go out in blocks on
+`stats/simhost` (recorded with everything else) and sum up into the run's summary under the
+same names `ctl status` and `log info` use.
 """
 
 from __future__ import annotations
@@ -50,6 +54,8 @@ class StepStats:
         self.consecutive = dict.fromkeys(self.per_binding, 0)
         self.gc_runs = 0
         self.gc_ns = 0
+        self.late_in_grace = 0
+        self.priming_ns = 0
 
     def step(self, k: int, tet_ns: int, late_ns: int, missed: Iterable[str]) -> list[str]:
         """Step k took `tet_ns` and came `late_ns` past its deadline; `missed` are the bindings
@@ -72,6 +78,8 @@ class StepStats:
                 tripped.append(name)
         if any_missed or late_ns > 0:
             self.late += 1
+            if self.steps <= self.grace_steps:
+                self.late_in_grace += 1
             if late_ns > self.late_max_ns:
                 self.late_max_ns = late_ns
             for name in consecutive:
@@ -110,6 +118,8 @@ class StepStats:
             "late_max_ms": round(self.late_max_ns / 1e6, 3),
             "late_by_binding": dict(self.per_binding),
             "gc_runs": self.gc_runs,
+            "grace_steps": self.grace_steps,
+            "late_in_grace": self.late_in_grace,
         }
 
     def summary(self) -> dict[str, Any]:
@@ -121,4 +131,5 @@ class StepStats:
             "tet_p99_us": _pct(tet, 0.99),
             "tet_max_us": round(max(tet) / 1e3, 1) if tet else None,
             "gc_ms": round(self.gc_ns / 1e6, 3),
+            "priming_ms": round(self.priming_ns / 1e6, 3),
         }

@@ -9,6 +9,12 @@ whose answer missed it is late: its task execution time (TET) and lateness are c
 `[realtime] max_overruns` deadlines in a row is reported with an `overrun` event, on which the
 coordinator falls it back to its model.
 
+The first step of a real-time run is its priming step: it waits for its answers as lockstep
+does (up to the patience) and the absolute clock starts at its answer. It carries every
+first-use cost of the path in one unpaced exchange (the run's token still travelling through
+the routers, the coordinator learning the step's layouts, the first shadow step, the on-line
+sequence's rest step, the station's first command), so none of it makes the steps after it late.
+
 The host never waits on a coordinator that is gone: it watches `alive/coordinator` and, while
 that token is missing (or the mesh does not answer), answers every step from its own local
 model, counts the outage and reports it as an event with its gap, again once a recorder is back.
@@ -224,11 +230,16 @@ class SimHostNode(RunTold, Node):
             inputs = {names[c]: demands[c] for c in kinds}
             refused = link.send(k, t, inputs, NAME) if up else link.publish(k, t, inputs, NAME)
             local_out = self._step_local(demands, refused, waiting)  # while the stations work
+            priming = k == first and not lockstep and up
             slot = t_start + (k - first + 1) * dt  # the step's deadline on the absolute clock
-            deadline = self._deadline(k, sent, slot, up, lockstep)
+            deadline = self._deadline(k, sent, slot, up, lockstep, priming)
             if waiting and not self._collect(k, deadline, waiting, received, lockstep):
                 up = False
             done = time.monotonic()
+            if priming:  # the clock starts at the priming step's answer: it is not late
+                t_start = self._t_start = done - dt
+                slot = done
+                self.step_stats.priming_ns = round((done - started) * 1e9)
             if not waiting:
                 trace.mark(k, at_answered)
             self._settle(k, sent, done, waiting, local_out, up, lockstep)
@@ -295,8 +306,13 @@ class SimHostNode(RunTold, Node):
             collect_in_slack(slot, self.rig.step, self.step_stats)
             wait_until(slot, spin)
 
-    def _deadline(self, k: int, sent: float, slot: float, up: bool, lockstep: bool) -> float:
-        """How long step k waits for its answers (`hilmesh.simhost.host.deadline`)."""
+    def _deadline(
+        self, k: int, sent: float, slot: float, up: bool, lockstep: bool, priming: bool = False
+    ) -> float:
+        """How long step k waits for its answers (`hilmesh.simhost.host.deadline`); the
+        priming step waits the patience."""
+        if priming:
+            return sent + self.patience
         patience = self.patience if k > self.first else 5 * self.patience
         outage = self.gaps.open is not None
         recent = self.stats.round_trips[-50:] if outage else ()
