@@ -14,8 +14,10 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 
 from hilmesh.coordinator.binding import Binding, Result
+from hilmesh.coordinator.recovery import CommRecovery
 from hilmesh.coordinator.runs import Todo
 from hilmesh.coordinator.states import State
+from hilmesh.coordinator.switches import COMMUNICATION
 from hilmesh.mesh import presence
 from hilmesh.mesh.codec import CodecError, decode_obj
 from hilmesh.mesh.keys import InvalidKey, parse_key
@@ -23,8 +25,9 @@ from hilmesh.mesh.keys import InvalidKey, parse_key
 NAME = "coordinator"
 
 
-class MeshHeard:
-    """The coordinator's handlers of events and liveliness."""
+class MeshHeard(CommRecovery):
+    """The coordinator's handlers of events and liveliness (and, through CommRecovery, the
+    asking of a station that stopped answering)."""
 
     bindings: dict[str, Binding]
     by_station: dict[str, Binding]
@@ -79,7 +82,7 @@ class MeshHeard:
                     f"overrun: {ev.get('consecutive')} deadlines missed in a row "
                     f"({ev.get('late')} late in all, worst {ev.get('late_max_ms')} ms)"
                 )
-                self._publish(b, b.trip(why, b.last_t))
+                self._publish(b, b.trip(why, b.last_t, COMMUNICATION))
 
     def _on_alive(self, smp: Any) -> None:
         try:
@@ -103,8 +106,12 @@ class MeshHeard:
         if not put:
             self.events.emit("station_lost", station=name, binding=b.name)
             if b.in_use:
-                self._publish(b, b.trip("station lost (liveliness token gone)", b.last_t))
+                why = "station lost (liveliness token gone)"
+                self._publish(b, b.trip(why, b.last_t, COMMUNICATION))
         else:
             self.events.emit("station_seen", station=name, binding=b.name)
-            if b.state is State.FAULT and b.config.auto_return and b.hardware is not None:
+            # A communication fault comes back through the station's answers and the hold
+            # (CommRecovery); a latched one with auto_return, now the station is back.
+            latched = b.state is State.FAULT and b.fault_kind != COMMUNICATION
+            if latched and b.config.auto_return and b.hardware is not None:
                 self._todo.append((Todo.RETURN, b.name))

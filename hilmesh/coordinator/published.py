@@ -82,7 +82,12 @@ class Publishing:
     # -- faults ---------------------------------------------------------------------------------
     def _after_trip(self, b: Binding) -> None:
         self.events.emit(
-            "fault", binding=b.name, station=b.config.station, reason=b.fault, k=b.last_k
+            "fault",
+            binding=b.name,
+            station=b.config.station,
+            reason=b.fault,
+            fault_kind=b.fault_kind,
+            k=b.last_k,
         )
         self.events.emit(
             "transfer",

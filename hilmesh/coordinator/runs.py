@@ -21,6 +21,7 @@ import zenoh
 
 from hilmesh.coordinator.binding import Binding, Result
 from hilmesh.coordinator.states import State
+from hilmesh.coordinator.switches import COMMUNICATION
 from hilmesh.mesh.codec import CodecError, Message, encode
 from hilmesh.mesh.events import EventStream
 from hilmesh.mesh.vocab import Source
@@ -65,6 +66,10 @@ class RunWatch:
 
         def _station_ctl_async(self, station: str, req: dict[str, Any]) -> None: ...
 
+        def _watch_comm(self, now: float) -> list[tuple[Binding, float]]: ...
+
+        def _ask(self, asks: list[tuple[Binding, float]]) -> None: ...
+
     def run(self, stop: threading.Event) -> None:
         """Until stopped: staleness of pending steps, and the slow work callbacks hand over."""
         self._stop = stop
@@ -74,11 +79,13 @@ class RunWatch:
             states: list[tuple[Any, bytes]] = []
             with self._lock:
                 self._check_stale(now)
+                asks = self._watch_comm(now)
                 todo, self._todo = self._todo, []
                 if now >= next_state:
                     next_state = now + STATE_S
                     states = self._states()
             self._put_states(states)
+            self._ask(asks)
             for what, name in todo:
                 if what is Todo.RETURN:
                     self._auto_return(self.bindings[name])
@@ -125,9 +132,8 @@ class RunWatch:
             else:
                 continue  # the common case, on every step: nothing overdue
             if b.expired(now, limit):
-                self._publish(
-                    b, b.trip(f"stale: no measurement for {limit * 1000:.0f} ms", b.last_t)
-                )
+                why = f"stale: no measurement for {limit * 1000:.0f} ms"
+                self._publish(b, b.trip(why, b.last_t, COMMUNICATION))
 
     def _on_run(self, started: bool) -> None:
         """A sim host run starts (stations armed, bindings join at the first step) or ends
@@ -166,4 +172,10 @@ class RunWatch:
         with self._lock:
             for b in self.bindings.values():
                 if b.state is State.FAULT:
-                    self.events.emit("fault_latched", binding=b.name, reason=b.fault, k=b.last_k)
+                    self.events.emit(
+                        "fault_latched",
+                        binding=b.name,
+                        reason=b.fault,
+                        fault_kind=b.fault_kind,
+                        k=b.last_k,
+                    )

@@ -6,6 +6,11 @@ Apart from the step path (`binding`) because they run at a switch, not at every 
 build what they like, while the step path reuses what the binding preallocated. Every change of
 state goes through `states.check`, and every pending step is answered once, by the model when
 the hardware cannot.
+
+A fault is of one of two kinds, and its events say which: a *communication* fault (no answer, or
+answers too late, from a station that has not said it failed: staleness, overruns, its token
+gone) clears once the station answers again (`hilmesh.coordinator.recovery`), while a *latched*
+one (the station's own: limits, driver, instrument; or the binding's checks) stays until reset.
 """
 
 from __future__ import annotations
@@ -26,8 +31,16 @@ if TYPE_CHECKING:
     from hilmesh.similitude.spec import Spec
 
 
+COMMUNICATION = "communication"
+"""A fault's kind: the station did not answer in time; it clears when it answers again."""
+LATCHED = "latched"
+"""A fault's kind: the station's own (or the binding's checks); only a reset clears it."""
+
+
 class Switching:
     """The source changes of a Binding (its state, pending steps and transfer)."""
+
+    fault_kind: str | None = None  # COMMUNICATION or LATCHED while in FAULT
 
     if TYPE_CHECKING:  # given by Binding
         name: str
@@ -181,14 +194,15 @@ class Switching:
             '(align = "rest"; "none" keeps it)',
         }
 
-    def trip(self, reason: str, t: float) -> Result:
-        """Latch a fault and fall back to the model bumplessly; every pending step is answered
-        from the model. A binding already faulted (or without a station) only flushes."""
+    def trip(self, reason: str, t: float, kind: str = LATCHED) -> Result:
+        """Fault (of `kind`) and fall back to the model bumplessly; every pending step is
+        answered from the model. A binding already faulted (or without a station) only flushes."""
         result = Result()
         if self.state not in (State.FAULT, State.MODEL_ONLY):
             was_hardware = self.state is State.ONLINE
             self._set(State.FAULT)
             self.fault = reason
+            self.fault_kind = kind
             self.want_online = False
             self.counters.faults += 1
             if was_hardware:
@@ -252,7 +266,7 @@ class Switching:
         """Clear a latched fault (to STANDBY, on the model); False if there was none."""
         if self.state is not State.FAULT:
             return False
-        self.fault = None
+        self.fault = self.fault_kind = None
         self._set(State.STANDBY)
         return True
 

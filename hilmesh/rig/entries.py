@@ -63,6 +63,7 @@ class BindingConfig:
     transfer_method: TransferMethod = "offset"
     T_b: float = 0.5
     auto_return: bool = False
+    return_hold: float = 1.0  # a communication fault clears after the station answers this long
     online: bool = True
     compensate: bool = False  # real time across sites: answer each step from a prediction
     limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)  # prototype inputs
@@ -242,6 +243,7 @@ def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
             "initial",
             "transfer",
             "auto_return",
+            "return_hold",
             "online",
             "compensate",
             "limits",
@@ -271,6 +273,11 @@ def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
     from_model = strings(data.get("from_model", []), where, f"{at}.from_model", "output names")
     tunable = strings(data.get("tunable", []), where, f"{at}.tunable", "tunable names")
     align = choice(data.get("align", "rest"), ("rest", "none"), where, f"{at}.align")
+    hold = quantity(data.get("return_hold", "1 s"), "s", where, f"{at}.return_hold")
+    if not 0 <= hold <= 3600:
+        raise ConfigError(
+            where, f"must be between 0 and 3600 s, got {hold:g} s", f"{at}.return_hold"
+        )
     return BindingConfig(
         name=name,
         component=component,
@@ -285,6 +292,7 @@ def binding_entry(name: str, data: Any, where: str) -> BindingConfig:
         transfer_method=cast(TransferMethod, method),
         T_b=t_b,
         auto_return=flag(data.get("auto_return", False), where, f"{at}.auto_return"),
+        return_hold=hold,
         compensate=flag(data.get("compensate", False), where, f"{at}.compensate"),
         online=flag(data.get("online", True), where, f"{at}.online"),
     )
