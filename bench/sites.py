@@ -78,9 +78,9 @@ nodes = [{bench_nodes}]
 links = []
 """
 
-# A station silent for 250 ms (miss_limit x step) takes its binding to the model for the rest of
-# the run (a stale fault latches; auto_return acts on a station that comes back, not on one that
-# was only slow): 250 ms, as a busy shared host stalls a process for 100 ms now and then.
+# A station silent for 250 ms (miss_limit x step) takes its binding to the model: without
+# auto_return (not set here, so the shares on the hardware stay comparable with earlier runs) for
+# the rest of the run; 250 ms, as a busy shared host stalls a process for 100 ms now and then.
 STATION = """
 [stations.{station}]
 component = "{component}"

@@ -28,9 +28,14 @@ from typing import Any
 
 from bench.baseline import REPO, _free_port
 from hilmesh.realtime import steptrace
+from hilmesh.simhost import node as simhost_node
 
 FIRST = 100
+PRIMED = getattr(simhost_node, "PRIMING_STEPS", 0)
+"""The steps this tree's sim host runs unpaced before its clock starts (none in older trees)."""
 TOLERANCE_NS = 20_000
+PACED_FROM = 20
+"""The clock is read off the steps from this one on: a tree's first steps may be unpaced."""
 
 TWO_SITES = """\
 [rig]
@@ -74,25 +79,28 @@ initial = {{ SOC = 0.6 }}
 """
 
 
-def late_first(points: Mapping[str, Mapping[int, int]], dt: float, n: int = FIRST) -> list[int]:
+def late_first(
+    points: Mapping[str, Mapping[int, int]], dt: float, n: int = FIRST, primed: int = 0
+) -> list[int]:
     """The steps among the first `n` of a traced run whose answer came past their deadline (or
     never). The sim host's clock is read off the trace, so a tree that starts it at the first
-    step and one that starts it at that step's answer are measured alike: a step starts no
-    earlier than the slot of the one before, so the clock's start is the least of
-    start(k) - (k - k0) x dt over the steps after the first; step k's deadline is that start
-    plus (k - k0 + 1) x dt. TOLERANCE_NS covers the mark taken just after the sim host's time."""
+    step and one that starts it after its first (priming) steps are measured alike: a paced
+    step starts no earlier than the slot of the one before, so the clock's start is the least
+    of start(k) - (k - k0) x dt over the steps from PACED_FROM on; step k's deadline is that start
+    plus (k - k0 + 1) x dt. The first `primed` steps have no deadline (late only when never
+    answered). TOLERANCE_NS covers the mark taken just after the sim host's time."""
     starts, answered = points.get("simhost.start", {}), points.get("simhost.answered", {})
     if len(starts) < 2:
         return []
     k0, step = min(starts), round(dt * 1e9)
-    later = [k for k in sorted(starts)[1 : 4 * n] if k > k0]
+    later = sorted(starts)[PACED_FROM : 4 * n]
     t0 = min(starts[k] - (k - k0) * step for k in later)
     out = []
     for k in range(k0, k0 + n):
         if k not in starts:
             break
         done = answered.get(k)
-        if done is None or done > t0 + (k - k0 + 1) * step + TOLERANCE_NS:
+        if done is None or (k - k0 >= primed and done > t0 + (k - k0 + 1) * step + TOLERANCE_NS):
             out.append(k - k0)
     return out
 
@@ -163,7 +171,7 @@ def measure(kind: str, runs: int, work: Path) -> dict[str, Any]:
     per_run = []
     for i in range(runs):
         result, trace, dt = go(work, i)
-        late = late_first(steptrace.load(trace), dt)
+        late = late_first(steptrace.load(trace), dt, primed=PRIMED)
         per_run.append({"late_first": late, "late": result.get("late"), "said": result["said"]})
         print(
             f"{kind} run {i}: {len(late)} of the first {FIRST} late (k = {late[:12]}); "
@@ -183,7 +191,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", metavar="FILE", help="write the whole report here")
     args = p.parse_args(argv)
     kinds = ("loop", "sites") if args.rig == "both" else (args.rig,)
-    print(f"bench.sites_first: load {os.getloadavg()[0]:.1f}, tree {REPO}", flush=True)
+    print(
+        f"bench.sites_first: load {os.getloadavg()[0]:.1f}, tree {REPO}, {PRIMED} priming steps",
+        flush=True,
+    )
     with tempfile.TemporaryDirectory(prefix="hilmesh-first-") as d:
         report = {kind: measure(kind, args.runs, Path(d)) for kind in kinds}
     if args.json:

@@ -18,6 +18,7 @@ SHOWN = (
     "online",
     "fault",
     "fault_latched",
+    "fault_cleared",
     "transfer",
     "station_lost",
     "station_seen",
@@ -91,8 +92,16 @@ def _online(ev: Mapping[str, Any]) -> str:
 
 
 def _fault(ev: Mapping[str, Any]) -> str:
-    where = f" (station {ev['station']})" if ev.get("station") and ev.get("binding") else ""
+    said = [f"station {ev['station']}"] if ev.get("station") and ev.get("binding") else []
+    said += [str(ev["fault_kind"])] if ev.get("fault_kind") else []  # communication | latched
+    where = f" ({', '.join(said)})" if said else ""
     return f"{ev['kind'].replace('_', ' ')}{_at(ev)}{where}: {ev.get('reason')}"
+
+
+def _cleared(ev: Mapping[str, Any]) -> str:
+    held = ev.get("held_s")
+    after = f" answered for {value(held)} s" if isinstance(held, float | int) else ""
+    return f"fault cleared{_at(ev)} (station {ev.get('station')}{after}): {ev.get('reason')}"
 
 
 def _offset(ev: Mapping[str, Any]) -> str:
@@ -118,6 +127,7 @@ FORMATS: dict[str, Callable[[Mapping[str, Any]], str]] = {
     "online": _online,
     "fault": _fault,
     "fault_latched": _fault,
+    "fault_cleared": _cleared,
     "arm_refused": _fault,
     "auto_return_failed": _fault,
     "transfer": _transfer,

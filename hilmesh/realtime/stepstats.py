@@ -5,9 +5,9 @@ moment it gave up) and the lateness (how far past its deadline the answer came, 
 A step is *late* when any bound binding's answer missed its deadline; per binding, consecutive
 misses are counted too, so a rig can fall a binding back after `max_overruns` of them (after a
 start-up grace). The late steps inside the grace are counted apart (`late_in_grace`): a lab reads
-"0 late after the grace" off the summary, whatever the first steps cost. The first step of a
-real-time run is its priming step (the sim host waits for its answer and starts the clock
-there), so its time is kept apart too (`priming_ms`). The values go out in blocks on
+"0 late after the grace" off the summary, whatever the first steps cost. The first steps of a
+real-time run prime the path (the sim host waits for their answers and starts the clock at the
+last one's), so their time is kept apart too (`priming_ms`). The values go out in blocks on
 `stats/simhost` (recorded with everything else) and sum up into the run's summary under the
 same names `ctl status` and `log info` use.
 """

@@ -9,11 +9,12 @@ whose answer missed it is late: its task execution time (TET) and lateness are c
 `[realtime] max_overruns` deadlines in a row is reported with an `overrun` event, on which the
 coordinator falls it back to its model.
 
-The first step of a real-time run is its priming step: it waits for its answers as lockstep
-does (up to the patience) and the absolute clock starts at its answer. It carries every
-first-use cost of the path in one unpaced exchange (the run's token still travelling through
-the routers, the coordinator learning the step's layouts, the first shadow step, the on-line
-sequence's rest step, the station's first command), so none of it makes the steps after it late.
+The first PRIMING_STEPS steps of a real-time run prime the path: each waits for its answers as
+lockstep does (up to the patience) and the absolute clock starts at the last one's answer. They
+carry every first-use cost of the path unpaced (the run's token still travelling through the
+routers, the coordinator learning the step's layouts, the first shadow step, the on-line
+sequence's rest step, the station's first command, the interpreter's first calls of every
+function), so none of it makes a paced step late.
 
 The host never waits on a coordinator that is gone: it watches `alive/coordinator` and, while
 that token is missing (or the mesh does not answer), answers every step from its own local
@@ -65,6 +66,10 @@ SOURCES = frozenset(Source)
 ON_HARDWARE = frozenset({Source.HARDWARE, Source.PREDICTED})
 """Sources that count as a step on the hardware (a prediction stands for a late measurement)."""
 
+PRIMING_STEPS = 8
+"""The first steps of a real-time run, which wait for their answers before the clock starts: the
+interpreter specialises a function's bytecode after about eight calls, so every function of the
+step path, in every process, runs its warm code from the first paced step on."""
 STEP_POINTS = ("start", "sent", "answered")
 """The points of a step the sim host marks in a step trace (`simhost.<point>`)."""
 Trace = list[tuple[int, dict[str, dict[str, float]]]]
@@ -213,6 +218,7 @@ class SimHostNode(RunTold, Node):
         received = dict.fromkeys(kinds, -1)
         trace = steptrace.tracer()
         at_start, at_sent, at_answered = (trace.point(f"simhost.{p}") for p in STEP_POINTS)
+        primes = PRIMING_STEPS
         for k in range(first, first + n):
             if stop.is_set():
                 self.stopped_by_signal = True
@@ -230,16 +236,17 @@ class SimHostNode(RunTold, Node):
             inputs = {names[c]: demands[c] for c in kinds}
             refused = link.send(k, t, inputs, NAME) if up else link.publish(k, t, inputs, NAME)
             local_out = self._step_local(demands, refused, waiting)  # while the stations work
-            priming = k == first and not lockstep and up
+            priming = primes > 0 and not lockstep and up
             slot = t_start + (k - first + 1) * dt  # the step's deadline on the absolute clock
             deadline = self._deadline(k, sent, slot, up, lockstep, priming)
             if waiting and not self._collect(k, deadline, waiting, received, lockstep):
                 up = False
             done = time.monotonic()
-            if priming:  # the clock starts at the priming step's answer: it is not late
-                t_start = self._t_start = done - dt
+            if priming:  # the clock starts at the last priming step's answer: none is late
+                t_start = self._t_start = done - (k - first + 1) * dt
                 slot = done
-                self.step_stats.priming_ns = round((done - started) * 1e9)
+                self.step_stats.priming_ns += round((done - started) * 1e9)
+            primes = primes - 1 if priming and not waiting else 0  # from the start, all answered
             if not waiting:
                 trace.mark(k, at_answered)
             self._settle(k, sent, done, waiting, local_out, up, lockstep)

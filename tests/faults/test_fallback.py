@@ -163,13 +163,16 @@ def test_router_restart_mid_run(spawn, tmp_path) -> None:  # type: ignore[no-unt
     status = spawn.hilmesh("ctl", "--rig", str(rig), "status", "--json")
     assert status.wait(20) == 0, status.stderr_text()
     b = json.loads("\n".join(status.lines()))["bindings"]["battery"]
-    assert b["source"] == "model" and b["fault"] is not None, b
+    # The station's token went with the router: a communication fault, cleared once the
+    # station answered again; without auto_return the binding waits on the model (standby).
+    assert b["source"] == "model" and b["state"] == "standby" and b["fault"] is None, b
     assert station.popen.poll() is None and coord.popen.poll() is None, "no daemon raised"
-    # The log shows the outage with its gap and, once the recorder was back, the latched fault.
+    # The log shows the outage with its gap and, once the recorder was back, the fault.
     recorder.terminate()
     assert recorder.wait(30) == 0, recorder.stderr_text()
     (log,) = (tmp_path / "rec").glob("*.mcap")
     evs = [m.data for m in iter_messages(log) if "/event/" in m.topic]
     gaps = [e for e in evs if e.get("kind") in ("mesh_back", "outage")]
     assert gaps and gaps[0]["gap_steps"] > 0
-    assert any(e.get("kind") in ("fault", "fault_latched") for e in evs), [e["kind"] for e in evs]
+    kinds = [e["kind"] for e in evs]
+    assert any(k in ("fault", "fault_latched", "fault_cleared") for k in kinds), kinds

@@ -49,9 +49,12 @@ host = ["simhost", "coordinator", "recorder"]
 FIFO_OK = os.geteuid() == 0
 
 
-def run_rig(spawn: Spawner, tmp_path: Path, name: str, step: str, realtime: str, steps: int):  # type: ignore[no-untyped-def]
+def run_rig(  # type: ignore[no-untyped-def]
+    spawn: Spawner, tmp_path: Path, name: str, step: str, realtime: str, steps: int, miss: int = 50
+):
     rig = tmp_path / f"{name}.toml"
-    rig.write_text(RIG.format(name=name, step=step, realtime=realtime))
+    text = RIG.format(name=name, step=step, realtime=realtime)
+    rig.write_text(text.replace("miss_limit = 50", f"miss_limit = {miss}"))
     out = tmp_path / name
     proc = spawn.hilmesh(
         "up", str(rig), "--router", "tcp/127.0.0.1:0", "--out", str(out), "--json",
@@ -132,7 +135,8 @@ def test_a_binding_that_keeps_missing_its_deadline_falls_back_to_its_model(spawn
     """A 100 us step: no round trip through a station process fits, so every answer is late;
     after max_overruns in a row the coordinator trips the binding, and the model answers."""
     table = 'enabled = false\nmax_overruns = 20\ngrace = "0 s"'
-    result, recording, _ = run_rig(spawn, tmp_path, "overrun", "100 us", table, 3000)
+    # Staleness at 0.5 s (5000 steps): the overruns, 2 ms in, are what trips the binding.
+    result, recording, _ = run_rig(spawn, tmp_path, "overrun", "100 us", table, 3000, miss=5000)
     counts = result["bindings"]["battery"]
     assert counts["model"] > 0 and result["late"] >= 20, result
     events = [m.data for m in iter_messages(recording) if "/event/" in m.topic]
@@ -140,6 +144,7 @@ def test_a_binding_that_keeps_missing_its_deadline_falls_back_to_its_model(spawn
     faults = [e for e in events if e.get("kind") == "fault"]
     assert overruns and overruns[0]["binding"] == "battery", events[-5:]
     assert any("overrun: 20 deadlines missed in a row" in f["reason"] for f in faults), faults
+    assert all(f["fault_kind"] == "communication" for f in faults), faults  # only late
 
 
 @pytest.mark.timeout(120)
