@@ -1,16 +1,25 @@
 """The start-up of a real-time run: its priming step, and the late steps of the grace said apart.
 
-StepStats and the summary line are pure and tested on their own; one process test runs a real
-rig through `hilmesh up` and reads what it printed and recorded.
+StepStats and the summary line are pure and tested on their own; the sim host's steps run in
+process against a link that answers late or never; one process test runs a real rig through
+`hilmesh up` and reads what it printed and recorded.
 """
 
 from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Mapping
+from dataclasses import replace
+from types import SimpleNamespace
+from typing import Any
 
 import pytest
 
 from hilmesh.launch.summary import summary_lines
 from hilmesh.realtime.stepstats import StepStats
 from hilmesh.rig import rig_from_dict
+from hilmesh.simhost.link import Answer
+from hilmesh.simhost.node import PRIMING_STEPS, SimHostNode
 from tests.realtime.test_rt_rig import answered_steps, run_rig, stats_blocks
 
 
@@ -64,3 +73,59 @@ def test_a_real_time_run_primes_its_first_step_and_says_its_grace(spawn, tmp_pat
     assert sum(len(b["tet_us"]) for b in stats_blocks(recording)) == 150
     (line,) = [x for x in err.splitlines() if x.startswith("prime: 150 steps; ")]
     assert f"{result['late']} in the 2 s start-up grace, 0 after it" in line, line
+
+
+class _Answering:
+    """A step link whose answers come `delay(k)` s after step k is sent (None: never)."""
+
+    via = "in the test"
+
+    def __init__(self, answers: Any, delay: Callable[[int], float | None]) -> None:
+        self.answers, self.delay = answers, delay
+
+    def open(self, decls: Any, keys: Any, answers: Any) -> None:
+        pass
+
+    def send(self, k: int, t: float, inputs: Mapping[str, Any], source: str) -> dict[str, str]:
+        d = self.delay(k)
+        for name in inputs if d is not None else ():
+            answer = Answer(name, k, {"V": 372.0}, "hardware")
+            if d == 0:
+                self.answers.put(answer)  # in before the step waits: never late
+            else:
+                threading.Timer(d, self.answers.put, (answer,)).start()
+        return {}
+
+    def publish(self, k: int, t: float, inputs: Mapping[str, Any], source: str) -> dict[str, str]:
+        return {}
+
+
+def _run(delay: Callable[[int], float | None]) -> dict[str, Any]:
+    """30 real-time steps of 10 ms of a sim host whose coordinator answers as `delay` says."""
+    rig = _rig()
+    rig = replace(rig, duration=0.3)
+    host = SimHostNode(rig)
+    host.use_link(_Answering(host._answers, delay))
+    host._stats_pub = SimpleNamespace(put=lambda payload: None)
+    host.events.start(lambda payload: None)
+    host._coord_alive.set()
+    try:
+        return host._steps(threading.Event())
+    finally:
+        host.events.close()
+
+
+@pytest.mark.alone  # the paced steps are in time unless the machine stalls the test 10 ms
+def test_the_priming_steps_wait_for_their_answers_and_none_is_late() -> None:
+    result = _run(lambda k: 0.025 if k < PRIMING_STEPS else 0.0)  # 2.5 steps each, then at once
+    assert result["steps"] == 30 and result["late"] == 0, result
+    assert result["priming_ms"] >= PRIMING_STEPS * 25, result
+
+
+@pytest.mark.alone
+def test_an_unanswered_priming_step_ends_the_priming() -> None:
+    """Step 2 never answered (it waits the patience, 1 s): from step 3 the steps are paced, so
+    the next five, answered 2.5 steps late, are late too."""
+    result = _run(lambda k: None if k == 2 else 0.025 if k < PRIMING_STEPS else 0.0)
+    assert result["late"] == 1 + (PRIMING_STEPS - 3), result
+    assert result["late_in_grace"] == result["late"] and result["steps"] == 30, result
