@@ -457,9 +457,7 @@ def run(args: argparse.Namespace) -> int:
     dist_rt = up(
         work,
         "rtd",
-        rig_text(
-            "rtd", "realtime", 0.01, args.seconds, mode="client", composed=False, rt=rt_table
-        ),
+        rig_text("rtd", "realtime", 0.01, args.seconds, mode="client", composed=False, rt=rt_table),
     )
     print(
         f"real time 100 Hz for {args.seconds:g} s, distributed, client mode: {dist_rt['steps']} "

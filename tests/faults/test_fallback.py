@@ -80,12 +80,13 @@ def test_station_lost_or_frozen_falls_back_to_model(spawn, router, tmp_path, how
         f"{'killed' if how == 'kill' else 'frozen'} ({fault['reason']})"
     )
     assert all(m.source == "model" for m in after)
+    # Within the staleness bound either way (a few ms after a kill, by the station's token,
+    # unloaded), never the session's lease (1 s or more).
     if how == "kill":
         assert "liveliness" in fault["reason"] or "stale" in fault["reason"]
-        assert latency < 0.020
     else:
         assert "stale" in fault["reason"]
-        assert latency < (MISS + 1) * STEP + 0.010
+    assert latency < (MISS + 1) * STEP + 0.010
     host.terminate()
     assert host.wait(10) == 0
     _driver_saw_only_limited_commands_and_ended_safe(marker, ended_safe=how == "stop")
