@@ -68,7 +68,7 @@ def bound_node() -> tuple[CoordinatorNode, dict[str, dict[str, float]]]:
         b.new_run()
         b.switch("hardware", 0.0)
         null = _Null()
-        node._pubs[name] = (null, null, null)
+        node._wire(name, null, null, null)
         windows = rating_windows(b.prototype.limits)
         inputs[name] = {n: 0.05 * windows[n][1] if n in windows else 0.0 for n in b.spec.inputs}
     node._state_pubs = {}
@@ -109,16 +109,16 @@ def pieces(steps: int, repeat: int = 5) -> dict[str, float]:
         name: encode(Message(0, 0.0, meas[name], b.config.station or ""))
         for name, b in node.bindings.items()
     }
+    layouts = {}
     for name, b in node.bindings.items():  # the node learns each station's layout
-        node._meas_layouts[b.config.station or ""] = Layout(
-            tuple(meas[name]), b.config.station or ""
-        )
+        layouts[name] = Layout(tuple(meas[name]), b.config.station or "")
+        b.read_as(layouts[name].names)
 
     def binding(k0: int) -> None:
         for k in range(k0, k0 + steps):
             for name, b in node.bindings.items():
                 b.take_input(k, k * 0.01, inputs[name], 0.0)
-                b.take_measurement(k, dict(meas[name]))
+                b.take_read((k, k * 0.01, *meas[name].values()))
 
     def physics(k0: int) -> None:
         for _ in range(steps):
@@ -132,8 +132,7 @@ def pieces(steps: int, repeat: int = 5) -> dict[str, float]:
                 cmd.pack(k, 0.01, b.cmd_values)
                 model.pack_map(k, 0.01, b.model_out)
                 hardware.pack_map(k, 0.01, b.out)
-                layout = node._meas_layouts[b.config.station or ""]
-                dict(zip(layout.names, layout.unpack(payloads[name])[2:], strict=False))  # type: ignore[index]
+                layouts[name].unpack(payloads[name])
 
     def least(f: Any) -> float:
         best = math.inf

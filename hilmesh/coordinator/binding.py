@@ -32,8 +32,9 @@ from hilmesh.coordinator import shadow
 from hilmesh.coordinator import transfer as xfer
 from hilmesh.coordinator.checks import BIG, K_LIMIT, Checks
 from hilmesh.coordinator.predict import Compensating, Predictor
+from hilmesh.coordinator.reading import Reading
 from hilmesh.coordinator.results import Counters, Hardware, Output, Pending, Result, Window
-from hilmesh.coordinator.states import ATTACHED, State
+from hilmesh.coordinator.states import ATTACHED, Did, State
 from hilmesh.coordinator.switches import Switching
 from hilmesh.coordinator.transfer import Transfer
 from hilmesh.rig import BindingConfig
@@ -57,22 +58,11 @@ MAX_JUMP_S = 60.0
 refused as far-future."""
 
 
-class Did:
-    """What a step did, for the node (`take_input`, `take_measurement`)."""
-
-    NOTHING = 0  # a measurement of no pending step (counted)
-    REFUSED = 1  # the input was refused: `refused` says why
-    COMMAND = 2  # `cmd_values` at `t_hw` go to the station; `model_out` is the reference
-    MODEL = 3  # the model answered the input: `out` (of `out_k`), and `model_out`
-    HARDWARE = 4  # the measurement answered its step: `out` (of `out_k`, at `out_t`)
-    SLOW = 5  # `result` says it all (a fault, the on-line sequence, compensation)
-
-
 _ONLINE, _STANDBY, _PRE = State.ONLINE, State.STANDBY, State.PRECONDITIONING
 _REFUSED, _COMMAND, _MODEL, _HARDWARE, _SLOW = 1, 2, 3, 4, 5  # Did's, as module constants
 
 
-class Binding(Checks, Switching, Compensating):
+class Binding(Checks, Reading, Switching, Compensating):
     """One component: shadow model always, hardware when on line and healthy."""
 
     def __init__(

@@ -42,6 +42,8 @@ class Checks:
         _cmd_limits: tuple[tuple[str, float, float], ...]
         _meas_limits: tuple[tuple[str, float, float], ...]
 
+        def _plan_read(self) -> None: ...
+
     def _plan(self) -> None:
         """The step path's flat tuples, from the windows, gains and limits (at every change)."""
         windows = {n: (lo, hi) for n, lo, hi in self._in_windows}
@@ -62,6 +64,7 @@ class Checks:
         self._shadow_plan = tuple(
             (n, *self._out_windows.get(n, (-BIG, BIG))) for n in self.spec.outputs
         )
+        self._plan_read()
 
     @property
     def _input_windows(self) -> tuple[tuple[str, float, float], ...]:

@@ -47,6 +47,17 @@ ATTACHED = frozenset({State.STANDBY, State.PRECONDITIONING, State.ONLINE})
 """States in which the station is in use or ready for use (its faults trip the binding)."""
 
 
+class Did:
+    """What a step did, for the node (`Binding.take_input`, `take_measurement`, `take_read`)."""
+
+    NOTHING = 0  # a measurement of no pending step (counted)
+    REFUSED = 1  # the input was refused: `refused` says why
+    COMMAND = 2  # `cmd_values` at `t_hw` go to the station; `model_out` is the reference
+    MODEL = 3  # the model answered the input: `out` (of `out_k`), and `model_out`
+    HARDWARE = 4  # the measurement answered its step: `out` (of `out_k`, at `out_t`)
+    SLOW = 5  # `result` says it all (a fault, the on-line sequence, compensation)
+
+
 class InvalidTransition(HilmeshError):
     """A transition the table does not allow (a bug, or a verb that cannot apply now)."""
 

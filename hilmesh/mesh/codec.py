@@ -11,11 +11,10 @@ from __future__ import annotations
 import functools
 import math
 import numbers
-import operator
 import struct
 import threading
 import time
-from collections.abc import Collection, Iterable, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import msgpack
@@ -40,6 +39,7 @@ _UNPACK_LIMITS: dict[str, Any] = {
 }
 _FIELDS = frozenset(("k", "t", "s", "src"))
 _unpackb = functools.partial(msgpack.unpackb, **_UNPACK_LIMITS)
+_int_of = int.from_bytes  # a payload as one int: its constant bytes compared at once
 _local = threading.local()
 
 
@@ -243,6 +243,41 @@ _K_FORMS: tuple[tuple[int, bytes, str], ...] = (
 """How msgpack packs an int k >= 0: (bits, marker, struct code), the first with bits enough."""
 
 
+_MAKERS: dict[int, Any] = {}
+
+
+def _maker(n: int) -> Any:
+    """What makes a Layout's `pack` and `pack_map` of n signals, written out once per n (as
+    `collections.namedtuple` writes its class; only counts and indices are written): the values
+    go straight into the struct's arguments, between the constants c1..cn, with no list to fill
+    on every step (a list's extended slice assignment costs as much as the pack itself)."""
+    if n not in _MAKERS:
+        vs, ns = [f"v{i}" for i in range(n)], [f"n{i}" for i in range(n)]
+        cs = [f"c{i}" for i in range(n + 2)]
+        given = "".join(f", c{i + 1}, {v}" for i, v in enumerate(vs))
+        named = "".join(f", c{i + 1}, s[{x}]" for i, x in enumerate(ns))
+        source = f"""
+def make(by_bits, slow, {", ".join([*cs, *ns])}):
+    def pack(k, t, values):
+        [{", ".join(vs)}] = values
+        head, form = by_bits[k.bit_length()]
+        return form(head, k, c0, t{given}, c{n + 1})
+    def pack_map(k, t, s):
+        if len(s) == {n}:
+            head, form = by_bits[k.bit_length()]
+            try:
+                return form(head, k, c0, t{named}, c{n + 1})
+            except KeyError:
+                pass
+        return slow(k, t, s)
+    return pack, pack_map
+"""
+        space: dict[str, Any] = {}
+        exec(source, space)
+        _MAKERS[n] = space["make"]
+    return _MAKERS[n]
+
+
 class Layout:
     """Step messages of fixed signal names and source, packed by one precomputed struct.
 
@@ -251,19 +286,16 @@ class Layout:
     cannot tell them apart. What it saves on the step path is the maps, the Message and a
     second pass of checks: `pack` trusts its caller, whose own single pass proved k an int in
     [0, 2^64), t a finite number and every value a finite float (the binding's checks of its
-    inputs and measurements, its gains and clamps); `encode` checks what it is given."""
+    inputs and measurements, its gains and clamps); `encode` checks what it is given.
 
-    __slots__ = (
-        "_args",
-        "_by_bits",
-        "_by_size",
-        "_get",
-        "_n",
-        "_one",
-        "_values",
-        "names",
-        "source",
-    )
+    `pack(k, t, values)`: the message of step k at time t with `values` in `names` order.
+    `pack_map(k, t, signals)`: the same, the values taken by name from `signals`; a map of other
+    names than this layout's goes through `encode` (as it is, its values checked there)."""
+
+    __slots__ = ("_by_size", "names", "pack", "pack_map", "source")
+
+    pack: Callable[[int, float, Iterable[float]], bytes]
+    pack_map: Callable[[int, float, Mapping[str, float]], bytes]
 
     def __init__(self, names: Sequence[str], source: str = "") -> None:
         self.names = tuple(names)
@@ -289,28 +321,27 @@ class Layout:
                 merged.append(part)
         head = merged[0] or b""
         forms: list[tuple[bytes, Any]] = []
-        self._by_size: dict[int, tuple[tuple[bytes, ...], Any]] = {}
+        self._by_size: dict[int, tuple[int, int, Any]] = {}
         for bits, marker, code in _K_FORMS:
-            sizes = [f"{len(part)}s" if part is not None else "d" for part in merged[1:]]
-            form = struct.Struct(f">{len(head) + len(marker)}s{code}" + "".join(sizes[1:]))
+            k_size = struct.calcsize(code)
+            sizes = [f"{len(part)}s" if part is not None else "d" for part in merged[2:]]
+            form = struct.Struct(f">{len(head) + len(marker)}s{code}" + "".join(sizes))
             forms += [(head + marker, form.pack)] * (bits + 1 - len(forms))
-            consts = (head + marker, *(part for part in merged[2:] if part is not None))
-            self._by_size[form.size] = (consts, form.unpack)
-        self._by_bits = tuple(forms)  # by k.bit_length()
-        self._args: list[Any] = merged
-        self._values = slice(5, 5 + 2 * len(self.names), 2)
-        self._n = len(self.names)
-        self._get = operator.itemgetter(*self.names) if self.names else (lambda _: ())
-        self._one = self.names[0] if self._n == 1 else None  # itemgetter of one is no tuple
-
-    def pack(self, k: int, t: float, values: Iterable[float]) -> bytes:
-        """The message of step k at time t with `values` in `names` order (see the class)."""
-        args = self._args
-        args[self._values] = values
-        args[0], pack = self._by_bits[k.bit_length()]
-        args[1] = k
-        args[3] = t
-        return pack(*args)
+            # Read: every constant byte compared at once (the payload as an int, masked), the
+            # values by a struct that skips the constants. A one-byte k must be a positive
+            # fixint (high bit clear): any other byte there is another msgpack type.
+            template = [head + marker, bytes(k_size)]
+            mask = [b"\xff" * len(template[0]), b"\x80" if bits == 7 else bytes(k_size)]
+            for part in merged[2:]:
+                template.append(bytes(8) if part is None else part)
+                mask.append(bytes(8) if part is None else b"\xff" * len(part))
+            skip = "".join(f"{len(part)}x" if part is not None else "d" for part in merged[2:])
+            read = struct.Struct(f">{len(template[0])}x{code}{skip}").unpack
+            want = int.from_bytes(b"".join(template), "big")
+            self._by_size[form.size] = (int.from_bytes(b"".join(mask), "big"), want, read)
+        consts = [part for part in merged[2:] if part is not None]
+        make = _maker(len(self.names))
+        self.pack, self.pack_map = make(tuple(forms), self._encode, *consts, *self.names)
 
     def unpack(self, payload: bytes) -> tuple[Any, ...] | None:
         """(k, t, *values) of a message of this layout, exactly as `decode` reads it; None if
@@ -319,34 +350,17 @@ class Layout:
         form = self._by_size.get(len(payload))
         if form is None:
             return None
-        consts, unpack = form
-        got = unpack(payload)
-        if got[::2] != consts:
+        mask, want, read = form
+        if _int_of(payload, "big") & mask != want:
             return None
-        values = got[1::2]
+        values: tuple[Any, ...] = read(payload)
         total = sum(values)  # k an unsigned int; a NaN or an infinity makes the sum one
         if total - total == 0.0:
             return values
         # so do finite values whose sum overflows: then each is looked at
         return values if all(v - v == 0.0 for v in values) else None
 
-    def pack_map(self, k: int, t: float, signals: Mapping[str, float]) -> bytes:
-        """As `pack`, the values taken by name from `signals`; a map of other names than
-        this layout's goes through `encode` (as it is, its values checked there)."""
-        if len(signals) == self._n:
-            args = self._args
-            try:
-                if self._one is not None:
-                    args[5] = signals[self._one]
-                else:
-                    args[self._values] = self._get(signals)
-            except KeyError:
-                pass
-            else:
-                args[0], pack = self._by_bits[k.bit_length()]
-                args[1] = k
-                args[3] = t
-                return pack(*args)
+    def _encode(self, k: int, t: float, signals: Mapping[str, float]) -> bytes:
         return encode(Message(k, t, dict(signals), self.source))
 
 

@@ -35,7 +35,8 @@ class Captured:
 def captured() -> tuple[CoordinatorNode, dict[str, Any], dict[str, tuple[Captured, ...]]]:
     node, inputs = bound_node()
     pubs = {name: (Captured(), Captured(), Captured()) for name in node.bindings}
-    node._pubs = pubs  # type: ignore[assignment]
+    for name, (out, model, cmd) in pubs.items():
+        node._wire(name, out, model, cmd)
     node.safe_asked = []  # type: ignore[attr-defined]
     node._station_ctl_async = lambda station, req: node.safe_asked.append(station)  # type: ignore[attr-defined,method-assign]
     return node, inputs, pubs

@@ -88,3 +88,15 @@ def test_a_layout_refuses_names_and_sources_encode_refuses() -> None:
     for signals, source in ((("",), ""), (("x" * 65,), ""), (("a", "a"), ""), (("V",), "s" * 65)):
         with pytest.raises(CodecError):
             Layout(signals, source)
+
+
+@pytest.mark.parametrize("byte", [0x80, 0xC0, 0xC2, 0xFF])
+def test_a_one_byte_k_is_read_only_as_a_positive_fixint(byte: int) -> None:
+    """Where a small k goes, a byte with its high bit set is another msgpack type (a map, nil,
+    false, a negative int): `decode` refuses it, so the layout does not read it as a k."""
+    layout = Layout(("A",), "cycler")
+    payload = bytearray(layout.pack(5, 0.05, [1.0]))
+    payload[payload.index(b"k") + 1] = byte
+    assert layout.unpack(bytes(payload)) is None
+    with pytest.raises(CodecError):
+        decode(bytes(payload))
