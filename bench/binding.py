@@ -11,8 +11,9 @@ so a busy machine's preemptions do not count, only its caches do.
 
 Each measure is the least of `--repeat` runs (a shared machine's other work only ever adds).
 `--pieces` also says where the step path's microseconds go: the binding's own step (checks,
-scaling, limits, the shadow's bookkeeping), the codec's three packs and one read, the node's
-rest (lookups, calls, the puts, staleness, the trace's calls).
+scaling, limits, the shadow's bookkeeping, the measurement taken by places), the codec's three
+packs and one read (the station's layout), the node's rest (the lanes, calls, the puts, the
+staleness look when one is due).
 
     python -m bench.binding [--steps 20000] [--repeat 5] [--pieces]
 """

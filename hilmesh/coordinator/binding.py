@@ -190,7 +190,7 @@ class Binding(Checks, Reading, Switching, Compensating):
         try:  # every input present, inside its window (or finite), and scaled, in one pass
             for name, lo, hi, gain, i in self._in_plan:
                 v = inputs[name]  # (a command that overflows a float never goes out)
-                if not lo <= v <= hi or not -BIG <= (v := v * gain) <= BIG:
+                if not lo <= v <= hi or (v := v * gain) - v != 0.0:  # nan, or overflowed
                     ok = False
                     break
                 values[i] = v
@@ -205,8 +205,9 @@ class Binding(Checks, Reading, Switching, Compensating):
                 return _REFUSED
         after, model_out = self.model.step(self.shadow, inputs, self.dt)
         try:
-            ok = len(model_out) == len(self._shadow_plan)
-            for name, lo, hi in self._shadow_plan:
+            plan = self._shadow_plan
+            ok = len(model_out) == len(plan)
+            for name, lo, hi in plan:
                 if not lo <= model_out[name] <= hi:
                     ok = False
                     break

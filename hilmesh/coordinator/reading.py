@@ -88,31 +88,34 @@ class Reading:
         """The station's answer, (k, t, *values) as its layout read it: `take_measurement`'s
         common case, by places (what the node must do, a `Did`)."""
         k = got[0]
-        p = self.pending.get(k)
+        p = self.pending.pop(k, None)
         plan = self._read_plan
+        if p is None:
+            return self.take_measurement(k, self._read_map(got))
         if (
-            p is None
-            or plan is None
+            plan is None
             or p.rest
             or p.answered
             or self._join
             or self.transfer is not None
             or self.state is not _ONLINE
         ):
+            self.pending[k] = p
             return self.take_measurement(k, self._read_map(got))
         hw: dict[str, float] = {}
         for name, i, gain, lo, hi, out_lo, out_hi in plan:
             v = got[i]  # inside the station's window, then the prototype's once rescaled
             if not lo <= v <= hi or not out_lo <= (v := v * gain) <= out_hi:
+                self.pending[k] = p
                 return self.take_measurement(k, self._read_map(got))
             hw[name] = v
         model_out = p.model_out
         for name, lo, hi in self._read_model:
             v = model_out[name]
             if not lo <= v <= hi:
+                self.pending[k] = p
                 return self.take_measurement(k, self._read_map(got))
             hw[name] = v
-        del self.pending[k]
         c = self.counters
         c.measurements += 1
         if self._read_in:
