@@ -17,9 +17,11 @@ on-line sequence's alignment). The step path runs for every binding at every ste
 no object of its own in the common case: `take_input` and `take_measurement` check, scale and
 limit in one pass over per-binding plans (tuples precomputed at attach, with the envelope's
 windows folded in), reuse their Pending records, leave the command's values and the answer in
-the binding and say with a small int (`Did`) what the node must send. Faults, the on-line
-sequence and delay compensation are rare or heavy anyway and answer with a `Result`, as do
-`on_input` and `on_measurement`, the same path for tests and tools.
+the binding and say with a small int (`Did`) what the node must send; a measurement the node
+read by its station's layout is taken by places, no map made (`take_read`, in `reading`),
+whatever it cannot prove good going to `take_measurement`. Faults, the on-line sequence and
+delay compensation are rare or heavy anyway and answer with a `Result`, as do `on_input` and
+`on_measurement`, the same path for tests and tools.
 """
 
 from __future__ import annotations
