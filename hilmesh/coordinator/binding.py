@@ -17,9 +17,11 @@ on-line sequence's alignment). The step path runs for every binding at every ste
 no object of its own in the common case: `take_input` and `take_measurement` check, scale and
 limit in one pass over per-binding plans (tuples precomputed at attach, with the envelope's
 windows folded in), reuse their Pending records, leave the command's values and the answer in
-the binding and say with a small int (`Did`) what the node must send. Faults, the on-line
-sequence and delay compensation are rare or heavy anyway and answer with a `Result`, as do
-`on_input` and `on_measurement`, the same path for tests and tools.
+the binding and say with a small int (`Did`) what the node must send; a measurement the node
+read by its station's layout is taken by places, no map made (`take_read`, in `reading`),
+whatever it cannot prove good going to `take_measurement`. Faults, the on-line sequence and
+delay compensation are rare or heavy anyway and answer with a `Result`, as do `on_input` and
+`on_measurement`, the same path for tests and tools.
 """
 
 from __future__ import annotations
@@ -32,8 +34,9 @@ from hilmesh.coordinator import shadow
 from hilmesh.coordinator import transfer as xfer
 from hilmesh.coordinator.checks import BIG, K_LIMIT, Checks
 from hilmesh.coordinator.predict import Compensating, Predictor
+from hilmesh.coordinator.reading import Reading
 from hilmesh.coordinator.results import Counters, Hardware, Output, Pending, Result, Window
-from hilmesh.coordinator.states import ATTACHED, State
+from hilmesh.coordinator.states import ATTACHED, Did, State
 from hilmesh.coordinator.switches import Switching
 from hilmesh.coordinator.transfer import Transfer
 from hilmesh.rig import BindingConfig
@@ -57,22 +60,11 @@ MAX_JUMP_S = 60.0
 refused as far-future."""
 
 
-class Did:
-    """What a step did, for the node (`take_input`, `take_measurement`)."""
-
-    NOTHING = 0  # a measurement of no pending step (counted)
-    REFUSED = 1  # the input was refused: `refused` says why
-    COMMAND = 2  # `cmd_values` at `t_hw` go to the station; `model_out` is the reference
-    MODEL = 3  # the model answered the input: `out` (of `out_k`), and `model_out`
-    HARDWARE = 4  # the measurement answered its step: `out` (of `out_k`, at `out_t`)
-    SLOW = 5  # `result` says it all (a fault, the on-line sequence, compensation)
-
-
 _ONLINE, _STANDBY, _PRE = State.ONLINE, State.STANDBY, State.PRECONDITIONING
 _REFUSED, _COMMAND, _MODEL, _HARDWARE, _SLOW = 1, 2, 3, 4, 5  # Did's, as module constants
 
 
-class Binding(Checks, Switching, Compensating):
+class Binding(Checks, Reading, Switching, Compensating):
     """One component: shadow model always, hardware when on line and healthy."""
 
     def __init__(
@@ -200,7 +192,7 @@ class Binding(Checks, Switching, Compensating):
         try:  # every input present, inside its window (or finite), and scaled, in one pass
             for name, lo, hi, gain, i in self._in_plan:
                 v = inputs[name]  # (a command that overflows a float never goes out)
-                if not lo <= v <= hi or not -BIG <= (v := v * gain) <= BIG:
+                if not lo <= v <= hi or (v := v * gain) - v != 0.0:  # nan, or overflowed
                     ok = False
                     break
                 values[i] = v
@@ -215,8 +207,9 @@ class Binding(Checks, Switching, Compensating):
                 return _REFUSED
         after, model_out = self.model.step(self.shadow, inputs, self.dt)
         try:
-            ok = len(model_out) == len(self._shadow_plan)
-            for name, lo, hi in self._shadow_plan:
+            plan = self._shadow_plan
+            ok = len(model_out) == len(plan)
+            for name, lo, hi in plan:
                 if not lo <= model_out[name] <= hi:
                     ok = False
                     break
