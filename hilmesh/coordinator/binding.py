@@ -39,6 +39,7 @@ from hilmesh.coordinator.results import Counters, Hardware, Output, Pending, Res
 from hilmesh.coordinator.states import ATTACHED, Did, State
 from hilmesh.coordinator.switches import Switching
 from hilmesh.coordinator.transfer import Transfer
+from hilmesh.mesh.vocab import Source as Src
 from hilmesh.rig import BindingConfig
 from hilmesh.similitude.envelope import output_envelope, physical_windows
 from hilmesh.similitude.spec import Rating, Spec
@@ -346,7 +347,7 @@ class Binding(Checks, Reading, Switching, Compensating):
             command = dict(zip(self._inputs, self.cmd_values, strict=True))
             return Result(command=command, t_hw=self.t_hw, model_out=self.model_out)
         if did == Did.MODEL:
-            out = Output(k, t, self.out, "model")
+            out = Output(k, t, self.out, Src.MODEL)
             return Result(model_out=self.model_out, outputs=[out])
         if did == Did.REFUSED:
             return Result(refused=self.refused)
@@ -360,7 +361,7 @@ class Binding(Checks, Reading, Switching, Compensating):
             return Result()
         did = self.take_measurement(k, meas)
         if did == Did.HARDWARE:
-            return Result(outputs=[Output(self.out_k, self.out_t, self.out, "hardware")])
+            return Result(outputs=[Output(self.out_k, self.out_t, self.out, Src.HARDWARE)])
         if did == Did.SLOW:
             assert self.result is not None
             return self.result

@@ -23,6 +23,7 @@ from hilmesh.coordinator import transfer as xfer
 from hilmesh.coordinator.results import Counters, Hardware, Output, Pending, Result
 from hilmesh.coordinator.states import State, check, source_of
 from hilmesh.coordinator.transfer import Source, Transfer
+from hilmesh.mesh.vocab import Source as Src
 
 if TYPE_CHECKING:
     from hilmesh.components.base import Model
@@ -116,7 +117,7 @@ class Switching:
             if self.config.compensate:
                 # Real time across sites: the model answers the rest steps now, not a round
                 # trip later (every step of the sequence would miss its deadline).
-                self._answer(result, pending, model_out, "model")
+                self._answer(result, pending, model_out, Src.MODEL)
             return result
         if self.state is State.ONLINE:
             self._clamp(self.cmd_values)
@@ -125,11 +126,11 @@ class Switching:
             command = dict(zip(self._inputs, self.cmd_values, strict=True))
             result = Result(command=command, t_hw=t * self._time_factor, model_out=model_out)
             # Answer now from the shadow and the residual the measurements taught.
-            self._answer(result, pending, self._predict(k, inputs, model_out), "predicted")
+            self._answer(result, pending, self._predict(k, inputs, model_out), Src.PREDICTED)
             return result
         self.counters.model_steps += 1  # STANDBY, wanting on line without a station
         out = self._publishable(t, model_out, model_out)
-        return Result(model_out=model_out, outputs=[Output(k, t, out, "model")])
+        return Result(model_out=model_out, outputs=[Output(k, t, out, Src.MODEL)])
 
     def _rest_measurement(self, p: Pending, meas: Mapping[str, Any]) -> Result:
         bad = self._bad_measurement(meas)
@@ -138,7 +139,7 @@ class Switching:
             return self.trip(f"rest measurement {bad}", p.t)
         result = Result()
         if not p.answered:
-            self._answer(result, p, p.model_out, "model")
+            self._answer(result, p, p.model_out, Src.MODEL)
         if self.state is State.PRECONDITIONING:
             result.aligned = self.align(meas, p)
             self._go_hardware()
@@ -154,13 +155,13 @@ class Switching:
             self._join = False
             old = xfer.continuation(self.last_out, self.last_ref, p.model_out)
             self.transfer = xfer.start(
-                "hardware", p.t, old, hw, self.config.transfer_method, self.config.T_b
+                Src.HARDWARE, p.t, old, hw, self.config.transfer_method, self.config.T_b
             )
         if p.answered:
             return self._learned(p, hw)  # the step was answered by its prediction
         self.counters.hardware_steps += 1
         out = self._publishable(p.t, hw, p.model_out)
-        return Result(outputs=[Output(p.k, p.t, out, "hardware")])
+        return Result(outputs=[Output(p.k, p.t, out, Src.HARDWARE)])
 
     def align(self, rest_hw: Mapping[str, float], p: Pending) -> dict[str, Any] | None:
         """Re-initialise the shadow from the hardware's rest measurement (on-line sequence,
@@ -181,8 +182,9 @@ class Switching:
                 for n, d in r.shift.items():
                     if n in ref:
                         ref[n] += d
+            cfg = self.config
             self.transfer = Transfer(
-                "model", p.t + self.dt, self.config.transfer_method, self.config.T_b, self._carry()
+                Src.MODEL, p.t + self.dt, cfg.transfer_method, cfg.T_b, self._carry()
             )
         return {
             "old": r.before,
@@ -218,7 +220,8 @@ class Switching:
             if p.answered:
                 continue  # a prediction answered it already
             self.counters.model_steps += 1
-            out.append(Output(p.k, p.t, self._publishable(p.t, p.model_out, p.model_out), "model"))
+            answer = self._publishable(p.t, p.model_out, p.model_out)
+            out.append(Output(p.k, p.t, answer, Src.MODEL))
         self.pending.clear()
         return out
 
@@ -255,7 +258,7 @@ class Switching:
         """Switch at once (no on-line sequence): for tests and in-process tools."""
         if to == self.source:
             return
-        if to == "hardware":
+        if to == Src.HARDWARE:
             if self.hardware is None or self.state is State.FAULT:
                 raise ValueError("hardware is not available (no station or a latched fault)")
             self._go_hardware()
@@ -285,7 +288,7 @@ class Switching:
         open_ = [p for p in self.pending.values() if not p.answered]
         t0 = min(p.t for p in open_) if open_ else max(t, self.last_t) + self.dt
         self.transfer = Transfer(
-            "model", t0, self.config.transfer_method, self.config.T_b, self._carry()
+            Src.MODEL, t0, self.config.transfer_method, self.config.T_b, self._carry()
         )
         self.counters.transfers += 1
 

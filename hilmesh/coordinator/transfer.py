@@ -26,8 +26,9 @@ from typing import Literal
 from hilmesh.mesh.vocab import Source as Src
 
 Method = Literal["offset", "crossfade"]
-# The two sources a binding switches between; their strings too, while callers still pass them.
-Target = Literal[Src.HARDWARE, Src.MODEL, "hardware", "model"]
+# The two sources a binding switches between (a member equals its string: a test's "hardware"
+# still compares equal at run time).
+Target = Literal[Src.HARDWARE, Src.MODEL]
 Source = Target  # the name callers import
 
 
