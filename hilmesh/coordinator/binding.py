@@ -27,7 +27,7 @@ delay compensation are rare or heavy anyway and answer with a `Result`, as do `o
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Final
 
 from hilmesh.components.base import Model
 from hilmesh.coordinator import shadow
@@ -56,6 +56,9 @@ __all__ = [
     "physical_windows",
 ]
 
+# Members bound once: an enum member's lookup on its class costs about 0.2 us in Python 3.11.
+_SRC_HARDWARE: Final = Src.HARDWARE
+_SRC_MODEL: Final = Src.MODEL
 MAX_JUMP_S = 60.0
 """A step may skip forward by at most this much prototype time (a mesh outage); further is
 refused as far-future."""
@@ -347,7 +350,7 @@ class Binding(Checks, Reading, Switching, Compensating):
             command = dict(zip(self._inputs, self.cmd_values, strict=True))
             return Result(command=command, t_hw=self.t_hw, model_out=self.model_out)
         if did == Did.MODEL:
-            out = Output(k, t, self.out, Src.MODEL)
+            out = Output(k, t, self.out, _SRC_MODEL)
             return Result(model_out=self.model_out, outputs=[out])
         if did == Did.REFUSED:
             return Result(refused=self.refused)
@@ -361,7 +364,7 @@ class Binding(Checks, Reading, Switching, Compensating):
             return Result()
         did = self.take_measurement(k, meas)
         if did == Did.HARDWARE:
-            return Result(outputs=[Output(self.out_k, self.out_t, self.out, Src.HARDWARE)])
+            return Result(outputs=[Output(self.out_k, self.out_t, self.out, _SRC_HARDWARE)])
         if did == Did.SLOW:
             assert self.result is not None
             return self.result

@@ -17,10 +17,10 @@ from hilmesh.coordinator.binding import Binding, Result
 from hilmesh.coordinator.recovery import CommRecovery
 from hilmesh.coordinator.runs import Todo
 from hilmesh.coordinator.states import State
-from hilmesh.coordinator.switches import COMMUNICATION
 from hilmesh.mesh import presence
 from hilmesh.mesh.codec import CodecError, decode_obj
 from hilmesh.mesh.keys import InvalidKey, parse_key
+from hilmesh.mesh.vocab import FaultKind
 
 NAME = "coordinator"
 
@@ -82,7 +82,7 @@ class MeshHeard(CommRecovery):
                     f"overrun: {ev.get('consecutive')} deadlines missed in a row "
                     f"({ev.get('late')} late in all, worst {ev.get('late_max_ms')} ms)"
                 )
-                self._publish(b, b.trip(why, b.last_t, COMMUNICATION))
+                self._publish(b, b.trip(why, b.last_t, FaultKind.COMMUNICATION))
 
     def _on_alive(self, smp: Any) -> None:
         try:
@@ -107,11 +107,11 @@ class MeshHeard(CommRecovery):
             self.events.emit("station_lost", station=name, binding=b.name)
             if b.in_use:
                 why = "station lost (liveliness token gone)"
-                self._publish(b, b.trip(why, b.last_t, COMMUNICATION))
+                self._publish(b, b.trip(why, b.last_t, FaultKind.COMMUNICATION))
         else:
             self.events.emit("station_seen", station=name, binding=b.name)
             # A communication fault comes back through the station's answers and the hold
             # (CommRecovery); a latched one with auto_return, now the station is back.
-            latched = b.state is State.FAULT and b.fault_kind != COMMUNICATION
+            latched = b.state is State.FAULT and b.fault_kind != FaultKind.COMMUNICATION
             if latched and b.config.auto_return and b.hardware is not None:
                 self._todo.append((Todo.RETURN, b.name))

@@ -23,8 +23,8 @@ import zenoh
 
 from hilmesh.coordinator.runs import Todo
 from hilmesh.coordinator.states import State
-from hilmesh.coordinator.switches import COMMUNICATION, LATCHED
 from hilmesh.mesh.codec import CodecError, decode_obj, encode_obj
+from hilmesh.mesh.vocab import FaultKind
 
 if TYPE_CHECKING:
     from hilmesh.coordinator.binding import Binding
@@ -70,7 +70,8 @@ class CommRecovery:
             self._answered(*answers.pop(0))
         asks = []
         for name, b in self.bindings.items():
-            if b.state is not State.FAULT or b.fault_kind != COMMUNICATION or b.hardware is None:
+            communicating = b.state is State.FAULT and b.fault_kind == FaultKind.COMMUNICATION
+            if not communicating or b.hardware is None:
                 probes.pop(name, None)
                 continue
             p = probes.setdefault(name, Probe())
@@ -119,7 +120,7 @@ class CommRecovery:
         """A probe's answer (under the lock): fresh if it is the probe out and came in time."""
         probes, _ = self._recovery()
         p, b = probes.get(name), self.bindings.get(name)
-        if p is None or b is None or p.sent != sent or b.fault_kind != COMMUNICATION:
+        if p is None or b is None or p.sent != sent or b.fault_kind != FaultKind.COMMUNICATION:
             return  # an answer to an earlier probe, or the fault is gone meanwhile
         p.sent = None
         if at - sent > self._bound(name):
@@ -127,14 +128,14 @@ class CommRecovery:
             return
         if isinstance(info, dict) and info.get("state") == "fault":
             b.fault = f"station reports a latched fault: {info.get('fault')}"
-            b.fault_kind = LATCHED
+            b.fault_kind = FaultKind.LATCHED
             del probes[name]
             self.events.emit(
                 "fault",
                 binding=b.name,
                 station=b.config.station,
                 reason=b.fault,
-                fault_kind=LATCHED,
+                fault_kind=FaultKind.LATCHED,
                 k=b.last_k,
             )
             return
@@ -148,7 +149,7 @@ class CommRecovery:
             "fault_cleared",
             binding=b.name,
             station=b.config.station,
-            fault_kind=COMMUNICATION,
+            fault_kind=FaultKind.COMMUNICATION,
             reason=b.fault,
             held_s=round(held, 3),
             k=b.last_k,

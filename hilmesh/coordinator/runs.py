@@ -21,10 +21,9 @@ import zenoh
 
 from hilmesh.coordinator.binding import Binding, Result
 from hilmesh.coordinator.states import State
-from hilmesh.coordinator.switches import COMMUNICATION
 from hilmesh.mesh.codec import CodecError, Message, encode
 from hilmesh.mesh.events import EventStream
-from hilmesh.mesh.vocab import Source
+from hilmesh.mesh.vocab import FaultKind, Source
 
 WATCH_S = 0.01
 """How often the watchdog thread looks at pending steps (s). Every step also looks, under the
@@ -133,7 +132,7 @@ class RunWatch:
                 continue  # the common case, on every step: nothing overdue
             if b.expired(now, limit):
                 why = f"stale: no measurement for {limit * 1000:.0f} ms"
-                self._publish(b, b.trip(why, b.last_t, COMMUNICATION))
+                self._publish(b, b.trip(why, b.last_t, FaultKind.COMMUNICATION))
 
     def _on_run(self, started: bool) -> None:
         """A sim host run starts (stations armed, bindings join at the first step) or ends

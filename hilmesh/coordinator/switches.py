@@ -16,13 +16,14 @@ one (the station's own: limits, driver, instrument; or the binding's checks) sta
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Final
 
 from hilmesh.coordinator import shadow
 from hilmesh.coordinator import transfer as xfer
 from hilmesh.coordinator.results import Counters, Hardware, Output, Pending, Result
 from hilmesh.coordinator.states import State, check, source_of
 from hilmesh.coordinator.transfer import Source, Transfer
+from hilmesh.mesh.vocab import FaultKind
 from hilmesh.mesh.vocab import Source as Src
 
 if TYPE_CHECKING:
@@ -32,16 +33,16 @@ if TYPE_CHECKING:
     from hilmesh.similitude.spec import Spec
 
 
-COMMUNICATION = "communication"
-"""A fault's kind: the station did not answer in time; it clears when it answers again."""
-LATCHED = "latched"
-"""A fault's kind: the station's own (or the binding's checks); only a reset clears it."""
+# Members bound once: an enum member's lookup on its class costs about 0.2 us in Python 3.11.
+_SRC_HARDWARE: Final = Src.HARDWARE
+_SRC_MODEL: Final = Src.MODEL
+_SRC_PREDICTED: Final = Src.PREDICTED
 
 
 class Switching:
     """The source changes of a Binding (its state, pending steps and transfer)."""
 
-    fault_kind: str | None = None  # COMMUNICATION or LATCHED while in FAULT
+    fault_kind: FaultKind | None = None  # while in FAULT
 
     if TYPE_CHECKING:  # given by Binding
         name: str
@@ -117,7 +118,7 @@ class Switching:
             if self.config.compensate:
                 # Real time across sites: the model answers the rest steps now, not a round
                 # trip later (every step of the sequence would miss its deadline).
-                self._answer(result, pending, model_out, Src.MODEL)
+                self._answer(result, pending, model_out, _SRC_MODEL)
             return result
         if self.state is State.ONLINE:
             self._clamp(self.cmd_values)
@@ -126,11 +127,11 @@ class Switching:
             command = dict(zip(self._inputs, self.cmd_values, strict=True))
             result = Result(command=command, t_hw=t * self._time_factor, model_out=model_out)
             # Answer now from the shadow and the residual the measurements taught.
-            self._answer(result, pending, self._predict(k, inputs, model_out), Src.PREDICTED)
+            self._answer(result, pending, self._predict(k, inputs, model_out), _SRC_PREDICTED)
             return result
         self.counters.model_steps += 1  # STANDBY, wanting on line without a station
         out = self._publishable(t, model_out, model_out)
-        return Result(model_out=model_out, outputs=[Output(k, t, out, Src.MODEL)])
+        return Result(model_out=model_out, outputs=[Output(k, t, out, _SRC_MODEL)])
 
     def _rest_measurement(self, p: Pending, meas: Mapping[str, Any]) -> Result:
         bad = self._bad_measurement(meas)
@@ -139,7 +140,7 @@ class Switching:
             return self.trip(f"rest measurement {bad}", p.t)
         result = Result()
         if not p.answered:
-            self._answer(result, p, p.model_out, Src.MODEL)
+            self._answer(result, p, p.model_out, _SRC_MODEL)
         if self.state is State.PRECONDITIONING:
             result.aligned = self.align(meas, p)
             self._go_hardware()
@@ -155,13 +156,13 @@ class Switching:
             self._join = False
             old = xfer.continuation(self.last_out, self.last_ref, p.model_out)
             self.transfer = xfer.start(
-                Src.HARDWARE, p.t, old, hw, self.config.transfer_method, self.config.T_b
+                _SRC_HARDWARE, p.t, old, hw, self.config.transfer_method, self.config.T_b
             )
         if p.answered:
             return self._learned(p, hw)  # the step was answered by its prediction
         self.counters.hardware_steps += 1
         out = self._publishable(p.t, hw, p.model_out)
-        return Result(outputs=[Output(p.k, p.t, out, Src.HARDWARE)])
+        return Result(outputs=[Output(p.k, p.t, out, _SRC_HARDWARE)])
 
     def align(self, rest_hw: Mapping[str, float], p: Pending) -> dict[str, Any] | None:
         """Re-initialise the shadow from the hardware's rest measurement (on-line sequence,
@@ -184,7 +185,7 @@ class Switching:
                         ref[n] += d
             cfg = self.config
             self.transfer = Transfer(
-                Src.MODEL, p.t + self.dt, cfg.transfer_method, cfg.T_b, self._carry()
+                _SRC_MODEL, p.t + self.dt, cfg.transfer_method, cfg.T_b, self._carry()
             )
         return {
             "old": r.before,
@@ -196,7 +197,7 @@ class Switching:
             '(align = "rest"; "none" keeps it)',
         }
 
-    def trip(self, reason: str, t: float, kind: str = LATCHED) -> Result:
+    def trip(self, reason: str, t: float, kind: FaultKind = FaultKind.LATCHED) -> Result:
         """Fault (of `kind`) and fall back to the model bumplessly; every pending step is
         answered from the model. A binding already faulted (or without a station) only flushes."""
         result = Result()
@@ -221,7 +222,7 @@ class Switching:
                 continue  # a prediction answered it already
             self.counters.model_steps += 1
             answer = self._publishable(p.t, p.model_out, p.model_out)
-            out.append(Output(p.k, p.t, answer, Src.MODEL))
+            out.append(Output(p.k, p.t, answer, _SRC_MODEL))
         self.pending.clear()
         return out
 
@@ -258,7 +259,7 @@ class Switching:
         """Switch at once (no on-line sequence): for tests and in-process tools."""
         if to == self.source:
             return
-        if to == Src.HARDWARE:
+        if to == _SRC_HARDWARE:
             if self.hardware is None or self.state is State.FAULT:
                 raise ValueError("hardware is not available (no station or a latched fault)")
             self._go_hardware()
@@ -288,7 +289,7 @@ class Switching:
         open_ = [p for p in self.pending.values() if not p.answered]
         t0 = min(p.t for p in open_) if open_ else max(t, self.last_t) + self.dt
         self.transfer = Transfer(
-            Src.MODEL, t0, self.config.transfer_method, self.config.T_b, self._carry()
+            _SRC_MODEL, t0, self.config.transfer_method, self.config.T_b, self._carry()
         )
         self.counters.transfers += 1
 

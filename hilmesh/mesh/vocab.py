@@ -18,6 +18,13 @@ class Source(StrEnum):
     PREDICTED = "predicted"  # the model carried forward over a late hardware answer
 
 
+class FaultKind(StrEnum):
+    """What a binding's fault is (a fault event's `fault_kind`): what clears it."""
+
+    COMMUNICATION = "communication"  # the station did not answer in time: clears when it answers
+    LATCHED = "latched"  # the station's own, or the binding's checks: only a reset clears it
+
+
 def one_of(kind: type[StrEnum], raw: object) -> str:
     """ "'a', 'b' or 'c'": the words `raw` had to be one of, for a one-line error."""
     words = [repr(m.value) for m in kind]
