@@ -331,28 +331,34 @@ def pytest_runtest_makereport(
 class Neighbours:
     """Who may run beside whom when pytest-xdist runs tests in parallel workers.
 
-    A test marked `alone` holds an exclusive lock while it runs (setup, call, teardown), so no two
-    of them run at once: each brings up a real-time rig whose assertions rest on wall-clock
-    timing, and two such rigs at the same SCHED_FIFO priority would take the CPUs from each other.
-    Ordinary tests run beside them: they run at normal priority, which a SCHED_FIFO rig preempts,
-    and each `alone` test passes with a CPU hog on each core beside it.
-    The lock file lives in the run's base temporary directory (one per `pytest` run, none shared
-    with other suites running on the machine); the kernel releases a dead worker's lock.
+    Every test holds a shared lock while it runs (setup, call, teardown); a test marked `alone`
+    holds it exclusively, so it starts once the tests running in the other workers have ended and
+    no other test starts before it ends. A turnstile taken before either lock keeps a waiting
+    `alone` test from being starved by the other workers' stream of shared holders.
+    The lock files live in the run's base temporary directory (one pair per `pytest` run, none
+    shared with other suites running on the machine); the kernel releases a dead worker's locks.
     """
 
     def __init__(self, folder: Path) -> None:
-        self._lock = os.open(folder / "neighbours.lock", os.O_RDWR | os.O_CREAT, 0o600)
+        self._turn, self._lock = (
+            os.open(folder / name, os.O_RDWR | os.O_CREAT, 0o600)
+            for name in ("neighbours.turn", "neighbours.lock")
+        )
 
     @contextlib.contextmanager
     def hold(self, alone: bool) -> Iterator[None]:
-        if not alone:
-            yield
-            return
-        fcntl.flock(self._lock, fcntl.LOCK_EX)
+        fcntl.flock(self._turn, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(self._lock, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        finally:
+            if not alone:
+                fcntl.flock(self._turn, fcntl.LOCK_UN)
         try:
             yield
         finally:
             fcntl.flock(self._lock, fcntl.LOCK_UN)
+            if alone:
+                fcntl.flock(self._turn, fcntl.LOCK_UN)
 
 
 _NEIGHBOURS: Neighbours | None = None
@@ -370,17 +376,9 @@ def pytest_configure(config: pytest.Config) -> None:
         _NEIGHBOURS = Neighbours(Path(basetemp).parent)
 
 
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The `alone` tests not already in a group go to one worker together (`--dist loadgroup`):
-    one after the other there, none of them holds up another worker waiting for the lock."""
-    for item in items:
-        if item.get_closest_marker("alone") and not item.get_closest_marker("xdist_group"):
-            item.add_marker(pytest.mark.xdist_group("alone"))
-
-
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Generator[None]:
-    """In a parallel worker, run an `alone` test under the `Neighbours` lock."""
+    """In a parallel worker, run the test under the `Neighbours` lock (exclusive if `alone`)."""
     if _NEIGHBOURS is None:
         yield
         return

@@ -144,6 +144,7 @@ def test_scpi_cycler_shorted_cell_and_open_circuit(spawn: Spawner, tmp_path: Pat
     assert any(abs(i) > 0.05 for i in after), after[:10]  # the circuit closed again by itself
 
 
+@pytest.mark.alone  # real-time rigs whose faults must be seen within a few steps
 def test_fuelcell_load_sensor_and_a_starved_stack(spawn: Spawner, tmp_path: Path) -> None:
     rig, out = RIGS / "fuelcell.toml", tmp_path / "out"
     up, router = _up(spawn, "fuelcell", out)
@@ -179,6 +180,7 @@ def test_fuelcell_load_sensor_and_a_starved_stack(spawn: Spawner, tmp_path: Path
     assert fell, [e["kind"] for e in events]
 
 
+@pytest.mark.alone  # real-time rigs whose faults must be seen within a few steps
 def test_can_inverter_stalled_dyno(spawn: Spawner, tmp_path: Path) -> None:
     rig, out = RIGS / "motor-can.toml", tmp_path / "out"
     up, router = _up(spawn, "motor-can", out)

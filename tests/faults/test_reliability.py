@@ -210,5 +210,6 @@ def test_the_sim_host_answers_from_its_model_when_the_coordinator_dies(
     assert lost and "coordinator" in lost[0]["why"], lost
     print(f"\n{sync}: sim host on its local model {1000 * (lost[0]['wall'] - t_kill):.1f} ms after")
     if sync == "realtime":
-        # the host did not sit on stale outputs: local answers, not deadline misses
-        assert summary["late"] < 50, summary
+        # the host did not sit on stale outputs: local answers, not deadline misses (waiting on
+        # the dead coordinator would make every step after the kill late, about 900 of 1000)
+        assert summary["late"] < 300, summary

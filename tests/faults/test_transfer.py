@@ -95,6 +95,7 @@ def _run(spawn, router, tmp_path, t_b: float) -> dict[str, tuple[float, float]]:
     return result
 
 
+@pytest.mark.alone  # the steps of a real-time rig around a switch, against the second before
 @pytest.mark.timeout(120)
 def test_transfers_are_bumpless_and_the_hard_switch_is_not(spawn, router, tmp_path) -> None:  # type: ignore[no-untyped-def]
     mixed = _run(spawn, router, tmp_path, t_b=2.0)

@@ -79,19 +79,25 @@ def _blocked_on(path: Path) -> bool:
     return any("->" in line and inode in line for line in text.splitlines())
 
 
-def test_alone_tests_wait_for_each_other_and_ordinary_ones_for_none(tmp_path: Path) -> None:
-    first, second, ordinary = (Neighbours(tmp_path) for _ in range(3))
+def test_an_alone_test_waits_for_its_neighbours_and_holds_off_the_next(tmp_path: Path) -> None:
+    running, alone, later = (Neighbours(tmp_path) for _ in range(3))
     order: list[str] = []
 
-    def hold(neighbours: Neighbours, name: str, alone: bool) -> None:
-        with neighbours.hold(alone=alone):
+    def hold(neighbours: Neighbours, name: str, exclusive: bool) -> None:
+        with neighbours.hold(alone=exclusive):
             order.append(f"{name} in")
+            order.append(f"{name} out")
 
-    waiting = threading.Thread(target=hold, args=(second, "second", True))
-    with first.hold(alone=True):
-        waiting.start()  # waits for the first alone test's lock
+    threads = [
+        threading.Thread(target=hold, args=(alone, "alone", True)),
+        threading.Thread(target=hold, args=(later, "later", False)),
+    ]
+    with running.hold(alone=False):
+        threads[0].start()  # takes the turnstile, waits for the running test's shared lock
         wait_until(lambda: _blocked_on(tmp_path / "neighbours.lock"), timeout=10)
-        hold(ordinary, "ordinary", False)  # runs beside it at once
-        assert order == ["ordinary in"]
-    waiting.join(timeout=10)
-    assert order == ["ordinary in", "second in"]
+        threads[1].start()  # would share the lock with the running test but for the turnstile
+        wait_until(lambda: _blocked_on(tmp_path / "neighbours.turn"), timeout=10)
+        assert order == []
+    for thread in threads:
+        thread.join(timeout=10)
+    assert order == ["alone in", "alone out", "later in", "later out"]
