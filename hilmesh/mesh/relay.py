@@ -168,13 +168,16 @@ class _Link:
         if last:
             self.drop()
 
-    def drop(self) -> None:
+    def drop(self, counted: bool = True) -> None:
+        """Close both ends; what the pipes still hold is dropped (counted, unless the relay
+        itself is closing: a byte may be on its way out as the count is read)."""
         with self._lock:
             if self._dropped:
                 return
             self._dropped = True
         held = sum(pipe.stop() for pipe in self.pipes)
-        self.relay._dropped(held)
+        if counted:
+            self.relay._dropped(held)
         for sock in self.sockets:
             with contextlib.suppress(OSError):
                 sock.shutdown(socket.SHUT_RDWR)
@@ -361,7 +364,8 @@ class DelayRelay:
             self.on_change(replace(self.outages[-1]))
 
     def close(self, timeout: float = 2.0) -> None:
-        """Stop accepting, drop every connection and join every thread."""
+        """Stop accepting, drop every connection and join every thread (what is dropped here is
+        not a fault's: `dropped_bytes` counts what cuts drop)."""
         self._closed.set()
         self.holding = False
         with contextlib.suppress(OSError):
@@ -370,7 +374,7 @@ class DelayRelay:
         with self._lock:
             links = list(self._links)
         for link in links:
-            link.drop()
+            link.drop(counted=False)
         for thread in (self._acceptor, self._flapper):
             if thread.is_alive():
                 thread.join(timeout)

@@ -249,12 +249,15 @@ def test_rig_across_three_hosts_reports_link_latency_and_survives_a_cut(
         assert battery["state"] == "fault" and battery["counters"]["faults"] == 1
         assert took < 3.0  # 20 missed steps of 10 ms, not the 10 s Zenoh lease
         ctl = lab.ctl_status()  # the operator's own view, while the fault holds
-        # The fault latches: with the link back, the hardware stays out of the loop.
+        # With the link back the hardware stays out of the loop (no auto_return): the stale
+        # fault is a communication fault, cleared to standby once the station has answered for
+        # the binding's return_hold, never back on the hardware by itself.
         _ip("-n", hosts.r, "link", "set", r_if, "up")
         until = time.monotonic() + 2.0
         while time.monotonic() < until:
             again = probe.status()["bindings"]["battery"]
-            assert again["source"] == "model" and again["fault"] == battery["fault"]
+            assert again["source"] == "model", again
+            assert again["fault"] in (None, battery["fault"]), again
         assert ctl.wait(timeout=30) == 0, ctl.stderr_text()
         seen = json.loads("\n".join(ctl.lines()))
         assert seen["bindings"]["battery"]["source"] == "model"
