@@ -181,6 +181,7 @@ DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "rigs"
 
 
 @pytest.mark.slow
+@pytest.mark.alone  # real-time rigs at 10 ms: most steps answered by the hardware in time
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("name", ["battery", "ultracap", "fuelcell", "engine", "motor"])
 def test_every_example_rig_runs_with_its_instrument_simulator(spawn, tmp_path, name) -> None:  # type: ignore[no-untyped-def]

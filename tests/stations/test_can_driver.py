@@ -137,8 +137,14 @@ def test_handshake_steps_and_safe_state_on_the_bus(motor: Bench) -> None:
     assert modes[0] == 0 and modes[-1] == 0
     assert [m for i, m in enumerate(modes) if i == 0 or m != modes[i - 1]] == [0, 1, 2, 0]
     first_run = modes.index(2)
-    states = [int(d["INV_State"]) for d in motor.recorder.of("INV_Status")]
-    assert [s for i, s in enumerate(states) if i == 0 or s != states[i - 1]] == [0, 1, 2, 0]
+
+    def state_changes() -> list[int]:
+        states = [int(d["INV_State"]) for d in motor.recorder.of("INV_Status")]
+        return [s for i, s in enumerate(states) if i == 0 or s != states[i - 1]]
+
+    # The logger's thread may hear the inverter's last status a moment after the close.
+    wait_until(lambda: state_changes()[-1:] == [0] and len(state_changes()) > 1, 5.0)
+    assert state_changes() == [0, 1, 2, 0]
     # The safe sequence: torque request 0 while still in RUN, then the standby request.
     after = commands[first_run:]
     zero = next(i for i, d in enumerate(after) if d["INV_TorqueRequest"] == 0.0 and i > 0)
