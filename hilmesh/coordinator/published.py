@@ -80,7 +80,8 @@ class Publishing:
             self._after_trip(b)
 
     # -- faults ---------------------------------------------------------------------------------
-    def _after_trip(self, b: Binding) -> None:
+    def _fault_event(self, b: Binding) -> None:
+        """The binding's fault, its kind and reason, as an event."""
         self.events.emit(
             "fault",
             binding=b.name,
@@ -89,6 +90,9 @@ class Publishing:
             fault_kind=b.fault_kind,
             k=b.last_k,
         )
+
+    def _after_trip(self, b: Binding) -> None:
+        self._fault_event(b)
         self.events.emit(
             "transfer",
             binding=b.name,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -55,6 +56,7 @@ class CommRecovery:
     _timeouts: dict[str, float]
     _todo: list[tuple[Todo, str]]
     _run_active: bool
+    _fault_event: Callable[[Binding], None]  # published's
 
     def _recovery(self) -> tuple[dict[str, Probe], list[tuple[str, float, float, Any]]]:
         """The probes out per binding, and the answers the Zenoh threads handed over
@@ -130,14 +132,7 @@ class CommRecovery:
             b.fault = f"station reports a latched fault: {info.get('fault')}"
             b.fault_kind = FaultKind.LATCHED
             del probes[name]
-            self.events.emit(
-                "fault",
-                binding=b.name,
-                station=b.config.station,
-                reason=b.fault,
-                fault_kind=FaultKind.LATCHED,
-                k=b.last_k,
-            )
+            self._fault_event(b)
             return
         if p.heard_since is None:
             p.heard_since = sent
