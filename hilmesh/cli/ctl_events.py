@@ -1,9 +1,10 @@
 """`hilmesh ctl RIG events [--follow]`: a rig's events, recorded then live (like tail -f).
 
 Zenoh keeps no history of events; the recorder does. So the last events come from the newest
-recording of the rig (a file still being written is read up to its last flush), and `--follow`
-then subscribes to `event/*` for what comes next. A recording names its rig and router in its
-metadata, so `hilmesh ctl events FILE.mcap` needs no rig file.
+recording of the rig (a file still being written is read up to its last flush; with `--follow`,
+once the recorder has flushed twice after the subscription began), and `--follow` subscribes to
+`event/*` for what comes next. A recording names its rig and router in its metadata, so
+`hilmesh ctl events FILE.mcap` needs no rig file.
 """
 
 from __future__ import annotations
@@ -166,6 +167,8 @@ def run_events(args: argparse.Namespace) -> int:
         # Live events are heard from before the recording is read: an event put meanwhile is
         # in one or the other (both: printed once), never in neither.
         live = stack.enter_context(_listening(name, connect)) if args.follow else None
+        if live is not None and log is not None and args.lines:
+            _await_flushes(log)
         if log is not None and args.lines:
             events = [e for e in recorded_events(log) if not kinds or e.get("kind") in kinds]
             if not args.json:
@@ -176,6 +179,31 @@ def run_events(args: argparse.Namespace) -> int:
         if live is not None:
             _follow(live, kinds, seen, args)
     return 0
+
+
+def _await_flushes(log: Path, count: int = 2) -> None:
+    """Wait until a recording still being written has grown `count` times (its recorder's
+    periodic flushes), at most `count` flush periods and a second: an event put just before the
+    live subscription began is in neither the file's last flush nor the subscription, until the
+    recorder's next flush writes it. A finished file is read at once."""
+    from hilmesh.record.mcapfile import FILE_METADATA
+    from hilmesh.record.reader import open_log
+
+    handle = open_log(log)
+    if handle.summary is not None:
+        return
+    try:
+        flush_s = float(handle.metadata_dict().get(FILE_METADATA, {}).get("flush_s", "0.5"))
+    except ValueError:
+        flush_s = 0.5
+    flush_s = min(max(flush_s, 0.05), 5.0)
+    deadline = time.monotonic() + count * flush_s + 1.0
+    size = log.stat().st_size
+    while count > 0 and time.monotonic() < deadline:
+        time.sleep(min(0.05, flush_s / 4))
+        grown = log.stat().st_size
+        if grown != size:
+            size, count = grown, count - 1
 
 
 @contextlib.contextmanager

@@ -6,8 +6,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from hilmesh.mesh.codec import encode_obj, make_event
-from tests.conftest import Proc, Spawner
+from tests.conftest import Proc, Spawner, client_session, matching, wait_until
+from tests.coordinator.rigs import battery_rig
 from tests.record.synth import battery_run, write_log
 
 
@@ -71,3 +74,23 @@ def test_events_look_in_the_rigs_out_dir_and_in_out(spawn: Spawner, tmp_path: Pa
     assert code == 0 and out[0].startswith("(last 4 of 4 events in "), (out, err)
     code, _out, err = _done(spawn.hilmesh("ctl", str(plain), "events", "--out", str(tmp_path)))
     assert code == 1 and err[0].endswith(f"in {tmp_path} (--out; a recording is plain-*.mcap)")
+
+
+@pytest.mark.timeout(120)
+def test_follow_prints_an_event_put_just_before_it_started(
+    spawn: Spawner, router: str, tmp_path: Path
+) -> None:
+    """An event the recorder holds but has not flushed, put before the follow subscribed: it is
+    neither in the file yet nor live; the follow waits for the recorder's flushes and prints it."""
+    rig = battery_rig(tmp_path, router, name="flush")
+    rec_dir = tmp_path / "rec"
+    recorder = spawn.hilmesh("record", "--rig", str(rig), "-o", str(rec_dir), "--flush", "2")
+    recorder.wait_line(r"^hilmesh record: (ready, )?writing ", timeout=30)
+    with client_session(router) as session:
+        event = encode_obj(make_event("fault", "cycler", reason="unflushed over-voltage"))
+        wait_until(lambda: matching(session.declare_publisher("hil/flush/event/cycler")), 10)
+        session.put("hil/flush/event/cycler", event)
+        follow = ("events", "-o", str(rec_dir), "--follow", "--for", "0.5")
+        code, out, err = _done(spawn.hilmesh("ctl", "--rig", str(rig), *follow))
+    assert code == 0, err
+    assert sum("unflushed over-voltage" in line for line in out) == 1, out
