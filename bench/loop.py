@@ -42,6 +42,7 @@ from typing import Any
 
 from bench.baseline import format_result, zenoh_pingpong
 from hilmesh.realtime import steptrace
+from hilmesh.realtime.floor import cpu_times, steal_between
 
 HEAD = """\
 [rig]
@@ -154,19 +155,31 @@ def floor(rate: float, seconds: float, rt: bool) -> dict[str, Any]:
     """`hilmesh rt check` at `rate`: the machine's floor under the same real-time settings."""
     args = [sys.executable, "-m", "hilmesh", "rt", "check", "--rate", f"{rate:g}"]
     args += ["--seconds", f"{seconds:g}", "--json", "--rt" if rt else "--no-rt"]
+    before = cpu_times()
     proc = subprocess.run(args, capture_output=True, text=True, timeout=seconds * 3 + 60)
+    steal = steal_between(before, cpu_times())
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
     if not lines:
         raise SystemExit(f"bench.loop: rt check failed: {proc.stderr.strip()[-400:]}")
     report: dict[str, Any] = json.loads(lines[-1])
+    report["steal"] = steal
     for f in report["floors"]:
         over = f["over_budget"] or 0.0
         print(
             f"floor at {rate:g} Hz ({'SCHED_FIFO' if rt else 'normal priority'}): {f['what']}: "
             f"p50 {f['p50_us']} us p99 {f['p99_us']} us p99.9 {f['p999_us']} us max "
             f"{f['max_us']} us, {100 * over:.3f} % over the {report['budget_us']:g} us budget"
+            + (f"  [steal {100 * steal:.1f} %]" if steal is not None else "")
         )
     return report
+
+
+def _stolen(run: Any) -> dict[str, Any]:
+    """`run()`'s result dict with the steal of its minutes."""
+    before = cpu_times()
+    result: dict[str, Any] = run()
+    result["steal"] = steal_between(before, cpu_times())
+    return result
 
 
 def raw_late_share(report: dict[str, Any]) -> float:
@@ -206,12 +219,15 @@ def up(
     env.pop(steptrace.ENV, None)
     if trace:
         env[steptrace.ENV] = str(work / f"{name}-trace")
+    before = cpu_times()
     proc = subprocess.run(args, capture_output=True, text=True, timeout=900, env=env)
+    steal = steal_between(before, cpu_times())
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
     if proc.returncode != 0 or not lines:
         tail = "\n".join(proc.stderr.splitlines()[-8:])
         raise SystemExit(f"bench.loop: {name}: hilmesh up exited {proc.returncode}\n{tail}")
     result: dict[str, Any] = json.loads(lines[-1])
+    result["steal"] = steal
     result["hardware_only"] = not result.get("fell_back") and all(
         c.get("local", 0) == 0 and c.get("model", 0) <= 1
         for c in result.get("bindings", {}).values()
@@ -244,7 +260,12 @@ def print_trace(title: str, result: dict[str, Any]) -> None:
 
 
 def verdict(result: dict[str, Any]) -> str:
-    return "" if result["hardware_only"] else "  FAILED: the model answered part of the run"
+    """The run's steal (the hypervisor's share of the CPU meanwhile: a run with much of it says
+    more of the neighbours than of the rig), and FAILED if the model answered any of it."""
+    steal = result.get("steal")
+    text = f"  [steal {100 * steal:.1f} %]" if steal is not None else ""
+    failed = "" if result["hardware_only"] else "  FAILED: the model answered part of the run"
+    return text + failed
 
 
 def step_breakdown(n: int = 20000) -> dict[str, float]:
@@ -255,6 +276,7 @@ def step_breakdown(n: int = 20000) -> dict[str, float]:
     from hilmesh.components import registry
     from hilmesh.coordinator.binding import Binding, Hardware
     from hilmesh.mesh.codec import Message, decode, encode
+    from hilmesh.mesh.vocab import Source
     from hilmesh.rig import BindingConfig
     from hilmesh.similitude.law import ScalingLaw
     from hilmesh.stations.drivers import driver_for_url
@@ -264,7 +286,7 @@ def step_breakdown(n: int = 20000) -> dict[str, float]:
     cfg = BindingConfig("battery", "battery", proto.name, "cycler", {"SOC": 0.6})
     b = Binding(cfg, spec, proto, registry.model(proto), 0.01)
     b.attach(Hardware("cycler", hw, {"I": (-500.0, 500.0)}), ScalingLaw(spec, proto, hw))
-    b.switch("hardware", 0.0)
+    b.switch(Source.HARDWARE, 0.0)
     msg = Message(123456, 1234.56, {"I": 12.5}, "simhost")
     payload = encode(msg)
     driver = driver_for_url(SIM.format(hardware="deka-6tagm"))
@@ -324,7 +346,12 @@ def step_breakdown(n: int = 20000) -> dict[str, float]:
 
     t = threading.Thread(target=echo, daemon=True)
     t.start()
-    out["thread hand-off, there and back (not on the path)"] = per(lambda i: (q.put(i), back.get()))
+
+    def hand_off(i: int) -> None:
+        q.put(i)
+        back.get()
+
+    out["thread hand-off, there and back (not on the path)"] = per(hand_off)
     q.put(None)
     driver.close()
     return out
@@ -359,13 +386,19 @@ def run(args: argparse.Namespace) -> int:
     fl_scpi = floor(args.scpi_rate, min(args.seconds, 10.0), args.rt)
     report.update(floor=fl, floor_scpi=fl_scpi)
 
-    peer = zenoh_pingpong(3000, via_router=False)
-    peer_paced = zenoh_pingpong(
-        round(args.rate * min(args.seconds, 20)), via_router=False, rate_hz=args.rate
+    peer = _stolen(lambda: zenoh_pingpong(3000, via_router=False))
+    peer_paced = _stolen(
+        lambda: zenoh_pingpong(
+            round(args.rate * min(args.seconds, 20)), via_router=False, rate_hz=args.rate
+        )
     )
-    client = zenoh_pingpong(3000, via_router=True)
+    client = _stolen(lambda: zenoh_pingpong(3000, via_router=True))
     for r in (peer, peer_paced, client):
-        print(format_result(r) + f"  ({r['per_s']:.0f}/s, {100 * r['over_1ms']:.2f} % over 1 ms)")
+        print(
+            format_result(r)
+            + f"  ({r['per_s']:.0f}/s, {100 * r['over_1ms']:.2f} % over 1 ms)"
+            + f"  [steal {100 * (r['steal'] or 0):.1f} %]"
+        )
     report.update(peer=peer, peer_paced=peer_paced, client=client)
 
     one = up(work, "lock1", rig_text("lock1", "lockstep", 0.01), args.steps)

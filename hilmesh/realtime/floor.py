@@ -136,23 +136,29 @@ def preemption(version: str) -> str:
     return "full" if re.search(r"\bPREEMPT\b", version) else "none"
 
 
-def steal_share(window: float = 0.5) -> float | None:
-    """The share of CPU time the hypervisor took over `window` seconds (None if unknown)."""
+def cpu_times() -> list[int] | None:
+    """The machine's CPU time counters (/proc/stat's first line, in ticks; None if unknown)."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+        values = [int(x) for x in fields]
+    except (OSError, ValueError, IndexError):
+        return None
+    return values if len(values) >= 8 else None
 
-    def read() -> list[int] | None:
-        try:
-            fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
-            return [int(x) for x in fields]
-        except (OSError, ValueError, IndexError):
-            return None
 
-    a = read()
-    time.sleep(window)
-    b = read()
-    if a is None or b is None or len(a) < 8:
+def steal_between(a: list[int] | None, b: list[int] | None) -> float | None:
+    """The share of CPU time the hypervisor took between two `cpu_times()` readings."""
+    if a is None or b is None:
         return None
     total = sum(b) - sum(a)
     return round((b[7] - a[7]) / total, 4) if total > 0 else 0.0
+
+
+def steal_share(window: float = 0.5) -> float | None:
+    """The share of CPU time the hypervisor took over `window` seconds (None if unknown)."""
+    a = cpu_times()
+    time.sleep(window)
+    return steal_between(a, cpu_times())
 
 
 def verdict(floors: Sequence[Floor], info: dict[str, Any], fifo: bool) -> tuple[bool, list[str]]:
