@@ -58,7 +58,8 @@ def build_status(
         bindings[name] = {
             "source": _dash(b.get("source")),
             "state": _dash(b.get("state")),
-            "fault": _dash(b.get("fault")),
+            "fault": _dash(b.get("fault"))
+            + (f" ({b['fault_kind']})" if b.get("fault") and b.get("fault_kind") else ""),
             "station": _dash(b.get("station")),
             "hardware": _dash(b.get("hardware")),
             "k": int(b.get("k", -1)) if isinstance(b.get("k"), int) else -1,

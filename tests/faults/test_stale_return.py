@@ -118,6 +118,10 @@ def test_a_station_fault_latches_with_auto_return(spawn, router, tmp_path) -> No
         fault = _events(events, "fault")[0]
         assert not _events(events, "fault_cleared")
         assert not [e for e in _events(events, "online") if e["k"] > fault["k"]]
+        status = spawn.hilmesh("ctl", "--rig", str(rig), "status")
+        assert status.wait(30) == 0, status.stderr_text()
         host.terminate()
         host.wait(10)
     assert fault["fault_kind"] == "latched" and "station fault" in fault["reason"], fault
+    (line,) = [x for x in status.lines() if x.startswith("  battery: ")]
+    assert "state fault, fault station fault" in line and "(latched), station cycler" in line, line
