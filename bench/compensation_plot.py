@@ -33,11 +33,14 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
             mine = [r for r in results if r["case"] == case and key in r]
             _panel(ax, mine, key)
             ax.set_title(f"{case} ({VEHICLES[case]}), US06, {what}", fontsize=9)
-    late = sum(r["late"] for r in results) / max(1, sum(r["steps"] for r in results))
+    # An uncompensated run whose round trip is longer than its step misses every deadline by
+    # construction; the machine's own misses are those of the runs that can answer in time.
+    timely = [r for r in results if r["compensate"] or r["delay_ms"] == 0]
+    late = sum(r["late"] for r in timely) / max(1, sum(r["steps"] for r in timely))
     fig.suptitle(
         f"Fed-back pack voltage error (bias removed) against one-way delay, an {HARDWARE} "
-        f"for the pack\n(the vehicle missed the deadline in {late:.0%} of all steps: the "
-        "machine's load, scored in the top rows, not in the answers alone)",
+        f"for the pack\n(the compensated and zero-delay runs missed the deadline in {late:.1%} "
+        "of their steps: the machine's load, scored in the top rows, not in the answers alone)",
         fontsize=10,
     )
     fig.tight_layout()

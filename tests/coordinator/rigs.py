@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from tests.conftest import Proc, Spawner
 
 
 def battery_rig(
@@ -55,3 +59,18 @@ auto_return = {"true" if auto_return else "false"}
     path = tmp / f"{name}.toml"
     path.write_text(text)
     return path
+
+
+def start_pair(spawn: Spawner, rig: Path) -> tuple[Proc, Proc]:
+    """The rig's cycler station and its coordinator, each up to its ready line."""
+    station = spawn.hilmesh("station", "cycler", "--rig", str(rig))
+    coord = spawn.hilmesh("coordinator", "--rig", str(rig))
+    station.wait_line("ready", timeout=30)
+    coord.wait_line("ready", timeout=30)
+    return station, coord
+
+
+def start_battery(spawn: Spawner, rig: Path, *host_args: str) -> tuple[Proc, Proc, Proc]:
+    """`start_pair`, then the sim host (`host_args` on its command line): the run begins."""
+    station, coord = start_pair(spawn, rig)
+    return station, coord, spawn.hilmesh("simhost", "--rig", str(rig), *host_args)

@@ -15,14 +15,7 @@ import pytest
 from hilmesh.mesh.codec import decode
 from hilmesh.mesh.keys import Keys
 from tests.conftest import Inbox, client_session
-from tests.coordinator.rigs import battery_rig
-
-
-def start_pair(spawn, rig) -> None:  # type: ignore[no-untyped-def]
-    station = spawn.hilmesh("station", "cycler", "--rig", str(rig))
-    coord = spawn.hilmesh("coordinator", "--rig", str(rig))
-    station.wait_line("ready", timeout=30)
-    coord.wait_line("ready", timeout=30)
+from tests.coordinator.rigs import battery_rig, start_pair
 
 
 @pytest.mark.timeout(60)

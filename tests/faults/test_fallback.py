@@ -16,7 +16,7 @@ from hilmesh.mesh.codec import decode, decode_obj
 from hilmesh.mesh.keys import Keys
 from hilmesh.record.reader import iter_messages
 from tests.conftest import Inbox, client_session, start_router, wait_until
-from tests.coordinator.rigs import battery_rig
+from tests.coordinator.rigs import battery_rig, start_battery
 
 STEP = 0.01
 MISS = 5
@@ -33,15 +33,6 @@ def _events(inbox: Inbox, kind: str) -> list[dict]:
 
 def _hardware_flowing(outs: Inbox, n: int = 50) -> bool:
     return sum(1 for _, p, _ in list(outs.samples) if decode(p).source == "hardware") >= n
-
-
-def _start(spawn, rig):  # type: ignore[no-untyped-def]
-    station = spawn.hilmesh("station", "cycler", "--rig", str(rig))
-    coord = spawn.hilmesh("coordinator", "--rig", str(rig))
-    station.wait_line("ready", timeout=30)
-    coord.wait_line("ready", timeout=30)
-    host = spawn.hilmesh("simhost", "--rig", str(rig))
-    return station, coord, host
 
 
 @pytest.mark.alone  # the fall-back latency is measured against a bound of a few steps
@@ -62,7 +53,7 @@ def test_station_lost_or_frozen_falls_back_to_model(spawn, router, tmp_path, how
         events, outs = Inbox(), Inbox()
         s.declare_subscriber(keys.event("coordinator"), events)
         s.declare_subscriber(keys.sim_out("battery"), outs)
-        station, _coord, host = _start(spawn, rig)
+        station, _coord, host = start_battery(spawn, rig)
         wait_until(lambda: _hardware_flowing(outs), 20, message="hardware outputs")
         t_act = time.time()
         station.signal(signal.SIGKILL if how == "kill" else signal.SIGSTOP)
@@ -119,7 +110,7 @@ def test_driver_error_faults_within_a_step_and_latches(spawn, router, tmp_path) 
     with client_session(router) as s:
         events = Inbox()
         s.declare_subscriber(keys.event("coordinator"), events)
-        _station, _coord, host = _start(spawn, rig)
+        _station, _coord, host = start_battery(spawn, rig)
         wait_until(lambda: _events(events, "fault"), 20, message="a fault event")
         fault = _events(events, "fault")[0]
         status = spawn.hilmesh("ctl", "--rig", str(rig), "status", "--json")

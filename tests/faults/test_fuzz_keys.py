@@ -20,7 +20,7 @@ import pytest
 from hilmesh.mesh.codec import encode_obj
 from hilmesh.mesh.keys import Keys
 from tests.conftest import Inbox, client_session, wait_until
-from tests.coordinator.rigs import battery_rig
+from tests.coordinator.rigs import battery_rig, start_pair
 
 KEYS = Keys("t")
 EXTREMES = [0, -1, 1e308, -1e308, 2**63, -(2**63), 2**64 - 1, 1e-320, "1", None, True, [], {}]
@@ -60,10 +60,7 @@ def test_fuzzing_every_subscribed_key_crashes_nothing_and_reaches_nothing(
     rig = battery_rig(
         tmp_path, router, sync="realtime", duration=10.0, driver_extra=f"&marker={marker}"
     )
-    station = spawn.hilmesh("station", "cycler", "--rig", str(rig))
-    coord = spawn.hilmesh("coordinator", "--rig", str(rig))
-    station.wait_line("ready", timeout=30)
-    coord.wait_line("ready", timeout=30)
+    station, coord = start_pair(spawn, rig)
     host = spawn.hilmesh("simhost", "--rig", str(rig), "--trace", str(trace))
     rng = random.Random(20261215)
     sent = 0

@@ -18,7 +18,7 @@ import pytest
 from hilmesh.mesh.codec import Message, decode, decode_obj, encode, encode_obj
 from hilmesh.mesh.keys import Keys
 from tests.conftest import Inbox, client_session, wait_until
-from tests.coordinator.rigs import battery_rig
+from tests.coordinator.rigs import battery_rig, start_battery, start_pair
 
 KEYS = Keys("t")
 
@@ -36,15 +36,6 @@ def events(inbox: Inbox, kind: str) -> list[dict[str, Any]]:
 
 def sources(outs: Inbox, since: int = 0) -> list[str]:
     return [decode(p).source for _, p, _ in list(outs.samples)[since:]]
-
-
-def start(spawn, rig: Path, host: bool = True):  # type: ignore[no-untyped-def]
-    station = spawn.hilmesh("station", "cycler", "--rig", str(rig))
-    coord = spawn.hilmesh("coordinator", "--rig", str(rig))
-    station.wait_line("ready", timeout=30)
-    coord.wait_line("ready", timeout=30)
-    sim = spawn.hilmesh("simhost", "--rig", str(rig)) if host else None
-    return station, coord, sim
 
 
 def applied(marker: Path) -> list[float]:
@@ -73,7 +64,7 @@ def test_hostile_steps_never_reach_the_shadow_the_station_or_the_vehicle(
         s.declare_subscriber(KEYS.sim_out("battery"), outs)
         s.declare_subscriber(KEYS.sim_model("battery"), models)
         s.declare_subscriber(KEYS.event("coordinator"), evs)
-        _, _, host = start(spawn, rig)
+        _, _, host = start_battery(spawn, rig)
         wait_until(lambda: sources(outs).count("hardware") > 50, 30, message="hardware outputs")
         pub = s.declare_publisher(KEYS.sim_in("battery"))
         hostile = [
@@ -107,7 +98,7 @@ def test_operator_verbs_keep_state_and_source_in_agreement(spawn, router, tmp_pa
     with client_session(router) as s:
         outs = Inbox()
         s.declare_subscriber(KEYS.sim_out("battery"), outs)
-        start(spawn, rig)
+        start_battery(spawn, rig)
         wait_until(lambda: sources(outs).count("hardware") > 20, 30, message="hardware outputs")
         # reset on a healthy binding changes nothing
         r = ctl(s, op="reset", binding="battery")
@@ -148,7 +139,7 @@ def test_a_station_that_faults_while_going_on_line_latches_it_does_not_hang(
     with client_session(router) as s:
         evs = Inbox()
         s.declare_subscriber(KEYS.event("coordinator"), evs)
-        start(spawn, rig)
+        start_battery(spawn, rig)
         wait_until(lambda: ctl(s, op="status")["bindings"]["battery"]["k"] > 10, 30, 0.1)
         for _ in range(3):
             r = ctl(s, op="online", binding="battery")
@@ -179,7 +170,7 @@ def test_a_second_coordinator_refuses_and_the_first_reports_it(spawn, router, tm
     with client_session(router) as s:
         evs = Inbox()
         s.declare_subscriber(KEYS.event("coordinator"), evs)
-        start(spawn, rig, host=False)
+        start_pair(spawn, rig)
         second = spawn.hilmesh("coordinator", "--rig", str(rig))
         assert second.wait(timeout=30) == 2
         err = [line for line in second.stderr_text().splitlines() if "error" in line]
@@ -197,7 +188,7 @@ def test_the_sim_host_answers_from_its_model_when_the_coordinator_dies(
         outs, host_events = Inbox(), Inbox()
         s.declare_subscriber(KEYS.sim_out("battery"), outs)
         s.declare_subscriber(KEYS.event("simhost"), host_events)
-        _, coord, host = start(spawn, rig)
+        _, coord, host = start_battery(spawn, rig)
         wait_until(lambda: len(outs.samples) > 100, 30, message="outputs")
         t_kill = time.time()
         coord.signal(signal.SIGKILL)

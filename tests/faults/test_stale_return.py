@@ -19,7 +19,7 @@ import pytest
 from hilmesh.mesh.codec import decode, decode_obj
 from hilmesh.mesh.keys import Keys
 from tests.conftest import Inbox, client_session, wait_until
-from tests.coordinator.rigs import battery_rig
+from tests.coordinator.rigs import battery_rig, start_battery
 
 HOLD_S = 0.3
 
@@ -41,15 +41,6 @@ def _rig(tmp_path: Path, router: str, **extra: object) -> Path:
     return rig
 
 
-def _start(spawn, rig):  # type: ignore[no-untyped-def]
-    station = spawn.hilmesh("station", "cycler", "--rig", str(rig))
-    coord = spawn.hilmesh("coordinator", "--rig", str(rig))
-    station.wait_line("ready", timeout=30)
-    coord.wait_line("ready", timeout=30)
-    host = spawn.hilmesh("simhost", "--rig", str(rig))
-    return station, coord, host
-
-
 def _on_hardware(outs: Inbox, after_k: int, n: int) -> bool:
     return sum(1 for k, src, _ in _sources(outs) if k > after_k and src == "hardware") >= n
 
@@ -66,7 +57,7 @@ def test_a_stall_clears_and_auto_return_brings_the_hardware_back(
         events, outs = Inbox(), Inbox()
         s.declare_subscriber(keys.event("coordinator"), events)
         s.declare_subscriber(keys.sim_out("battery"), outs)
-        procs = _start(spawn, rig)
+        procs = start_battery(spawn, rig)
         wait_until(lambda: _on_hardware(outs, -1, 100), 30, message="hardware outputs")
         procs[0].signal(signal.SIGSTOP)
         if frozen == "host":  # the steal catches a step in flight at the station
@@ -112,7 +103,7 @@ def test_a_station_fault_latches_with_auto_return(spawn, router, tmp_path) -> No
     with client_session(router) as s:
         events = Inbox()
         s.declare_subscriber(keys.event("coordinator"), events)
-        _station, _coord, host = _start(spawn, rig)
+        _station, _coord, host = start_battery(spawn, rig)
         wait_until(lambda: _events(events, "fault"), 30, message="a fault event")
         time.sleep(HOLD_S * 5)  # long past the hold: a latched fault does not clear
         fault = _events(events, "fault")[0]

@@ -13,7 +13,7 @@ import pytest
 from hilmesh.mesh.codec import decode, decode_obj, encode_obj
 from hilmesh.mesh.keys import Keys
 from tests.conftest import Inbox, client_session, wait_until
-from tests.coordinator.rigs import battery_rig
+from tests.coordinator.rigs import battery_rig, start_pair
 
 STEP = 0.01
 
@@ -70,10 +70,7 @@ def _run(spawn, router, tmp_path, t_b: float) -> dict[str, tuple[float, float]]:
         outs, events = Inbox(), Inbox()
         s.declare_subscriber(keys.sim_out("battery"), outs)
         s.declare_subscriber(keys.event("coordinator"), events)
-        station = spawn.hilmesh("station", "cycler", "--rig", str(rig))
-        coord = spawn.hilmesh("coordinator", "--rig", str(rig))
-        station.wait_line("ready", timeout=30)
-        coord.wait_line("ready", timeout=30)
+        start_pair(spawn, rig)
         host = spawn.hilmesh("simhost", "--rig", str(rig))
         # Model -> hardware at about t = 27 s. A direct switch, not the on-line sequence: its rest
         # alignment would absorb the calibration error.
