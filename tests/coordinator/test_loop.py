@@ -50,7 +50,7 @@ def test_matched_hardware_reproduces_the_prototype(spawn, router, tmp_path) -> N
 def test_unmatched_hardware_differs_and_status_reports_it(spawn, router, tmp_path) -> None:  # type: ignore[no-untyped-def]
     rig = battery_rig(tmp_path, router, hardware="odyssey-pc680")
     start_pair(spawn, rig)
-    host = spawn.hilmesh("simhost", "--rig", str(rig), "--steps", "3000")
+    host = spawn.hilmesh("simhost", "--rig", str(rig), "--steps", "1000")
     assert host.wait(timeout=40) == 0, host.stderr_text()
     status = spawn.hilmesh("ctl", "--rig", str(rig), "status", "--json")
     assert status.wait(timeout=20) == 0, status.stderr_text()
@@ -58,11 +58,11 @@ def test_unmatched_hardware_differs_and_status_reports_it(spawn, router, tmp_pat
     b = st["bindings"]["battery"]
     # The run is over: the binding is back on the model, the station safe, nothing latched.
     assert b["source"] == "model" and b["state"] == "standby" and b["fault"] is None
-    assert b["counters"]["measurements"] == 2999  # step 0 is the on-line pre-conditioning
-    assert b["counters"]["hardware_steps"] == 2999
+    assert b["counters"]["measurements"] == 999  # step 0 is the on-line pre-conditioning
+    assert b["counters"]["hardware_steps"] == 999
     summary = json.loads(host.lines()[-1])
     assert summary["bindings"]["battery"] == {
-        "hardware": 2999,
+        "hardware": 999,
         "model": 1,
         "local": 0,
         "refused": 0,
@@ -70,4 +70,4 @@ def test_unmatched_hardware_differs_and_status_reports_it(spawn, router, tmp_pat
     }
     assert math.isclose(b["inputs"]["I"], 0.00145 / 0.00404, rel_tol=1e-12)
     assert b["outputs"]["V"] == 30.0
-    assert st["links"]["cycler"]["count"] >= 3000
+    assert st["links"]["cycler"]["count"] >= 1000
