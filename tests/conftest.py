@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import os
 import re
 import signal
@@ -331,10 +332,13 @@ def pytest_runtest_makereport(
 class Neighbours:
     """Who may run beside whom when pytest-xdist runs tests in parallel workers.
 
-    Every test holds a shared lock while it runs (setup, call, teardown); a test marked `alone`
-    holds it exclusively, so it starts once the tests running in the other workers have ended and
-    no other test starts before it ends. A turnstile taken before either lock keeps a waiting
-    `alone` test from being starved by the other workers' stream of shared holders.
+    Every test that starts processes holds a shared lock while it runs (setup, call, teardown);
+    a test marked `alone` holds it exclusively, so it starts once the process tests running in
+    the other workers have ended and no other starts before it ends. A test that starts no
+    process (`in_process`) takes no lock: it runs at normal priority in the pytest worker, so
+    the real-time rigs of an `alone` test (SCHED_FIFO) preempt it, and it may run beside one.
+    A turnstile taken before either lock keeps a waiting `alone` test from being starved by the
+    other workers' stream of shared holders.
     The lock files live in the run's base temporary directory (one pair per `pytest` run, none
     shared with other suites running on the machine); the kernel releases a dead worker's locks.
     """
@@ -376,10 +380,47 @@ def pytest_configure(config: pytest.Config) -> None:
         _NEIGHBOURS = Neighbours(Path(basetemp).parent)
 
 
+PROCESS_FIXTURES = frozenset({"spawn", "router", "router_proc", "module_router"})
+_STARTS = re.compile(r"\b(spawn|subprocess|Popen|router|multiprocessing|fork|installed)\b")
+
+
+@functools.cache
+def _module_starts_processes(path: str) -> bool:
+    """Whether a test module may start a process: it names a way to (a word test, erring on the
+    side of yes: a module that only mentions a router in a comment counts)."""
+    return bool(_STARTS.search(Path(path).read_text(encoding="utf-8")))
+
+
+def in_process(item: pytest.Item) -> bool:
+    """A test that starts no process: no process fixture, and a module that names no way to."""
+    return not PROCESS_FIXTURES & set(getattr(item, "fixturenames", ())) and not (
+        _module_starts_processes(str(item.path))
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Two big work units for the parallel workers, each going to one worker from the start
+    (xdist hands out the largest groups first): the `in-process` tests, and the `alone` tests
+    with the network-namespace tests (one worker builds the namespaces, and the cut tests
+    among them are `alone`; an `alone` test of another group stays with its group). So one
+    worker runs the in-process tests beside the `alone` ones instead of both waiting on each
+    `alone` test; every other test is handed out one by one."""
+    for item in items:
+        groups = {str(m.args[0]) for m in item.iter_markers("xdist_group") if m.args}
+        alone = item.get_closest_marker("alone") is not None
+        if groups <= {"netns"} and (alone or groups):
+            item.add_marker(pytest.mark.xdist_group("alone"))
+            if not groups:
+                item.add_marker(pytest.mark.xdist_group("netns"))
+        elif not groups and in_process(item):
+            item.add_marker(pytest.mark.xdist_group("in-process"))
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Generator[None]:
-    """In a parallel worker, run the test under the `Neighbours` lock (exclusive if `alone`)."""
-    if _NEIGHBOURS is None:
+    """In a parallel worker, run a test that starts processes under the `Neighbours` lock
+    (exclusive if `alone`); an in-process test runs at once."""
+    if _NEIGHBOURS is None or (item.get_closest_marker("alone") is None and in_process(item)):
         yield
         return
     with _NEIGHBOURS.hold(alone=item.get_closest_marker("alone") is not None):

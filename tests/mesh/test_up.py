@@ -192,10 +192,14 @@ def test_every_example_rig_runs_with_its_instrument_simulator(spawn, tmp_path, n
     result = json.loads(proc.lines()[-1])
     assert result["steps"] == 300, result
     (counts,) = result["bindings"].values()
-    # Most steps on the hardware, none on the sim host's local model: a rig that fell back
-    # answers from the model. (How many arrive in time is a benchmark's: a loaded VM makes a
-    # few tens of these 300 steps late, which the prediction then answers.)
-    assert counts["local"] == 0 and counts["hardware"] >= 150, counts
+    # No fall-back: a rig that fell back answers from the model (or the sim host's local model)
+    # from then on. The hardware answered, in time, a good share of the steps; how many is a
+    # benchmark's: a VM in a slow minute made 168 of these 300 SCPI steps late, where in a quiet
+    # one it makes a few.
+    assert counts["local"] == 0 and counts["model"] <= 1, counts
+    assert counts["hardware"] >= 30, counts
+    said = [line for line in proc.lines("stderr") if " steps on the hardware " in line]
+    assert said and said[-1].endswith("; 0 faults"), said
     assert all(n["status"] == 0 for n in result["nodes"].values()), result["nodes"]
     assert result["recordings"], result
 
