@@ -126,6 +126,10 @@ def matching(publisher: zenoh.Publisher) -> bool:
 
 
 # -- child processes -------------------------------------------------------------------------------
+def _default_sighup() -> None:
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+
+
 class Proc:
     """A child process whose stdout and stderr are read into line lists by background threads."""
 
@@ -138,6 +142,10 @@ class Proc:
         popen_kw.setdefault("stdin", subprocess.DEVNULL)
         # Own process group: teardown signals reach grandchildren too.
         popen_kw.setdefault("start_new_session", True)
+        if signal.getsignal(signal.SIGHUP) is signal.SIG_IGN:
+            # A runner under nohup hands its ignored SIGHUP down, and a daemon started so leaves
+            # it ignored on purpose; the children of a test start as from a shell or systemd.
+            popen_kw.setdefault("preexec_fn", _default_sighup)
         self.started = time.monotonic()
         self.popen = subprocess.Popen(
             self.args,
