@@ -33,6 +33,7 @@ from hilmesh.mesh.config import session_config
 from hilmesh.mesh.session import open_session
 
 REPO = Path(__file__).resolve().parent.parent
+pytest_plugins = ["tests.cputime"]  # each test's CPU, and the costliest printed at the end
 
 # The suite starts hundreds of daemons from this tree: where the environment says not to write
 # bytecode, each of them would compile every module it imports again (about 0.15 s a start), and
