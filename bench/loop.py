@@ -169,9 +169,14 @@ def floor(rate: float, seconds: float, rt: bool) -> dict[str, Any]:
             f"floor at {rate:g} Hz ({'SCHED_FIFO' if rt else 'normal priority'}): {f['what']}: "
             f"p50 {f['p50_us']} us p99 {f['p99_us']} us p99.9 {f['p999_us']} us max "
             f"{f['max_us']} us, {100 * over:.3f} % over the {report['budget_us']:g} us budget"
-            + (f"  [steal {100 * steal:.1f} %]" if steal is not None else "")
+            + steal_note(steal)
         )
     return report
+
+
+def steal_note(steal: float | None) -> str:
+    """`  [steal x %]`, the hypervisor's share of the CPU while a figure was measured."""
+    return f"  [steal {100 * steal:.1f} %]" if steal is not None else ""
 
 
 def _stolen(run: Any) -> dict[str, Any]:
@@ -262,8 +267,7 @@ def print_trace(title: str, result: dict[str, Any]) -> None:
 def verdict(result: dict[str, Any]) -> str:
     """The run's steal (the hypervisor's share of the CPU meanwhile: a run with much of it says
     more of the neighbours than of the rig), and FAILED if the model answered any of it."""
-    steal = result.get("steal")
-    text = f"  [steal {100 * steal:.1f} %]" if steal is not None else ""
+    text = steal_note(result.get("steal"))
     failed = "" if result["hardware_only"] else "  FAILED: the model answered part of the run"
     return text + failed
 
@@ -397,7 +401,7 @@ def run(args: argparse.Namespace) -> int:
         print(
             format_result(r)
             + f"  ({r['per_s']:.0f}/s, {100 * r['over_1ms']:.2f} % over 1 ms)"
-            + f"  [steal {100 * (r['steal'] or 0):.1f} %]"
+            + steal_note(r["steal"])
         )
     report.update(peer=peer, peer_paced=peer_paced, client=client)
 

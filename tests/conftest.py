@@ -429,10 +429,11 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Generator[None]:
     """In a parallel worker, run a test that starts processes under the `Neighbours` lock
     (exclusive if `alone`); an in-process test runs at once."""
-    if _NEIGHBOURS is None or (item.get_closest_marker("alone") is None and in_process(item)):
+    alone = item.get_closest_marker("alone") is not None
+    if _NEIGHBOURS is None or (not alone and in_process(item)):
         yield
         return
-    with _NEIGHBOURS.hold(alone=item.get_closest_marker("alone") is not None):
+    with _NEIGHBOURS.hold(alone=alone):
         yield
 
 

@@ -35,16 +35,14 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
 
 
 @pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_makereport(
-    item: pytest.Item, call: pytest.CallInfo[None]
-) -> Generator[None, Any, None]:
-    """The test's CPU, in its teardown report (which a parallel worker sends to the controller)."""
-    outcome = yield
-    report = outcome.get_result()
+def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> Generator[None]:
+    """The test's CPU once its teardown ran, in the item's user properties: the teardown report,
+    made next, carries them (and a parallel worker sends it to the controller)."""
+    yield
     start = item.stash.get(_START, None)
-    if report.when == "teardown" and start is not None:
+    if start is not None:
         own, kids = _now()
-        report.user_properties.append((KEY, (own - start[0], kids - start[1])))
+        item.user_properties.append((KEY, (own - start[0], kids - start[1])))
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:

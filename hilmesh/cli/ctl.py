@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 from hilmesh.cli.common import RigRef, RigThenVerb, add_rig_options
@@ -298,16 +297,9 @@ def _shown(reply: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def fault_text(b: Mapping[str, Any]) -> str:
-    """A binding's fault with its kind: a communication fault clears itself once the station
-    answers again, a latched one waits for `reset`."""
-    fault, kind = b.get("fault"), b.get("fault_kind")
-    if not fault:
-        return "-"
-    return f"{fault} ({kind})" if kind else str(fault)
-
-
 def status_text(st: dict[str, Any]) -> list[str]:
+    from hilmesh.view.status import fault_text
+
     lines = [f"rig {st['rig']}  sync {st['sync']}  step {st['step'] * 1000:g} ms"]
     for name, b in st["bindings"].items():
         gains = ", ".join(f"{n} x{g:.4g}" for n, g in {**b["inputs"], **b["outputs"]}.items())

@@ -12,7 +12,7 @@ def status(b: Any) -> dict[str, Any]:
     return {
         "source": b.source,
         "fault": b.fault,
-        "fault_kind": None if b.fault_kind is None else str(b.fault_kind),
+        "fault_kind": b.fault_kind,
         "state": b.state.value,
         "want_online": b.want_online,
         "station": b.config.station,
@@ -61,7 +61,7 @@ def node_summary(node: Any) -> dict[str, Any]:
             n: {
                 "state": b.state.value,
                 "fault": b.fault,
-                "fault_kind": None if b.fault_kind is None else str(b.fault_kind),
+                "fault_kind": b.fault_kind,
                 "hardware_steps": b.counters.hardware_steps,
                 "model_steps": b.counters.model_steps,
                 "refused": b.counters.refused,

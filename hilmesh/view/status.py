@@ -30,6 +30,15 @@ def _ints(counters: Any) -> dict[str, int]:
     return {str(k): int(v) for k, v in counters.items() if isinstance(v, int | float)}
 
 
+def fault_text(b: Mapping[str, Any]) -> str:
+    """A binding's fault with its kind: a communication fault clears itself once the station
+    answers again, a latched one waits for `reset`."""
+    fault, kind = b.get("fault"), b.get("fault_kind")
+    if not fault:
+        return "-"
+    return f"{fault} ({kind})" if kind else str(fault)
+
+
 def build_status(
     rig: Rig,
     ctl: Mapping[str, Any] | None,
@@ -58,8 +67,7 @@ def build_status(
         bindings[name] = {
             "source": _dash(b.get("source")),
             "state": _dash(b.get("state")),
-            "fault": _dash(b.get("fault"))
-            + (f" ({b['fault_kind']})" if b.get("fault") and b.get("fault_kind") else ""),
+            "fault": fault_text(b),
             "station": _dash(b.get("station")),
             "hardware": _dash(b.get("hardware")),
             "k": int(b.get("k", -1)) if isinstance(b.get("k"), int) else -1,
